@@ -1,0 +1,172 @@
+"""Evaluation harness: run a policy over seeded episodes and summarise how early and how reliably it fires."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import precrash_env  # noqa: F401  (registers the ids)
+
+RESULTS_FORMAT = "precrash-evaluation/1"
+
+
+class Policy(Protocol):
+    def reset(self) -> None: ...
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[Any, Any]: ...
+
+
+@dataclass
+class EpisodeRecord:
+    seed: int
+    family: str
+    steps: int
+    reward: float
+    collision: bool
+    collision_time: float | None
+    delta_v: float | None
+    reversible_on_time: float | None
+    irreversible_time: float | None
+    lead_time: float | None
+    outcome: str
+    scenario: dict = field(default_factory=dict)
+
+
+@dataclass
+class Summary:
+    episodes: int
+    collisions: int
+    triggered: int  # collisions with an irreversible fire
+    in_window: int  # collisions fired inside the window ("protected")
+    late: int
+    early: int
+    misses: int  # collisions without a fire
+    false_fires: int  # fires without a collision
+    trigger_rate: float
+    in_window_rate: float
+    false_fire_rate: float  # per non-collision episode
+    lead_time_ms_median: float | None
+    lead_time_ms_p5: float | None
+    lead_time_ms_p95: float | None
+    mean_reward: float
+
+
+def summarise(records: list[EpisodeRecord]) -> Summary:
+    col = [r for r in records if r.collision]
+    non = [r for r in records if not r.collision]
+    leads = np.array([r.lead_time for r in col if r.lead_time is not None]) * 1000.0
+    count = lambda o: sum(r.outcome == o for r in records)  # noqa: E731
+    pct = lambda q: float(np.percentile(leads, q)) if leads.size else None  # noqa: E731
+    return Summary(
+        episodes=len(records),
+        collisions=len(col),
+        triggered=int(leads.size),
+        in_window=count("protected"),
+        late=count("late"),
+        early=count("early"),
+        misses=count("unprotected"),
+        false_fires=count("false_fire"),
+        trigger_rate=leads.size / len(col) if col else math.nan,
+        in_window_rate=count("protected") / len(col) if col else math.nan,
+        false_fire_rate=count("false_fire") / len(non) if non else math.nan,
+        lead_time_ms_median=pct(50),
+        lead_time_ms_p5=pct(5),
+        lead_time_ms_p95=pct(95),
+        mean_reward=float(np.mean([r.reward for r in records])) if records else math.nan,
+    )
+
+
+def run_episodes(env_id: str, policy: Policy, episodes: int, seed: int = 0, config: dict | None = None,
+                 progress: bool = True) -> list[EpisodeRecord]:
+    """Episode i is reset with seed + i, so any single episode can be replayed alone."""
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    env = gym.make(env_id, config=config or {})
+    records = []
+    try:
+        for i in tqdm(range(episodes), desc=env_id, disable=not progress, leave=False):
+            obs, info = env.reset(seed=seed + i)
+            policy.reset()
+            total, steps, done, first = 0.0, 0, False, True
+            while not done:
+                action, _ = policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+                first = False
+                obs, reward, terminated, truncated, info = env.step(int(action))
+                total += reward
+                steps += 1
+                done = terminated or truncated
+            records.append(EpisodeRecord(
+                seed=seed + i, family=info["family"], steps=steps, reward=total, collision=info["collision"],
+                collision_time=info["collision_time"], delta_v=info["delta_v"],
+                reversible_on_time=info["reversible_on_time"], irreversible_time=info["irreversible_time"],
+                lead_time=info["lead_time"], outcome=info["outcome"], scenario=info["scenario"],
+            ))
+    finally:
+        env.close()
+    return records
+
+
+def format_summary(env_id: str, s: Summary) -> str:
+    def ms(v: float | None) -> str:
+        return "-" if v is None else f"{v:.0f}"
+
+    def rate(v: float) -> str:
+        return "-" if math.isnan(v) else f"{100 * v:.1f} %"
+
+    return "\n".join([
+        f"{env_id}",
+        f"  episodes           {s.episodes}",
+        f"  collisions         {s.collisions}",
+        f"  trigger rate       {rate(s.trigger_rate)}  ({s.triggered} of {s.collisions} collisions fired)",
+        f"  in-window rate     {rate(s.in_window_rate)}  (late {s.late}, early {s.early})",
+        f"  lead time (ms)     median {ms(s.lead_time_ms_median)}  p5 {ms(s.lead_time_ms_p5)}  p95 {ms(s.lead_time_ms_p95)}",
+        f"  misses             {s.misses}",
+        f"  false fires        {s.false_fires}  ({rate(s.false_fire_rate)} of non-collision episodes)",
+        f"  mean reward        {s.mean_reward:.3f}",
+    ])
+
+
+def write_json_atomic(path: str, payload: dict) -> None:
+    """Write JSON via a temporary file and rename, so an interruption leaves no half file."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(payload, fh, indent=1, default=_json_default)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def results_payload(env_id: str, policy_name: str, config: dict, seed: int, records: list[EpisodeRecord]) -> dict:
+    def clean(d: dict) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+    return {
+        "format": RESULTS_FORMAT,
+        "env": env_id,
+        "policy": policy_name,
+        "config": config,
+        "seed": seed,
+        "summary": clean(asdict(summarise(records))),
+        "episodes": [asdict(r) for r in records],
+    }

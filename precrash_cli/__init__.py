@@ -1,0 +1,1 @@
+"""The `precrash` command line: the top layer, above `policies`, `precrash_env` and `perception`."""

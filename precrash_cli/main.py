@@ -1,0 +1,114 @@
+"""`precrash` subcommands: evaluate, demo, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import precrash_env
+from policies.evaluate import format_summary, results_payload, run_episodes, summarise, write_json_atomic
+from policies.rules import IDLE, TTCThresholdPolicy
+from precrash_env.perceivers import perceiver_names
+
+POLICIES = {
+    "ttc": TTCThresholdPolicy,
+}
+
+
+class IdlePolicy:
+    """Never activates anything: the baseline of every comparison."""
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return IDLE, None
+
+
+POLICIES["idle"] = IdlePolicy
+
+
+def make_policy(name: str):
+    try:
+        return POLICIES[name]()
+    except KeyError:
+        raise SystemExit(f"unknown policy {name!r}; known: {sorted(POLICIES)}") from None
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    if args.env not in precrash_env.ENV_IDS:
+        raise SystemExit(f"unknown env {args.env!r}; known: {list(precrash_env.ENV_IDS)}")
+    config = {"perception": args.perception, "sensor": args.sensor}
+    if args.scenario:
+        config["scenario"] = json.loads(args.scenario)
+    records = run_episodes(args.env, make_policy(args.policy), args.episodes, args.seed, config,
+                           progress=not args.no_progress)
+    print(format_summary(f"{args.env}  policy={args.policy}  perception={args.perception}  sensor={args.sensor}",
+                         summarise(records)))
+    if args.out:
+        write_json_atomic(args.out, results_payload(args.env, args.policy, config, args.seed, records))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    print("precrash demo: TTC rule policy, oracle perception, SRR sensor set-up\n")
+    for env_id in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0"):
+        for policy in ("ttc", "idle"):
+            records = run_episodes(env_id, make_policy(policy), args.episodes, args.seed,
+                                   {"perception": "oracle", "sensor": "srr"}, progress=not args.no_progress)
+            print(format_summary(f"{env_id}  policy={policy}", summarise(records)))
+            print()
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what != "env":
+        raise SystemExit(f"unknown benchmark {args.what!r}; known: ['env']")
+    from benchmarks.bench_env import format_rows, run
+
+    print(format_rows(run(args.steps, args.repeats)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="precrash", description="Radar pre-crash safety toolkit")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("evaluate", help="run a policy over seeded episodes and print the timing summary")
+    e.add_argument("--env", default="PreCrash-Overlap-v0", help=f"one of {list(precrash_env.ENV_IDS)}")
+    e.add_argument("--policy", default="ttc", choices=sorted(POLICIES))
+    e.add_argument("--perception", default="oracle", choices=perceiver_names())
+    e.add_argument("--sensor", default="srr", choices=["srr", "rdl"])
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--scenario", help="JSON dict of scenario parameters, e.g. '{\"approach\": \"front\"}'")
+    e.add_argument("--out", help="write per-episode results and the summary as JSON")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=cmd_evaluate)
+
+    d = sub.add_parser("demo", help="TTC rule vs idle on Overlap and Passing")
+    d.add_argument("--episodes", type=int, default=300)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--no-progress", action="store_true")
+    d.set_defaults(func=cmd_demo)
+
+    b = sub.add_parser("bench", help="speed benchmarks")
+    b.add_argument("what", choices=["env"])
+    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--repeats", type=int, default=5)
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

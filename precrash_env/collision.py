@@ -1,0 +1,148 @@
+"""Exact geometry of oriented rectangles: overlap, distance, time to collision, first contact.
+
+Boxes are (x, y, heading, length, width) with (x, y) the box centre. Touching
+counts as contact. Everything is continuous in time: no sampling.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+Pose = tuple[float, float, float]  # x, y, heading
+
+# Position tolerance of the contact search. At 1 mm/s closing speed this is 1 ms.
+CONTACT_TOLERANCE_M = 1e-6
+
+
+def box_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) corners, counter-clockwise from front-left... starting front-right."""
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = 0.5 * length, 0.5 * width
+    ux, uy, vx, vy = c * hl, s * hl, -s * hw, c * hw
+    return np.array(
+        [
+            [x + ux - vx, y + uy - vy],
+            [x + ux + vx, y + uy + vy],
+            [x - ux + vx, y - uy + vy],
+            [x - ux - vx, y - uy - vy],
+        ]
+    )
+
+
+def _axes_and_radii(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit axes (N, 2, 2) [long, lat] and half extents (N, 2) of boxes (N, 5)."""
+    h = boxes[:, 2]
+    c, s = np.cos(h), np.sin(h)
+    axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
+    half = 0.5 * boxes[:, 3:5]
+    return axes, half, boxes[:, 0:2]
+
+
+def separation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Largest separating-axis gap (m) between box a (5,) and boxes b (N, 5); <= 0 means overlap."""
+    a = np.asarray(a, dtype=float).reshape(1, 5)
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    ax_a, half_a, ca = _axes_and_radii(a)
+    ax_b, half_b, cb = _axes_and_radii(b)
+    axes = np.concatenate([np.broadcast_to(ax_a, ax_b.shape), ax_b], 1)  # (N, 4, 2)
+    d = cb - ca  # (N, 2)
+    ra = np.abs(np.einsum("nkd,njd->nkj", axes, np.broadcast_to(ax_a, ax_b.shape))) @ half_a[0]
+    rb = np.einsum("nkj,nj->nk", np.abs(np.einsum("nkd,njd->nkj", axes, ax_b)), half_b)
+    gap = np.abs(np.einsum("nkd,nd->nk", axes, d)) - ra - rb
+    return gap.max(1)
+
+
+def boxes_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """True when box a and box b touch or overlap."""
+    return bool(separation(a, np.asarray(b, dtype=float).reshape(1, 5))[0] <= 0.0)
+
+
+def _point_segment_distance(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
+    """Distances (P, S) of points (P, 2) to segments (S, 2)->(S, 2)."""
+    e = s1 - s0
+    w = p[:, None, :] - s0[None, :, :]
+    t = np.clip(np.einsum("psd,sd->ps", w, e) / np.einsum("sd,sd->s", e, e), 0.0, 1.0)
+    q = w - t[..., None] * e[None]
+    return np.sqrt(np.einsum("psd,psd->ps", q, q))
+
+
+def box_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Euclidean distance (m) between two boxes; 0 when they touch or overlap."""
+    if boxes_overlap(a, b):
+        return 0.0
+    ca, cb = box_corners(*a), box_corners(*b)
+    ea, eb = np.roll(ca, -1, 0), np.roll(cb, -1, 0)
+    return float(min(_point_segment_distance(ca, cb, eb).min(), _point_segment_distance(cb, ca, ea).min()))
+
+
+def time_to_collision(
+    a: np.ndarray, va: np.ndarray, b: np.ndarray, vb: np.ndarray
+) -> np.ndarray:
+    """Time (s) until box a and each box b first touch, both keeping velocity and heading.
+
+    Swept separating-axis test: on each of the four axes the projections
+    overlap during an interval linear in t; contact is the intersection of
+    the intervals (exact for convex polygons). 0 if touching now, inf if never.
+
+    a: (5,) box, va: (2,) velocity; b: (N, 5) boxes, vb: (N, 2) velocities.
+    """
+    a = np.asarray(a, dtype=float).reshape(1, 5)
+    b = np.atleast_2d(np.asarray(b, dtype=float))
+    vrel = np.atleast_2d(np.asarray(vb, dtype=float)) - np.asarray(va, dtype=float).reshape(1, 2)
+    ax_a, half_a, ca = _axes_and_radii(a)
+    ax_b, half_b, cb = _axes_and_radii(b)
+    axes = np.concatenate([np.broadcast_to(ax_a, ax_b.shape), ax_b], 1)
+    ra = np.abs(np.einsum("nkd,njd->nkj", axes, np.broadcast_to(ax_a, ax_b.shape))) @ half_a[0]
+    rb = np.einsum("nkj,nj->nk", np.abs(np.einsum("nkd,njd->nkj", axes, ax_b)), half_b)
+    r = ra + rb
+    d0 = np.einsum("nkd,nd->nk", axes, cb - ca)
+    s = np.einsum("nkd,nd->nk", axes, vrel)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-r - d0) / s
+        t2 = (r - d0) / s
+    lo = np.minimum(t1, t2)
+    hi = np.maximum(t1, t2)
+    still = np.abs(s) < 1e-12
+    inside = np.abs(d0) <= r
+    lo = np.where(still, np.where(inside, -np.inf, np.inf), lo)
+    hi = np.where(still, np.where(inside, np.inf, -np.inf), hi)
+    t_enter = lo.max(1)
+    t_exit = hi.min(1)
+    hit = (t_enter <= t_exit) & (t_exit >= 0.0)
+    return np.where(hit, np.maximum(t_enter, 0.0), np.inf)
+
+
+def first_contact(
+    pose_a: Callable[[float], Pose],
+    dims_a: tuple[float, float],
+    pose_b: Callable[[float], Pose],
+    dims_b: tuple[float, float],
+    t0: float,
+    t1: float,
+    speed_bound: float,
+    tolerance_m: float = CONTACT_TOLERANCE_M,
+    max_iterations: int = 100_000,
+) -> float | None:
+    """Earliest t in [t0, t1] at which the two moving boxes touch, or None.
+
+    Conservative advancement: with `speed_bound` an upper bound of how fast
+    any point of one box moves relative to the other on [t0, t1], the boxes
+    cannot touch before t + distance / speed_bound, so stepping by that never
+    passes the contact and never tunnels through a thin overlap.
+    """
+    if not speed_bound > 0.0:
+        speed_bound = 1e-9
+    t = t0
+    for _ in range(max_iterations):
+        a = np.array([*pose_a(t), *dims_a])
+        b = np.array([*pose_b(t), *dims_b])
+        d = box_distance(a, b)
+        if d <= tolerance_m:
+            return t
+        t += d / speed_bound
+        if t > t1:
+            return None
+    raise RuntimeError("first_contact did not converge; check speed_bound")

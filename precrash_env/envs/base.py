@@ -1,0 +1,376 @@
+"""`PreCrashEnv`: the closed-loop pre-crash environment (one policy step = one radar cycle)."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.common.abstract import AbstractEnv
+
+from perception.sensors import RadarSensor, get_sensor
+from perception.types import ObjectEstimate, PointCloud, VehicleState
+from precrash_env.collision import time_to_collision
+from precrash_env.impact import BodyState, ImpactParams, resolve_impact
+from precrash_env.observation import ObservationConfig, build_observation, observation_space
+from precrash_env.perceivers import PerceptionContext, perceiver_spec
+from precrash_env.restraints import RestraintConfig, Restraints
+from precrash_env.reward import RewardConfig, classify, injury_risk, risk_reduction, zero_rewards
+from precrash_env.scenarios import (EGO_LENGTH_DEFAULT, EGO_WIDTH_DEFAULT, Scenario, sample_scenario,
+                                    validate_scenario_config)
+from precrash_env.world import ScriptedVehicle, World
+
+# Keys highway-env's viewer and helpers read; accepted and passed through.
+RENDER_DEFAULTS: dict[str, Any] = {
+    "screen_width": 640,  # px
+    "screen_height": 480,  # px
+    "scaling": 14.0,  # px per m
+    "centering_position": [0.5, 0.5],
+    "real_time_rendering": False,
+    "offscreen_rendering": None,
+    "show_fov": True,
+}
+_DERIVED = ("policy_frequency", "simulation_frequency")
+
+
+@dataclass(frozen=True)
+class EgoConfig:
+    length: float = EGO_LENGTH_DEFAULT
+    width: float = EGO_WIDTH_DEFAULT
+
+    def __post_init__(self) -> None:
+        for name in ("length", "width"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.5 <= v <= 20):
+                raise ValueError(f"ego[{name!r}] must be a number in [0.5, 20] m, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The validated configuration."""
+
+    family: str
+    scenario: Mapping[str, Any]
+    sensor: RadarSensor
+    perception: str
+    observation: ObservationConfig
+    restraints: RestraintConfig
+    reward: RewardConfig
+    impact: ImpactParams
+    ego: EgoConfig
+    max_duration_s: float
+
+
+def _dataclass_from(cls: type, key: str, given: Any) -> Any:
+    if not isinstance(given, Mapping):
+        raise ValueError(f"config[{key!r}] must be a dict, got {type(given).__name__}")
+    names = {f.name for f in fields(cls)}
+    unknown = set(given) - names
+    if unknown:
+        raise ValueError(f"unknown keys {sorted(unknown)} in config[{key!r}]; allowed: {sorted(names)}")
+    try:
+        return cls(**given)
+    except ValueError as err:
+        msg = str(err)
+        raise ValueError(msg if key in msg else f"config[{key!r}]: {msg}") from None
+    except TypeError as err:
+        raise ValueError(f"config[{key!r}]: {err}") from None
+
+
+def _merge(base: dict, update: Mapping) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) and k != "scenario":
+            out[k] = _merge(dict(out[k]), v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+class PreCrashEnv(AbstractEnv):
+    """Restraint activation before a crash, with exact contact timing and pymunk crash severity.
+
+    Action `Discrete(3)`: 0 idle (releases the reversible pretensioner),
+    1 reversible pretensioner on, 2 fire the irreversible restraints (latched,
+    implies 1). Observation: see `precrash_env.observation`. Terminates right
+    after the first contact; truncates when the scenario is over.
+    """
+
+    FAMILY = "mixed"
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.metadata = dict(self.metadata)  # highway-env writes render_fps into it
+        self._root_seq: np.random.SeedSequence | None = None
+        self._renderer = None
+        super().__init__(config, render_mode)
+
+    # --- configuration (highway-env conventions) -----------------------
+    @classmethod
+    def default_config(cls) -> dict:
+        return {
+            "scenario": {},  # family parameters, see README / precrash_env.scenarios
+            "sensor": "srr",  # "srr" (four corners, 50 ms) or "rdl" (front, 30.72 ms)
+            "perception": "oracle",
+            "observation": {f.name: f.default for f in fields(ObservationConfig)},
+            "restraints": {f.name: f.default for f in fields(RestraintConfig)},
+            "reward": {f.name: f.default for f in fields(RewardConfig)},
+            "impact": {f.name: f.default for f in fields(ImpactParams)},
+            "ego": {f.name: f.default for f in fields(EgoConfig)},
+            "max_duration_s": 20.0,
+            **copy.deepcopy(RENDER_DEFAULTS),
+            "policy_frequency": 1.0 / get_sensor("srr").cycle_time_s,
+            "simulation_frequency": 1.0 / get_sensor("srr").cycle_time_s,
+        }
+
+    def configure(self, config: dict | None) -> None:
+        if config is not None and not isinstance(config, Mapping):
+            raise ValueError(f"config must be a dict, got {type(config).__name__}")
+        merged = _merge(self.config, config or {})
+        allowed = set(self.default_config())
+        unknown = set(merged) - allowed
+        if unknown:
+            raise ValueError(f"unknown config keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+        self._settings = self._validate(merged, config or {})
+        rate = 1.0 / self._settings.sensor.cycle_time_s
+        merged["policy_frequency"] = merged["simulation_frequency"] = rate
+        if merged["offscreen_rendering"] is None:
+            merged["offscreen_rendering"] = self.render_mode != "human"
+        self.config = merged
+
+    def _validate(self, cfg: Mapping[str, Any], given: Mapping[str, Any]) -> Settings:
+        if not isinstance(cfg["sensor"], str):
+            raise ValueError(f"config['sensor'] must be a string, got {cfg['sensor']!r}")
+        sensor = get_sensor(cfg["sensor"])
+        for key in _DERIVED:
+            if key in given and not math.isclose(float(given[key]), 1.0 / sensor.cycle_time_s):
+                raise ValueError(f"config[{key!r}] is set by config['sensor'] (the radar cycle); do not set it")
+        perceiver_spec(cfg["perception"])
+        validate_scenario_config(self.FAMILY, cfg["scenario"])
+        dur = cfg["max_duration_s"]
+        if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
+            raise ValueError(f"config['max_duration_s'] must be a number > 0, got {dur!r}")
+        return Settings(
+            family=self.FAMILY,
+            scenario=copy.deepcopy(dict(cfg["scenario"])),
+            sensor=sensor,
+            perception=cfg["perception"],
+            observation=_dataclass_from(ObservationConfig, "observation", cfg["observation"]),
+            restraints=_dataclass_from(RestraintConfig, "restraints", cfg["restraints"]),
+            reward=_dataclass_from(RewardConfig, "reward", cfg["reward"]),
+            impact=_dataclass_from(ImpactParams, "impact", cfg["impact"]),
+            ego=_dataclass_from(EgoConfig, "ego", cfg["ego"]),
+            max_duration_s=float(dur),
+        )
+
+    def define_spaces(self) -> None:
+        self.action_space = spaces.Discrete(3)
+        self.observation_space = observation_space(self._settings.observation)
+
+    # --- episode ----------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        gym.Env.reset(self, seed=seed)
+        if options:
+            unknown = set(options) - {"config"}
+            if unknown:
+                raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: ['config']")
+            if "config" in options:
+                self.configure(options["config"])
+        self.update_metadata()
+        self.define_spaces()
+        if seed is not None:
+            self._root_seq = np.random.SeedSequence(seed)
+        elif self._root_seq is None:
+            self._root_seq = np.random.SeedSequence(int(self.np_random.integers(2**63)))
+        scenario_seq, radar_seq, perception_seq = self._root_seq.spawn(1)[0].spawn(3)
+        self.scenario_rng = np.random.default_rng(scenario_seq)
+        self.radar_rng = np.random.default_rng(radar_seq)
+        self.perception_rng = np.random.default_rng(perception_seq)
+        self._reset()
+        obs = self._observe()
+        info = self._info(obs)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _reset(self) -> None:
+        s = self._settings
+        self.time = 0.0
+        self.steps = 0
+        self.done = False
+        self.scenario: Scenario = sample_scenario(
+            s.family, s.scenario, self.scenario_rng, s.sensor, s.ego.length, s.ego.width)
+        self.world: World = self.scenario.build_world()
+        self.road = self.world.road
+        self.controlled_vehicles = [self.world.ego]
+        self.restraints = Restraints(s.restraints)
+        spec = perceiver_spec(s.perception)
+        if spec.needs_pointcloud:
+            raise ValueError(f"perception {s.perception!r} needs radar frames; no radar simulator is plugged in yet")
+        self.perceiver = spec.factory(PerceptionContext(s.sensor, self.perception_rng, self._visible_truth))
+        self.perceiver.reset()
+        self.collision_time: float | None = None
+        self.collided_with: ScriptedVehicle | None = None
+        self.impact = None
+        self.rewards = zero_rewards()
+        self.outcome = "pending"
+        self.estimates: list[ObjectEstimate] = []
+        self.estimated_ttc = np.zeros(0)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self.done:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        a = _as_action(action)
+        s = self._settings
+        self.restraints.apply(a, self.time)
+        t_end = min(self.scenario.horizon_s, s.max_duration_s)
+        t_next = self.time + s.sensor.cycle_time_s
+        hit = self.world.advance(min(t_next, t_end))
+        self.steps += 1
+        terminated = truncated = False
+        self.rewards = zero_rewards()
+        if hit is not None:
+            self.time = self.world.time
+            self.collision_time = self.time
+            self.collided_with = hit
+            self._resolve_contact(hit)
+            terminated = True
+        else:
+            self.time = self.world.time
+            truncated = self.time >= t_end - 1e-12
+            if truncated:
+                self._score_no_contact()
+        self.done = terminated or truncated
+        reward = float(sum(self.rewards.values()))
+        obs = self._observe()
+        info = self._info(obs)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    # --- contact and scoring ------------------------------------------------
+    def _resolve_contact(self, hit: ScriptedVehicle) -> None:
+        s = self._settings
+        self.impact = resolve_impact(_body(self.world.ego), _body(hit), s.impact)
+        r_rev = self.restraints.reversible_readiness(self.time)
+        r_irr = self.restraints.irreversible_readiness(self.time)
+        risk = injury_risk(self.impact.delta_v, s.reward)
+        self.rewards["injury_reduction"] = s.reward.scale * risk * risk_reduction(r_rev, r_irr, s.reward)
+        self.outcome = classify(True, self._lead_time(), self.restraints.fired, s.restraints.irreversible_window_s)
+
+    def _score_no_contact(self) -> None:
+        s = self._settings
+        self.rewards["false_reversible"] = -s.reward.false_reversible_cost * self.restraints.reversible_activations
+        if self.restraints.fired:
+            self.rewards["false_irreversible"] = -s.reward.false_irreversible_cost
+        self.outcome = classify(False, None, self.restraints.fired, s.restraints.irreversible_window_s)
+
+    def _lead_time(self) -> float | None:
+        if self.collision_time is None or self.restraints.irreversible_time is None:
+            return None
+        return self.collision_time - self.restraints.irreversible_time
+
+    # --- perception and observation -------------------------------------
+    def _visible_truth(self) -> list[tuple[VehicleState, tuple[float, float]]]:
+        sensor = self._settings.sensor
+        out = []
+        for i, obj in enumerate(self.world.others, start=1):
+            if self.world.visible_fraction(sensor, obj) > 0.0:
+                out.append((self.world.to_sensor_frame(sensor, obj, i), self.world.relative_velocity(sensor, obj)))
+        return out
+
+    def ego_box_sensor_frame(self) -> np.ndarray:
+        """The ego box in the sensor fusion frame."""
+        ego = self.world.ego
+        return np.array([-self._settings.sensor.frame_origin_x(ego.LENGTH), 0.0, 0.0, ego.LENGTH, ego.WIDTH])
+
+    def _observe(self) -> np.ndarray:
+        pc = PointCloud.empty(self.time)  # radar frames plug in here (needs_pointcloud perceivers)
+        self.estimates = self.perceiver.update(pc, self.time)
+        r = self.restraints
+        obs, self.estimated_ttc = build_observation(
+            self._settings.observation, self.observation_space, self.estimates, self.ego_box_sensor_frame(),
+            float(self.world.ego.speed),
+            (float(r.reversible_on), r.reversible_readiness(self.time), float(r.fired)),
+        )
+        return obs
+
+    def true_ttc(self) -> float:
+        """Box-based time to collision with any object if all keep their velocities (inf if none)."""
+        w = self.world
+        e = w.ego
+        if not w.others:
+            return math.inf
+        boxes = np.array([o.box() for o in w.others])
+        vels = np.array([[o.speed * math.cos(o.heading), o.speed * math.sin(o.heading)] for o in w.others])
+        ev = (e.speed * math.cos(e.heading), e.speed * math.sin(e.heading))
+        return float(time_to_collision(e.box(), np.array(ev), boxes, vels).min())
+
+    def _info(self, obs: np.ndarray, action: Any = None) -> dict:
+        w = self.world
+        e, t = w.ego, w.target
+        dx, dy = t.position[0] - e.position[0], t.position[1] - e.position[1]
+        dvx = t.speed * math.cos(t.heading) - e.speed * math.cos(e.heading)
+        dvy = t.speed * math.sin(t.heading) - e.speed * math.sin(e.heading)
+        dist = math.hypot(dx, dy)
+        r = self.restraints
+        return {
+            "time": self.time,
+            "family": self.scenario.family,
+            "scenario": dict(self.scenario.params),
+            "ego": e.truth().as_dict(),
+            "target": t.truth().as_dict(),
+            "ttc": 0.0 if self.collision_time is not None else self.true_ttc(),
+            "collision": self.collision_time is not None,
+            "collision_time": self.collision_time,
+            "delta_v": None if self.impact is None else self.impact.delta_v,
+            "closing_speed": -(dx * dvx + dy * dvy) / dist if dist > 0 else 0.0,
+            "reversible_on_time": r.first_reversible_time,
+            "irreversible_time": r.irreversible_time,
+            "lead_time": self._lead_time(),
+            "outcome": self.outcome,
+            "rewards": dict(self.rewards),
+            "estimated_ttc": float(self.estimated_ttc.min()) if self.estimated_ttc.size else math.inf,
+            "n_estimates": len(self.estimates),
+        }
+
+    # --- rendering --------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
+            return None
+        from precrash_env.render import Renderer, view_of  # pygame only when rendering
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.config, self.render_mode)
+        return self._renderer.draw(view_of(self))
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.done = True
+
+
+def _as_action(action: Any) -> int:
+    if isinstance(action, np.ndarray):
+        if action.size != 1:
+            raise ValueError(f"action must be a single integer in {{0, 1, 2}}, got array of shape {action.shape}")
+        action = action.reshape(()).item()
+    if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
+        raise TypeError(f"action must be an integer in {{0, 1, 2}}, got {type(action).__name__}")
+    a = int(action)
+    if a not in (0, 1, 2):
+        raise ValueError(f"action must be 0 (idle), 1 (reversible) or 2 (fire), got {a}")
+    return a
+
+
+def _body(v: ScriptedVehicle) -> BodyState:
+    return BodyState(float(v.position[0]), float(v.position[1]), float(v.heading),
+                     v.speed * math.cos(v.heading), v.speed * math.sin(v.heading), v.yaw_rate, v.LENGTH, v.WIDTH)

@@ -1,0 +1,88 @@
+"""The perception seam: perceivers selected by name in `config["perception"]`.
+
+A perceiver follows `perception.types.Perceiver` (`reset()`,
+`update(pointcloud, t) -> list[ObjectEstimate]`). Radar-based perceivers
+(trackers, ComplexYOLO) register here with `needs_pointcloud=True` and get
+the radar frame of every cycle; the oracle reads ground truth instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from perception.sensors import RadarSensor
+from perception.types import ObjectEstimate, Perceiver, PointCloud, VehicleState
+
+
+@dataclass(frozen=True)
+class PerceptionContext:
+    """What the environment hands a perceiver factory."""
+
+    sensor: RadarSensor
+    rng: np.random.Generator
+    # Ground truth of the objects visible now, in the sensor (fusion) frame,
+    # each with its velocity relative to the ego: ((state, (vx_rel, vy_rel)), ...).
+    truth: Callable[[], list[tuple[VehicleState, tuple[float, float]]]]
+
+
+@dataclass(frozen=True)
+class PerceiverSpec:
+    factory: Callable[[PerceptionContext], Perceiver]
+    needs_pointcloud: bool
+    doc: str
+
+
+_REGISTRY: dict[str, PerceiverSpec] = {}
+
+
+def register_perceiver(name: str, factory: Callable[[PerceptionContext], Perceiver],
+                       needs_pointcloud: bool = True, doc: str = "") -> None:
+    if not name or not isinstance(name, str):
+        raise ValueError("perceiver name must be a non-empty string")
+    _REGISTRY[name] = PerceiverSpec(factory, needs_pointcloud, doc)
+
+
+def perceiver_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def perceiver_spec(name: str) -> PerceiverSpec:
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown perception {name!r}; known: {perceiver_names()}") from None
+
+
+class OraclePerceiver:
+    """Ground truth of the visible objects, one sensor cycle late (the latency of a real frame)."""
+
+    def __init__(self, truth: Callable[[], list[tuple[VehicleState, tuple[float, float]]]]) -> None:
+        self._truth = truth
+        self._pending: list[ObjectEstimate] = []
+
+    def reset(self) -> None:
+        self._pending = []
+
+    def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
+        out = self._pending
+        self._pending = [
+            ObjectEstimate(s.x, s.y, v[0], v[1], s.heading, s.length, s.width, abs(s.speed), 1.0, s.object_id)
+            for s, v in self._truth()
+        ]
+        return out
+
+
+register_perceiver("oracle", lambda ctx: OraclePerceiver(ctx.truth), needs_pointcloud=False,
+                   doc="ground truth of visible objects, one sensor cycle late")
+
+
+def estimates_to_array(estimates: list[ObjectEstimate]) -> np.ndarray:
+    """(N, 10) rows [x, y, vx, vy, cos h, sin h, length, width, score, speed]."""
+    if not estimates:
+        return np.zeros((0, 10))
+    return np.array([[e.x, e.y, e.vx, e.vy, math.cos(e.heading), math.sin(e.heading),
+                      e.length, e.width, e.score, e.speed] for e in estimates])
