@@ -116,14 +116,14 @@ FAMILY_PARAMS: dict[str, tuple[Param, ...]] = {
         Param("overlap_pct", "%", (-100.0, 100.0), (-100.0, 100.0), "overlap of the nominal impact (see overlap)"),
         Param("approach", "", ("front", "rear"), None, "as in overlap"),
         Param("manoeuvre", "", ("brake", "swerve"), None, "the target's evasive manoeuvre"),
-        Param("manoeuvre_lead_s", "s", (0.3, 1.6), (0.0, 5.0), "manoeuvre start, seconds before the nominal contact"),
+        Param("manoeuvre_lead_s", "s", (0.05, 0.85), (0.0, 5.0), "manoeuvre start, seconds before the nominal contact"),
         Param("decel_mps2", "m/s^2", (4.0, 9.0), (0.5, 12.0), "braking deceleration (manoeuvre = brake)"),
         Param("swerve_offset_m", "m", (1.0, 3.5), (0.1, 6.0), "lateral displacement of the swerve (manoeuvre = swerve)"),
         Param("swerve_duration_s", "s", (0.6, 1.5), (0.3, 3.0), "duration of the swerve (manoeuvre = swerve)"),
     ),
 }
 FAMILIES = tuple(FAMILY_PARAMS)
-MIXED_WEIGHTS = {"overlap": 0.15, "passing": 0.4, "crossing": 0.15, "sudden": 0.1, "evasive": 0.2}
+MIXED_WEIGHTS = {"overlap": 0.15, "passing": 0.35, "crossing": 0.15, "sudden": 0.1, "evasive": 0.25}
 EGO_LENGTH_DEFAULT, EGO_WIDTH_DEFAULT = 4.5, 1.8
 OCCLUDER_LENGTH, OCCLUDER_WIDTH = 4.5, 1.8
 HORIZON_AFTER_CONTACT_S = 1.0  # the episode runs this long past the nominal contact / pass

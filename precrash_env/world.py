@@ -197,9 +197,9 @@ def make_road(lane_width: float = 3.5, n_lanes: int = 3, half_length: float = 15
         )
         net.add_lane("w", "e", StraightLane([-half_length, y], [half_length, y], lane_width, lines))
     if crossing:
-        for i, x in enumerate((-0.5 * lane_width, 0.5 * lane_width)):
-            lines = (LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
-                     LineType.CONTINUOUS_LINE if i == 1 else LineType.NONE)
+        # lanes heading +y: side 0 (lateral -w/2) is the +x side
+        lines_x = ((LineType.STRIPED, LineType.CONTINUOUS_LINE), (LineType.CONTINUOUS_LINE, LineType.NONE))
+        for x, lines in zip((-0.5 * lane_width, 0.5 * lane_width), lines_x):
             net.add_lane("s", "n", StraightLane([x, -half_length], [x, half_length], lane_width, lines))
     return Road(network=net, record_history=False)
 
