@@ -73,6 +73,8 @@ class PointCloud:
         if unknown:
             raise ValueError(f"unknown PointCloud fields {sorted(unknown)}; allowed: {list(POINT_DTYPE.names)}")
         arrays = {k: np.asarray(v) for k, v in fields.items()}
+        if any(a.ndim != 1 for a in arrays.values()):
+            raise ValueError("PointCloud fields must be one-dimensional sequences, one value per detection")
         sizes = {a.shape for a in arrays.values()}
         if len(sizes) > 1:
             raise ValueError(f"all PointCloud fields must have the same shape, got {sorted(sizes)}")

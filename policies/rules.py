@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -29,11 +30,12 @@ class TTCThresholdPolicy:
         for name, v in (("reversible_ttc_s", reversible_ttc_s), ("irreversible_ttc_s", irreversible_ttc_s)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0 s, got {v!r}")
-        if not (isinstance(confirm_frames, int) and confirm_frames >= 1):
+        if not (isinstance(confirm_frames, numbers.Integral) and not isinstance(confirm_frames, bool)
+                and confirm_frames >= 1):
             raise ValueError(f"confirm_frames must be an int >= 1, got {confirm_frames!r}")
         self.reversible_ttc_s = float(reversible_ttc_s)
         self.irreversible_ttc_s = float(irreversible_ttc_s)
-        self.confirm_frames = confirm_frames
+        self.confirm_frames = int(confirm_frames)
         self.reset()
 
     def reset(self) -> None:
@@ -45,7 +47,7 @@ class TTCThresholdPolicy:
     def min_ttc(obs: np.ndarray) -> np.ndarray:
         """Smallest estimated TTC over present objects, per row of a (n, obs_dim) batch (inf if none)."""
         k = (obs.shape[1] - len(EGO_FEATURES)) // _NF
-        if k * _NF + len(EGO_FEATURES) != obs.shape[1]:
+        if k < 1 or k * _NF + len(EGO_FEATURES) != obs.shape[1]:
             raise ValueError(f"observation of size {obs.shape[1]} is not an 'objects' observation")
         rows = obs[:, : k * _NF].reshape(obs.shape[0], k, _NF)
         ttc = np.where(rows[..., _PRESENT] > 0.5, rows[..., _TTC], np.inf)
