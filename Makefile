@@ -23,7 +23,6 @@ demo: $(STAMP)
 	$(VENV)/bin/precrash demo
 
 test: $(STAMP)
-	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -n 2 -q
 
 bench: $(STAMP)

@@ -1,0 +1,259 @@
+"""The Gymnasium contract of every id, determinism, config validation, exact timing, the TTC rule's acceptance."""
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import precrash_env
+from policies import TTCThresholdPolicy
+from policies.evaluate import run_episodes, summarise
+
+IDS = list(precrash_env.ENV_IDS)
+INFO_KEYS = {"time", "ego", "target", "ttc", "collision", "collision_time", "delta_v", "closing_speed",
+             "reversible_on_time", "irreversible_time", "lead_time", "outcome", "rewards"}
+STATE_KEYS = {"x", "y", "heading", "speed", "length", "width"}
+OUTCOMES = {"protected", "late", "early", "unprotected", "false_fire", "correct_rejection", "pending"}
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_check_env_without_warnings(env_id):
+    env = gym.make(env_id)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_stable_baselines3_check_env(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check(gym.make(env_id).unwrapped, warn=True)
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_observations_and_info_contract_over_whole_episodes(env_id):
+    env = gym.make(env_id)
+    policy = TTCThresholdPolicy()
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        policy.reset()
+        done = False
+        while not done:
+            assert env.observation_space.contains(obs)
+            assert INFO_KEYS <= set(info)
+            assert STATE_KEYS <= set(info["ego"]) and STATE_KEYS <= set(info["target"])
+            assert info["outcome"] in OUTCOMES
+            action = policy.predict(obs)[0] if seed < 2 else int(rng.integers(3))
+            obs, reward, terminated, truncated, info = env.step(action)
+            assert math.isfinite(reward)
+            assert reward == pytest.approx(sum(info["rewards"].values()))
+            done = terminated or truncated
+        assert env.observation_space.contains(obs)
+        assert info["outcome"] != "pending"
+        assert info["collision"] == terminated
+        if info["collision"]:
+            assert info["delta_v"] > 0 and info["collision_time"] == info["time"]
+
+
+def _rollout(env_id, seed, config=None):
+    env = gym.make(env_id, config=config or {})
+    obs, info = env.reset(seed=seed)
+    out = [(obs.copy(), 0.0, info)]
+    done = False
+    policy = TTCThresholdPolicy()
+    while not done:
+        obs, r, te, tr, info = env.step(policy.predict(obs)[0])
+        out.append((obs.copy(), r, info))
+        done = te or tr
+    return out
+
+
+def _same(a, b):
+    if len(a) != len(b):
+        return False
+    return all(np.array_equal(x[0], y[0]) and x[1] == y[1] and repr(x[2]) == repr(y[2]) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_episode_different_seed_differs(env_id):
+    assert _same(_rollout(env_id, 7), _rollout(env_id, 7))
+    assert not _same(_rollout(env_id, 7), _rollout(env_id, 8))
+
+
+def test_reset_without_seed_continues_the_stream_reproducibly():
+    def two(env):
+        env.reset(seed=3)
+        return env.reset()[1]["scenario"], env.reset()[1]["scenario"]
+
+    assert two(gym.make("PreCrash-Mixed-v0")) == two(gym.make("PreCrash-Mixed-v0"))
+
+
+@pytest.mark.parametrize("config, key", [
+    ({"sensr": "srr"}, "sensr"),
+    ({"perception": "magic"}, "perception"),
+    ({"scenario": {"target_speed_kmh": -10.0}}, "target_speed_kmh"),
+    ({"scenario": {"overlap_pct": 120.0}}, "overlap_pct"),
+    ({"scenario": {"bogus": 1}}, "bogus"),
+    ({"sensor": "lidar"}, "lidar"),
+    ({"restraints": {"reversible_takeup_s": -0.1}}, "reversible_takeup_s"),
+    ({"restraints": {"irreversible_window_s": (0.3, 0.1)}}, "irreversible_window_s"),
+    ({"restraints": {"airbag": 1}}, "airbag"),
+    ({"impact": {"restitution": 2.0}}, "restitution"),
+    ({"observation": {"max_objects": 0}}, "max_objects"),
+    ({"policy_frequency": 10}, "policy_frequency"),
+])
+def test_bad_configs_raise_value_error_naming_the_key(config, key):
+    with pytest.raises(ValueError, match=key):
+        gym.make("PreCrash-Overlap-v0", config=config)
+
+
+def test_unknown_perception_lists_the_known_ones():
+    with pytest.raises(ValueError, match="oracle"):
+        gym.make("PreCrash-Overlap-v0", config={"perception": "magic"})
+
+
+def test_reset_options_config_and_configure():
+    env = gym.make("PreCrash-Overlap-v0")
+    _, info = env.reset(seed=0, options={"config": {"scenario": {"approach": "rear"}}})
+    assert info["scenario"]["approach"] == "rear"
+    with pytest.raises(ValueError, match="overlap_pct"):
+        env.reset(options={"config": {"scenario": {"overlap_pct": -101}}})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"conf": {}})
+
+
+def test_bad_actions():
+    env = gym.make("PreCrash-Overlap-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(3)
+    with pytest.raises(TypeError, match="action"):
+        env.step(1.5)
+
+
+@pytest.mark.parametrize("sensor", ["srr", "rdl"])
+def test_policy_step_is_the_sensor_cycle(sensor):
+    env = gym.make("PreCrash-Passing-v0", config={"sensor": sensor})
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(0)
+    cycle = {"srr": 0.050, "rdl": 512 * 60e-6}[sensor]
+    assert info["time"] == pytest.approx(cycle)
+
+
+@pytest.mark.parametrize("sensor", ["srr", "rdl"])
+@pytest.mark.parametrize("case", [
+    # head-on, stationary ego: the gap closes at the target speed
+    {"approach": "front", "overlap_pct": 100.0, "target_speed_kmh": 37.0, "time_to_contact_s": 2.713},
+    # rear-end with a moving ego: closes at the speed difference
+    {"approach": "rear", "overlap_pct": -40.0, "target_speed_kmh": 45.0, "ego_speed_kmh": 20.0,
+     "time_to_contact_s": 3.301},
+])
+def test_collision_time_matches_closed_form_to_1ms(sensor, case):
+    case = case | {"target_length_m": 4.2, "target_width_m": 1.8}
+    env = gym.make("PreCrash-Overlap-v0", config={"sensor": sensor, "scenario": case})
+    _, info = env.reset(seed=0)
+    e, t = info["ego"], info["target"]
+    gap = abs(t["x"] - e["x"]) - 0.5 * (e["length"] + t["length"])
+    closing = abs(t["speed"] * math.cos(t["heading"]) - e["speed"])
+    done = False
+    while not done:
+        _, _, te, tr, info = env.step(0)
+        done = te or tr
+    assert info["collision"]
+    assert info["collision_time"] == pytest.approx(gap / closing, abs=1e-3)
+    assert info["collision_time"] == pytest.approx(case["time_to_contact_s"], abs=1e-6)
+
+
+def test_crossing_at_right_angle_hits_at_the_closed_form_time():
+    case = {"angle_deg": 90.0, "impact_position": 0.1, "side": "left", "target_speed_kmh": 25.0,
+            "time_to_contact_s": 2.345}
+    for sensor in ("srr", "rdl"):
+        env = gym.make("PreCrash-Crossing-v0", config={"sensor": sensor, "scenario": case})
+        _, info = env.reset(seed=1)
+        gap = info["target"]["y"] - 0.5 * info["target"]["length"] - 0.5 * info["ego"]["width"]
+        done = False
+        while not done:
+            _, _, te, tr, info = env.step(0)
+            done = te or tr
+        assert info["collision_time"] == pytest.approx(gap / (25.0 / 3.6), abs=1e-3)
+
+
+def test_true_ttc_counts_down_under_constant_velocity():
+    env = gym.make("PreCrash-Overlap-v0", config={"scenario": {"approach": "front", "time_to_contact_s": 3.0}})
+    _, info = env.reset(seed=0)
+    assert info["ttc"] == pytest.approx(3.0, abs=1e-9)
+    _, _, _, _, info = env.step(0)
+    assert info["ttc"] == pytest.approx(3.0 - 0.05, abs=1e-9)
+    assert gym.make("PreCrash-Passing-v0").reset(seed=0)[1]["ttc"] == math.inf
+
+
+def test_oracle_is_one_cycle_late_and_hides_the_occluded_target():
+    env = gym.make("PreCrash-Overlap-v0", config={"scenario": {"approach": "front", "overlap_pct": 100.0}})
+    obs, info = env.reset(seed=0)
+    assert obs[0] == 0.0  # nothing reported before the first frame has been processed
+    prev = info["target"]
+    obs, _, _, _, info = env.step(0)
+    assert obs[0] == 1.0
+    # obs x is the target at the previous cycle, in the SRR frame (origin at the rear axle, 1.35 m behind the centre)
+    assert obs[1] == pytest.approx(prev["x"] + 1.35, abs=1e-4)
+
+    env = gym.make("PreCrash-Sudden-v0")
+    _, info = env.reset(seed=3)
+    scenario = env.unwrapped.scenario
+    t_emerge = scenario.notes["emergence_time_s"]
+    done = False
+    while not done:
+        obs, _, te, tr, info = env.step(0)
+        done = te or tr
+        target_ids = [e.track_id for e in env.unwrapped.estimates]
+        if info["time"] <= t_emerge:
+            assert 1 not in target_ids  # the target (id 1) is hidden; the occluder (id 2) may be seen
+    assert info["collision"]
+
+
+def test_firing_timing_enters_info_and_reward():
+    case = {"approach": "front", "overlap_pct": 100.0, "target_speed_kmh": 36.0, "time_to_contact_s": 2.0}
+    env = gym.make("PreCrash-Overlap-v0", config={"scenario": case})
+    env.reset(seed=0)
+    done, t, total = False, 0.0, 0.0
+    while not done:
+        action = 2 if t >= 1.85 - 1e-9 else (1 if t >= 1.0 - 1e-9 else 0)
+        _, r, te, tr, info = env.step(action)
+        total += r
+        t = info["time"]
+        done = te or tr
+    assert info["irreversible_time"] == pytest.approx(1.85)
+    assert info["reversible_on_time"] == pytest.approx(1.0)
+    assert info["lead_time"] == pytest.approx(0.15, abs=1e-6)
+    assert info["outcome"] == "protected"
+    assert info["rewards"]["injury_reduction"] > 0 and total == pytest.approx(info["rewards"]["injury_reduction"])
+
+
+def test_false_fire_is_costly():
+    env = gym.make("PreCrash-Passing-v0")
+    env.reset(seed=0)
+    done, total = False, 0.0
+    while not done:
+        _, r, te, tr, info = env.step(2)
+        total += r
+        done = te or tr
+    assert info["outcome"] == "false_fire"
+    assert total == pytest.approx(-20.0 - 0.05)
+
+
+def test_ttc_rule_with_oracle_meets_the_acceptance_figures():
+    overlap = summarise(run_episodes("PreCrash-Overlap-v0", TTCThresholdPolicy(), 200, seed=1000, progress=False))
+    assert overlap.collisions == 200
+    assert overlap.in_window_rate >= 0.95
+    passing = summarise(run_episodes("PreCrash-Passing-v0", TTCThresholdPolicy(), 200, seed=2000, progress=False))
+    assert passing.collisions == 0  # passing never touches
+    assert passing.false_fire_rate <= 0.01
