@@ -291,6 +291,25 @@ def _s_curve(speed: float, duration: float, offset: float) -> tuple[float, float
     return math.copysign(theta / (0.5 * duration), offset), 0.5 * duration
 
 
+def _emergence_time(world: World, sensor: RadarSensor, obj: ScriptedVehicle, t_end: float,
+                    scan_s: float = 0.01, tol_s: float = 1e-4) -> float | None:
+    """First time obj becomes visible: a 10 ms scan, then bisection to 0.1 ms."""
+    prev = 0.0
+    for t in np.arange(0.0, t_end, scan_s):
+        world.set_time(float(t))
+        if world.visible_fraction(sensor, obj) > 0.0:
+            if t == 0.0:
+                return 0.0
+            lo, hi = prev, float(t)
+            while hi - lo > tol_s:
+                mid = 0.5 * (lo + hi)
+                world.set_time(mid)
+                lo, hi = (lo, mid) if world.visible_fraction(sensor, obj) > 0.0 else (mid, hi)
+            return hi
+        prev = float(t)
+    return None
+
+
 PULLOUT_TURN_S = 1.0  # duration of the target's turn into the lane
 PULLOUT_TOP_SPEED_KMH = 25.0
 
@@ -339,14 +358,10 @@ def _build_sudden(params, sensor, ego_len, ego_w):
                           0.0, horizon, bound)
     if t_hit is None or t_hit <= t_go:
         return None
-    t_emerge = None
-    for t in np.arange(0.0, t_hit, 0.005):
-        world.set_time(float(t))
-        if world.visible_fraction(sensor, tgt) > 0.0:
-            t_emerge = float(t)
-            break
+    t_emerge = _emergence_time(world, sensor, tgt, t_hit)
     if t_emerge is None or t_emerge < t_go:
         return None  # seen before it moved: not hidden
+    world.set_time(t_emerge)
     d_emerge = box_distance(world.ego.box(), tgt.box())
     if d_emerge >= 10.0:
         return None
