@@ -54,16 +54,41 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """TTC rule with oracle perception on Overlap and Passing, for both sensor set-ups."""
     t0 = time.perf_counter()
-    print("precrash demo: TTC rule policy, oracle perception, SRR sensor set-up\n")
+    print(f"precrash demo: TTC rule policy, oracle perception, {args.episodes} seeded episodes per row\n")
+    rows, payload = [], {}
     for env_id in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0"):
-        for policy in ("ttc", "idle"):
-            records = run_episodes(env_id, make_policy(policy), args.episodes, args.seed,
-                                   {"perception": "oracle", "sensor": "srr"}, progress=not args.no_progress)
-            print(format_summary(f"{env_id}  policy={policy}", summarise(records)))
-            print()
+        for sensor in ("srr", "rdl"):
+            config = {"perception": "oracle", "sensor": sensor}
+            records = run_episodes(env_id, make_policy("ttc"), args.episodes, args.seed, config,
+                                   progress=not args.no_progress)
+            rows.append((env_id, sensor, summarise(records)))
+            payload[f"{env_id}/{sensor}"] = results_payload(env_id, "ttc", config, args.seed, records)
+    print(format_table(rows))
+    print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.")
+    if args.out:
+        write_json_atomic(args.out, {"format": "precrash-demo/1", "runs": payload})
+        print(f"wrote {args.out}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def format_table(rows) -> str:
+    def ms(v):
+        return "-" if v is None else f"{v:.0f}"
+
+    def pct(v):
+        return "-" if v != v else f"{100 * v:.1f}"
+
+    head = (f"{'env':22s} {'sensor':6s} {'episodes':>8s} {'collisions':>10s} {'trigger %':>9s} {'in-window %':>11s} "
+            f"{'lead ms p5/med/p95':>19s} {'misses':>6s} {'false fires':>11s}")
+    lines = [head, "-" * len(head)]
+    for env_id, sensor, s in rows:
+        lead = f"{ms(s.lead_time_ms_p5)}/{ms(s.lead_time_ms_median)}/{ms(s.lead_time_ms_p95)}"
+        lines.append(f"{env_id:22s} {sensor:6s} {s.episodes:8d} {s.collisions:10d} {pct(s.trigger_rate):>9s} "
+                     f"{pct(s.in_window_rate):>11s} {lead:>19s} {s.misses:6d} {s.false_fires:11d}")
+    return "\n".join(lines)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -94,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="TTC rule vs idle on Overlap and Passing")
     d.add_argument("--episodes", type=int, default=300)
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", default="results/demo.json", help="JSON of every episode ('' to skip)")
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(func=cmd_demo)
 
