@@ -115,11 +115,13 @@ FAMILY_PARAMS: dict[str, tuple[Param, ...]] = {
         _SPEED, _TTC,
         Param("overlap_pct", "%", (-100.0, 100.0), (-100.0, 100.0), "overlap of the nominal impact (see overlap)"),
         Param("approach", "", ("front", "rear"), None, "as in overlap"),
-        Param("manoeuvre", "", ("brake", "swerve"), None, "the target's evasive manoeuvre"),
+        Param("manoeuvre", "", ("brake", "swerve", "turn"), None,
+              "the target's evasive manoeuvre: brake, swerve (lane change) or turn away (constant yaw rate)"),
         Param("manoeuvre_lead_s", "s", (0.05, 0.85), (0.0, 5.0), "manoeuvre start, seconds before the nominal contact"),
         Param("decel_mps2", "m/s^2", (4.0, 9.0), (0.5, 12.0), "braking deceleration (manoeuvre = brake)"),
         Param("swerve_offset_m", "m", (1.0, 3.5), (0.1, 6.0), "lateral displacement of the swerve (manoeuvre = swerve)"),
         Param("swerve_duration_s", "s", (0.6, 1.5), (0.3, 3.0), "duration of the swerve (manoeuvre = swerve)"),
+        Param("turn_rate_dps", "deg/s", (20.0, 45.0), (1.0, 90.0), "yaw rate of the turn away (manoeuvre = turn)"),
     ),
 }
 FAMILIES = tuple(FAMILY_PARAMS)
@@ -379,6 +381,10 @@ def _build_evasive(params, sensor, ego_len, ego_w):
     t_man = max(0.0, params["time_to_contact_s"] - params["manoeuvre_lead_s"])
     if params["manoeuvre"] == "brake":
         segments: Sequence[Segment] = [Segment(t_man, -params["decel_mps2"], 0.0)]
+    elif params["manoeuvre"] == "turn":
+        # turn away from the ego side the target overlaps (left turn = +yaw for heading 0)
+        away = (1.0 if y >= 0 else -1.0) * (1.0 if h0 == 0.0 else -1.0)
+        segments = [Segment(t_man, 0.0, away * math.radians(params["turn_rate_dps"]))]
     else:
         # swerve away from the ego side the target overlaps
         direction = 1.0 if y >= 0 else -1.0
