@@ -27,6 +27,9 @@ class PerceptionContext:
     # Ground truth of the objects visible now, in the sensor (fusion) frame,
     # each with its velocity relative to the ego: ((state, (vx_rel, vy_rel)), ...).
     truth: Callable[[], list[tuple[VehicleState, tuple[float, float]]]]
+    # Every object of the scene in the sensor frame, visible or not (for a radar
+    # simulator that does its own occlusion), same layout as `truth`.
+    scene: Callable[[], list[tuple[VehicleState, tuple[float, float]]]] | None = None
 
 
 @dataclass(frozen=True)

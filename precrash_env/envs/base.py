@@ -213,7 +213,8 @@ class PreCrashEnv(AbstractEnv):
         spec = perceiver_spec(s.perception)
         if spec.needs_pointcloud:
             raise ValueError(f"perception {s.perception!r} needs radar frames; no radar simulator is plugged in yet")
-        self.perceiver = spec.factory(PerceptionContext(s.sensor, self.perception_rng, self._visible_truth))
+        self.perceiver = spec.factory(PerceptionContext(s.sensor, self.perception_rng, self._visible_truth,
+                                                        self._scene_truth))
         self.perceiver.reset()
         self.collision_time: float | None = None
         self.collided_with: ScriptedVehicle | None = None
@@ -278,10 +279,14 @@ class PreCrashEnv(AbstractEnv):
 
     # --- perception and observation -------------------------------------
     def _visible_truth(self) -> list[tuple[VehicleState, tuple[float, float]]]:
+        return self._scene_truth(visible_only=True)
+
+    def _scene_truth(self, visible_only: bool = False) -> list[tuple[VehicleState, tuple[float, float]]]:
+        """Objects in the sensor frame with their velocity relative to the ego; object_id 1 is the target."""
         sensor = self._settings.sensor
         out = []
         for i, obj in enumerate(self.world.others, start=1):
-            if self.world.visible_fraction(sensor, obj) > 0.0:
+            if not visible_only or self.world.visible_fraction(sensor, obj) > 0.0:
                 out.append((self.world.to_sensor_frame(sensor, obj, i), self.world.relative_velocity(sensor, obj)))
         return out
 

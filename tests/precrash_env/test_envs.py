@@ -257,3 +257,27 @@ def test_ttc_rule_with_oracle_meets_the_acceptance_figures():
     passing = summarise(run_episodes("PreCrash-Passing-v0", TTCThresholdPolicy(), 200, seed=2000, progress=False))
     assert passing.collisions == 0  # passing never touches
     assert passing.false_fire_rate <= 0.01
+
+
+def test_a_registered_perceiver_plugs_in_without_changing_the_env():
+    from perception.types import ObjectEstimate
+    from precrash_env.perceivers import register_perceiver
+
+    class SceneEcho:
+        """Reports every scene object at once (no latency, no occlusion): exercises the seam."""
+
+        def __init__(self, ctx):
+            self.ctx = ctx
+
+        def reset(self):
+            pass
+
+        def update(self, pointcloud, t):
+            return [ObjectEstimate(s.x, s.y, v[0], v[1], s.heading, s.length, s.width, s.speed, 0.5, s.object_id)
+                    for s, v in self.ctx.scene()]
+
+    register_perceiver("test-scene-echo", SceneEcho, needs_pointcloud=False)
+    env = gym.make("PreCrash-Sudden-v0", config={"perception": "test-scene-echo"})
+    obs, info = env.reset(seed=0)
+    assert len(env.unwrapped.estimates) == 2  # target and occluder, occluded or not
+    assert env.observation_space.contains(obs) and obs[9] == pytest.approx(0.5)
