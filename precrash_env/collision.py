@@ -17,19 +17,17 @@ Pose = tuple[float, float, float]  # x, y, heading
 CONTACT_TOLERANCE_M = 1e-6
 
 
+def corner_points(box) -> list[tuple[float, float]]:
+    """Corners of box (x, y, heading, length, width): front-right, front-left, rear-left, rear-right."""
+    x, y, h, length, width = box
+    c, s = math.cos(h), math.sin(h)
+    ux, uy, vx, vy = 0.5 * length * c, 0.5 * length * s, -0.5 * width * s, 0.5 * width * c
+    return [(x + ux - vx, y + uy - vy), (x + ux + vx, y + uy + vy), (x - ux + vx, y - uy + vy), (x - ux - vx, y - uy - vy)]
+
+
 def box_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
-    """(4, 2) corners, counter-clockwise from front-left... starting front-right."""
-    c, s = math.cos(heading), math.sin(heading)
-    hl, hw = 0.5 * length, 0.5 * width
-    ux, uy, vx, vy = c * hl, s * hl, -s * hw, c * hw
-    return np.array(
-        [
-            [x + ux - vx, y + uy - vy],
-            [x + ux + vx, y + uy + vy],
-            [x - ux + vx, y - uy + vy],
-            [x - ux - vx, y - uy - vy],
-        ]
-    )
+    """(4, 2) array of `corner_points`."""
+    return np.array(corner_points((x, y, heading, length, width)))
 
 
 def _axes_and_radii(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -39,41 +37,6 @@ def _axes_and_radii(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
     half = 0.5 * boxes[:, 3:5]
     return axes, half, boxes[:, 0:2]
-
-
-def separation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Largest separating-axis gap (m) between box a (5,) and boxes b (N, 5); <= 0 means overlap."""
-    a = np.asarray(a, dtype=float).reshape(1, 5)
-    b = np.atleast_2d(np.asarray(b, dtype=float))
-    ax_a, half_a, ca = _axes_and_radii(a)
-    ax_b, half_b, cb = _axes_and_radii(b)
-    axes = np.concatenate([np.broadcast_to(ax_a, ax_b.shape), ax_b], 1)  # (N, 4, 2)
-    d = cb - ca  # (N, 2)
-    ra = np.abs(np.einsum("nkd,njd->nkj", axes, np.broadcast_to(ax_a, ax_b.shape))) @ half_a[0]
-    rb = np.einsum("nkj,nj->nk", np.abs(np.einsum("nkd,njd->nkj", axes, ax_b)), half_b)
-    gap = np.abs(np.einsum("nkd,nd->nk", axes, d)) - ra - rb
-    return gap.max(1)
-
-
-def boxes_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """True when box a and box b touch or overlap."""
-    return bool(separation(a, np.asarray(b, dtype=float).reshape(1, 5))[0] <= 0.0)
-
-
-def _point_segment_distance(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
-    """Distances (P, S) of points (P, 2) to segments (S, 2)->(S, 2)."""
-    e = s1 - s0
-    w = p[:, None, :] - s0[None, :, :]
-    t = np.clip(np.einsum("psd,sd->ps", w, e) / np.einsum("sd,sd->s", e, e), 0.0, 1.0)
-    q = w - t[..., None] * e[None]
-    return np.sqrt(np.einsum("psd,psd->ps", q, q))
-
-
-def _corners_py(b) -> list[tuple[float, float]]:
-    x, y, h, length, width = b
-    c, s = math.cos(h), math.sin(h)
-    ux, uy, vx, vy = 0.5 * length * c, 0.5 * length * s, -0.5 * width * s, 0.5 * width * c
-    return [(x + ux - vx, y + uy - vy), (x + ux + vx, y + uy + vy), (x - ux + vx, y - uy + vy), (x - ux - vx, y - uy - vy)]
 
 
 def _separated(ca: list, cb: list) -> bool:
@@ -106,10 +69,15 @@ def box_distance(a, b) -> float:
 
     Plain Python on purpose: for one pair of rectangles it is ~10x faster than numpy.
     """
-    ca, cb = _corners_py(a), _corners_py(b)
+    ca, cb = corner_points(a), corner_points(b)
     if not _separated(ca, cb):
         return 0.0
     return min(min(_point_segments(p, cb) for p in ca), min(_point_segments(p, ca) for p in cb))
+
+
+def boxes_overlap(a, b) -> bool:
+    """True when box a and box b touch or overlap."""
+    return not _separated(corner_points(a), corner_points(b))
 
 
 def distance_lower_bound(a, b) -> float:

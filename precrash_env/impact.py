@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields, replace
 
 import pymunk
 
+from precrash_env.collision import corner_points
+
 # Solver settings. DT is small so the pre-impact motion integrated during the
 # first step (which creates the overlap pymunk needs to see a contact) is
 # negligible. MAX_STEPS caps the contact phase at 0.1 s, about a car crash
@@ -111,9 +113,7 @@ def _make_body(s: BodyState, mass: float, params: ImpactParams) -> tuple[pymunk.
 
 
 def _corners(s: BodyState) -> list[tuple[float, float]]:
-    c, sn = math.cos(s.heading), math.sin(s.heading)
-    hl, hw = s.length / 2, s.width / 2
-    return [(s.x + c * a - sn * b, s.y + sn * a + c * b) for a, b in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))]
+    return corner_points((s.x, s.y, s.heading, s.length, s.width))
 
 
 def _point_box_distance(p: tuple[float, float], s: BodyState) -> float:

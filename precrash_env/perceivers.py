@@ -8,7 +8,6 @@ the radar frame of every cycle; the oracle reads ground truth instead.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -81,11 +80,3 @@ class OraclePerceiver:
 
 register_perceiver("oracle", lambda ctx: OraclePerceiver(ctx.truth), needs_pointcloud=False,
                    doc="ground truth of visible objects, one sensor cycle late")
-
-
-def estimates_to_array(estimates: list[ObjectEstimate]) -> np.ndarray:
-    """(N, 10) rows [x, y, vx, vy, cos h, sin h, length, width, score, speed]."""
-    if not estimates:
-        return np.zeros((0, 10))
-    return np.array([[e.x, e.y, e.vx, e.vy, math.cos(e.heading), math.sin(e.heading),
-                      e.length, e.width, e.score, e.speed] for e in estimates])

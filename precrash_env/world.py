@@ -127,10 +127,6 @@ class Trajectory:
         speeds = [abs(self.state(t0)[3]), abs(self.state(t1)[3])] + [abs(k.speed) for k in ks]
         return max(speeds), max(abs(k.acceleration) for k in ks), max(abs(k.yaw_rate) for k in ks)
 
-    @property
-    def last_change_time(self) -> float:
-        return self._times[-1]
-
 
 class ScriptedVehicle(Vehicle):
     """A highway-env kinematic vehicle whose state follows a `Trajectory` exactly.
@@ -275,9 +271,7 @@ class World:
         """Velocity of obj minus the ego's, in the fusion frame (ego yaw rate neglected)."""
         oh = self.ego.heading
         c, s = math.cos(oh), math.sin(oh)
-        e, o = self.ego, obj
-        dvx = o.speed * math.cos(o.heading) - e.speed * math.cos(e.heading)
-        dvy = o.speed * math.sin(o.heading) - e.speed * math.sin(e.heading)
+        dvx, dvy = obj.velocity - self.ego.velocity
         return c * dvx + s * dvy, -s * dvx + c * dvy
 
     def visible_fraction(self, sensor: RadarSensor, obj: ScriptedVehicle) -> float:

@@ -313,16 +313,14 @@ class PreCrashEnv(AbstractEnv):
         if not w.others:
             return math.inf
         boxes = np.array([o.box() for o in w.others])
-        vels = np.array([[o.speed * math.cos(o.heading), o.speed * math.sin(o.heading)] for o in w.others])
-        ev = (e.speed * math.cos(e.heading), e.speed * math.sin(e.heading))
-        return float(time_to_collision(e.box(), np.array(ev), boxes, vels).min())
+        vels = np.array([o.velocity for o in w.others])
+        return float(time_to_collision(e.box(), e.velocity, boxes, vels).min())
 
     def _info(self, obs: np.ndarray, action: Any = None) -> dict:
         w = self.world
         e, t = w.ego, w.target
         dx, dy = t.position[0] - e.position[0], t.position[1] - e.position[1]
-        dvx = t.speed * math.cos(t.heading) - e.speed * math.cos(e.heading)
-        dvy = t.speed * math.sin(t.heading) - e.speed * math.sin(e.heading)
+        dvx, dvy = t.velocity - e.velocity
         dist = math.hypot(dx, dy)
         r = self.restraints
         return {
@@ -377,5 +375,6 @@ def _as_action(action: Any) -> int:
 
 
 def _body(v: ScriptedVehicle) -> BodyState:
+    vx, vy = v.velocity
     return BodyState(float(v.position[0]), float(v.position[1]), float(v.heading),
-                     v.speed * math.cos(v.heading), v.speed * math.sin(v.heading), v.yaw_rate, v.LENGTH, v.WIDTH)
+                     float(vx), float(vy), v.yaw_rate, v.LENGTH, v.WIDTH)
