@@ -29,18 +29,19 @@ POINT_DTYPE = np.dtype(
     [
         ("x", np.float64),  # m, sensor frame
         ("y", np.float64),  # m
-        ("range", np.float64),  # m
-        ("azimuth", np.float64),  # rad, positive to the left
-        ("doppler", np.float64),  # m/s, positive receding
+        ("range", np.float64),  # m, from the detecting sensor
+        ("azimuth", np.float64),  # rad, positive to the left, in the detecting sensor's frame
+        ("doppler", np.float64),  # m/s, positive receding, seen by the detecting sensor
         ("rcs", np.float64),  # dBsm
         ("snr", np.float64),  # dB
         ("object_id", np.int32),  # -1: unknown / none
         ("part", np.int8),  # Part code
         ("wheel_index", np.int8),  # 0..3 for wheel detections, -1 otherwise
+        ("sensor", np.int8),  # index of the detecting sensor of the set-up (its mount)
     ]
 )
 
-_LABEL_DEFAULTS = {"object_id": -1, "part": int(Part.UNKNOWN), "wheel_index": -1}
+_LABEL_DEFAULTS = {"object_id": -1, "part": int(Part.UNKNOWN), "wheel_index": -1, "sensor": 0}
 
 
 class PointCloud:

@@ -1,0 +1,163 @@
+"""`RadarSimulator`: targets in, a labelled PointCloud out, at signal or detection fidelity."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from perception.radar import dsp
+from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
+from perception.radar.cube import LinkBudget, synthesize_cube
+from perception.radar.detection import detect
+from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
+from perception.sensors import Mount, RadarSensor
+from perception.types import POINT_DTYPE, Part, PointCloud
+
+FIDELITIES = ("signal", "detection")
+
+
+@dataclass(frozen=True)
+class ProcessingConfig:
+    """Signal-chain settings (signal fidelity) and the design false-alarm rate (both fidelities)."""
+
+    window: str = "hann"
+    azimuth_method: str = "fft"  # or "burg"
+    azimuth_fft: int = 64
+    burg_order: int = 4
+    cfar: str = "ca"  # or "os"
+    pfa: float = 1e-5
+    guard: tuple[int, int] = (2, 2)
+    train: tuple[int, int] = (6, 6)
+
+    def __post_init__(self) -> None:
+        if self.azimuth_method not in ("fft", "burg"):
+            raise ValueError(f"azimuth_method must be 'fft' or 'burg', got {self.azimuth_method!r}")
+        if self.cfar not in ("ca", "os"):
+            raise ValueError(f"cfar must be 'ca' or 'os', got {self.cfar!r}")
+        if not 0 < self.pfa < 0.1:
+            raise ValueError(f"pfa must be in (0, 0.1), got {self.pfa!r}")
+
+
+def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | VehicleTarget:
+    c, s = math.cos(m.yaw), math.sin(m.yaw)
+    dx, dy = target.x - m.x, target.y - m.y
+    x, y = c * dx + s * dy, -s * dx + c * dy
+    if isinstance(target, VehicleTarget):
+        return replace(target, x=x, y=y, heading=target.heading - m.yaw)
+    if isinstance(target, PointTarget):
+        return replace(target, x=x, y=y, vx=c * target.vx + s * target.vy, vy=-s * target.vx + c * target.vy)
+    raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(target).__name__}")
+
+
+class RadarSimulator:
+    """FMCW radar simulator for one sensor set-up (all mounts, fused into the set-up's frame).
+
+    `scan(targets, t)` takes targets in the fusion frame (RDL: sensor at the origin looking
+    along +x) with velocities over ground, the ego moving at `ego_velocity`, and returns
+    the PointCloud of one frame: x, y in the fusion frame; range, azimuth and Doppler as
+    the detecting sensor measured them; ground-truth labels object_id, part, wheel_index.
+    """
+
+    def __init__(self, sensor: RadarSensor, fidelity: str = "signal", seed: int | np.random.Generator = 0,
+                 scene: SceneConfig = SceneConfig(), link: LinkBudget = LinkBudget(),
+                 processing: ProcessingConfig = ProcessingConfig()) -> None:
+        if fidelity not in FIDELITIES:
+            raise ValueError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
+        if not isinstance(sensor, RadarSensor):
+            raise TypeError(f"sensor must be a RadarSensor (perception.sensors.RDL or SRR), got {type(sensor).__name__}")
+        self.sensor, self.fidelity = sensor, fidelity
+        self.scene, self.link, self.processing = scene, link, processing
+        self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    def scatterers(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
+                   ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
+        """The scene seen from one mount, in that mount's frame."""
+        c, s = math.cos(mount.yaw), math.sin(mount.yaw)
+        ev = (c * ego_velocity[0] + s * ego_velocity[1], -s * ego_velocity[0] + c * ego_velocity[1])
+        local = [_to_mount(t, mount) for t in targets]
+        return build_scene(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev)
+
+    def scan(self, targets: Sequence[PointTarget | VehicleTarget], t: float = 0.0,
+             ego_velocity: tuple[float, float] = (0.0, 0.0)) -> PointCloud:
+        chunks = []
+        for k, mount in enumerate(self.sensor.mounts):
+            sc = self.scatterers(targets, mount, ego_velocity)
+            det = self._signal(sc, mount) if self.fidelity == "signal" else detect(
+                self.sensor, sc, self.link, self.rng, self.processing.pfa, sensor_z=mount.z)
+            chunks.append(_fuse(det, mount, k))
+        data = np.concatenate(chunks) if chunks else np.zeros(0, POINT_DTYPE)
+        return PointCloud(data, t)
+
+    def _signal(self, sc: Scatterers, mount: Mount) -> dict[str, np.ndarray]:
+        p = self.processing
+        cube = synthesize_cube(self.sensor, sc, self.link, self.rng, sensor_z=mount.z)
+        rd = dsp.doppler_fft(dsp.range_fft(cube, window=p.window), window=p.window)
+        power = dsp.noncoherent_power(rd)
+        cfar = ca_cfar_2d if p.cfar == "ca" else os_cfar_2d
+        mask, noise, _ = cfar(power, guard=p.guard, train=p.train, pfa=p.pfa, n_integrated=self.sensor.n_virtual)
+        det = dsp.detections_from_peaks(power, mask, noise, rd, self.sensor, method=p.azimuth_method,
+                                        n_fft=p.azimuth_fft, order=p.burg_order)
+        inside = np.abs(det["azimuth"]) <= self.sensor.fov_half_rad
+        det = {"range": det["range"][inside], "azimuth": det["azimuth"][inside],
+               "doppler": det["doppler"][inside], "snr": det["snr_db"][inside]}
+        det.update(_labels(det, sc, self.sensor, self.link, mount.z))
+        return det
+
+
+def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, link: LinkBudget,
+            sensor_z: float) -> dict[str, np.ndarray]:
+    """Ground truth of each detection: the scatterer contributing most at its (range, Doppler, azimuth)."""
+    n = len(det["range"])
+    out = {"object_id": np.full(n, -1, np.int32), "part": np.full(n, int(Part.CLUTTER), np.int8),
+           "wheel_index": np.full(n, -1, np.int8)}
+    if n == 0 or len(sc) == 0:
+        out["rcs"] = _rcs(det, sensor, link)
+        return out
+    # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame
+    tk = np.linspace(0.0, sensor.cpi_s, 9)
+    vmax = sensor.max_unambiguous_velocity_mps
+    xs, ys, zs = sc.positions(tk)
+    r_k = sc.ranges(tk, sensor_z)
+    v_k = np.stack([sc.radial_velocity(t, sensor_z) for t in tk], axis=1)
+    v_k = (v_k + vmax) % (2 * vmax) - vmax
+    az = np.arctan2(ys[:, 4], xs[:, 4])
+    amp = link.amplitude(sensor, sc.amplitude, r_k[:, 4], az)
+
+    def gap(value: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> np.ndarray:
+        return np.maximum(0.0, np.maximum(lo[None] - value[:, None], value[:, None] - hi[None])) / cell
+
+    dr = gap(det["range"], r_k.min(1), r_k.max(1), sensor.range_resolution_m)
+    dv = gap(det["doppler"], v_k.min(1), v_k.max(1), sensor.doppler_resolution_mps)
+    da = (det["azimuth"][:, None] - az[None]) / sensor.beamwidth_rad
+    score = amp[None] * np.exp(-0.5 * (dr * dr + dv * dv + da * da))
+    best = np.argmax(score, axis=1)
+    # a detection is explained by a scatterer if that one lies within ~2 cells in each dimension
+    explained = np.exp(-0.5 * (dr[np.arange(n), best] ** 2 + dv[np.arange(n), best] ** 2)) > math.exp(-0.5 * 8)
+    out["object_id"] = np.where(explained, sc.object_id[best], -1).astype(np.int32)
+    out["part"] = np.where(explained, sc.part[best], int(Part.CLUTTER)).astype(np.int8)
+    out["wheel_index"] = np.where(explained, sc.wheel_index[best], -1).astype(np.int8)
+    out["rcs"] = _rcs(det, sensor, link)
+    return out
+
+
+def _rcs(det: dict[str, np.ndarray], sensor: RadarSensor, link: LinkBudget) -> np.ndarray:
+    """RCS (dBsm) from the radar equation inverted at the measured range, azimuth and SNR."""
+    snr = 10 ** (det["snr"] / 10)
+    unit = link.amplitude(sensor, np.ones_like(det["range"]), np.maximum(det["range"], 0.1), det["azimuth"])
+    gain = sensor.n_samples * sensor.n_chirps
+    return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
+
+
+def _fuse(det: dict[str, np.ndarray], m: Mount, index: int) -> np.ndarray:
+    n = len(det["range"])
+    out = np.zeros(n, POINT_DTYPE)
+    c, s = math.cos(m.yaw), math.sin(m.yaw)
+    xl, yl = det["range"] * np.cos(det["azimuth"]), det["range"] * np.sin(det["azimuth"])
+    out["x"], out["y"] = m.x + c * xl - s * yl, m.y + s * xl + c * yl
+    for k in ("range", "azimuth", "doppler", "rcs", "snr", "object_id", "part", "wheel_index"):
+        out[k] = det[k]
+    out["sensor"] = index
+    return out

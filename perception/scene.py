@@ -1,0 +1,372 @@
+"""Scene model: what a high-resolution radar sees of a car, as point scatterers.
+
+A vehicle becomes
+- body scatterers on the edges that face the sensor (self-occlusion), denser
+  near the corners, up to `penetration_m` inside the contour (the paper: radar
+  penetrates ~0.3 m into the body), with Swerling-1 amplitude fluctuation;
+- wheel scatterers on the visible wheels, each rotating in its wheel plane
+  (rolling: 0 at the road contact, 2v at the top), so their radial velocity
+  spreads over [0, 2v] projected and changes during the coherent interval;
+- multipath ghosts: a mirror image behind a reflecting line (guard rail,
+  wall) and the target-ego double bounce at about twice the range and twice
+  the radial velocity;
+plus static clutter. Scatterers hidden behind another object's box are removed.
+
+Frame: the sensor's, x forward (boresight), y left, z up from the road; the
+sensor sits at (0, 0, sensor height). All [EST] values are documented,
+configurable defaults of `SceneConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from perception.types import Part
+
+
+@dataclass(frozen=True)
+class PointTarget:
+    """A point scatterer (a corner reflector) in the sensor frame."""
+
+    x: float
+    y: float
+    vx: float = 0.0
+    vy: float = 0.0
+    rcs_dbsm: float = 10.0
+    object_id: int = 0
+
+
+@dataclass(frozen=True)
+class VehicleTarget:
+    """A car: box centre (x, y) in the sensor frame, heading (rad), speed over ground along the heading (m/s)."""
+
+    x: float
+    y: float
+    heading: float
+    speed: float
+    length: float = 4.5
+    width: float = 1.8
+    yaw_rate: float = 0.0
+    object_id: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "heading", "speed", "length", "width", "yaw_rate"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"VehicleTarget.{name} must be finite, got {getattr(self, name)!r}")
+        if self.length <= 0 or self.width <= 0:
+            raise ValueError(f"VehicleTarget length and width must be > 0, got {self.length}, {self.width}")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Scattering model parameters (all [EST] unless noted)."""
+
+    body_points_per_m: float = 30.0  # scatterers per metre of visible contour
+    corner_share: float = 0.35  # share of body scatterers concentrated near the corners
+    corner_spread_m: float = 0.25  # e-folding distance of the corner concentration
+    penetration_m: float = 0.3  # depth of the scattering layer (paper: ~0.3 m)
+    body_rcs_dbsm: float = 10.0  # total body RCS of a car, spread over its scatterers
+    body_height_m: float = 0.5  # height of the body scattering centres
+    wheel_radius_m: float = 0.32
+    wheelbase_fraction: float = 0.6  # wheelbase / length
+    wheel_inset_m: float = 0.1  # wheel plane inside the body side
+    wheel_points: int = 60  # scatterers per visible wheel
+    wheel_rcs_dbsm: float = 0.0  # total RCS of one fully visible wheel
+    wheel_arch_attenuation: float = 0.5  # amplitude factor for points in the upper half (inside the arch)
+    end_on_wheel_visibility: float = 0.2  # wheel visibility seen from the front or rear
+    mirror_line_y: float | None = None  # reflecting line y = const (guard rail / wall); None: no mirror ghosts
+    mirror_reflection_db: float = -6.0  # one-way loss of the mirror path
+    double_bounce_db: float = -12.0  # extra loss of the target-ego-target double bounce
+    double_bounce_points: int = 5  # strongest specular body points that double-bounce
+    clutter_density_per_m2: float = 0.002  # static ground clutter scatterers per m^2 of field of view
+    clutter_rcs_dbsm: float = -20.0
+    clutter_range_m: float = 25.0
+
+    def __post_init__(self) -> None:
+        for name in ("body_points_per_m", "penetration_m", "wheel_radius_m", "corner_spread_m", "clutter_range_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SceneConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("corner_share", "wheel_arch_attenuation", "end_on_wheel_visibility", "wheelbase_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"SceneConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.wheel_points < 1 or self.double_bounce_points < 0:
+            raise ValueError("SceneConfig.wheel_points must be >= 1 and double_bounce_points >= 0")
+        if self.clutter_density_per_m2 < 0:
+            raise ValueError("SceneConfig.clutter_density_per_m2 must be >= 0")
+
+
+_FIELDS = ("x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "amplitude", "phase")
+
+
+@dataclass(frozen=True)
+class Scatterers:
+    """N point scatterers. A point's horizontal position at time t is
+    (x, y) + (vx, vy) t + (ux, uy) rho cos(phi0 - omega t), its height
+    z + rho sin(phi0 - omega t): body points have rho = 0, wheel points rotate
+    about their hub (x, y, z) in the vertical plane along (ux, uy).
+    `amplitude` is sqrt(RCS / m^2) including path losses; `phase` the initial phase."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    rho: np.ndarray
+    phi0: np.ndarray
+    omega: np.ndarray
+    amplitude: np.ndarray
+    phase: np.ndarray
+    object_id: np.ndarray
+    part: np.ndarray
+    wheel_index: np.ndarray
+    path_factor: np.ndarray  # 1 for direct returns, 2 for the double bounce (range and Doppler doubled)
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    def positions(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x, y, z at times t: shapes (N,) for a scalar t, (N, T) for an array."""
+        t = np.asarray(t, dtype=float)
+        tt = t[None, :] if t.ndim else t
+        col = (lambda a: a[:, None]) if t.ndim else (lambda a: a)
+        phi = col(self.phi0) - col(self.omega) * tt
+        c = col(self.rho) * np.cos(phi)
+        return (col(self.x) + col(self.vx) * tt + col(self.ux) * c,
+                col(self.y) + col(self.vy) * tt + col(self.uy) * c,
+                col(self.z) + col(self.rho) * np.sin(phi))
+
+    def velocities(self, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal velocity of every point at time t (m/s)."""
+        s = self.rho * self.omega * np.sin(self.phi0 - self.omega * t)
+        return self.vx + self.ux * s, self.vy + self.uy * s
+
+    def radial_velocity(self, t: float = 0.0, sensor_z: float = 0.0) -> np.ndarray:
+        """Line-of-sight velocity (m/s, positive receding), times the path factor."""
+        x, y, z = self.positions(t)
+        vx, vy = self.velocities(t)
+        r = np.sqrt(x * x + y * y + (z - sensor_z) ** 2)
+        return self.path_factor * (x * vx + y * vy) / np.maximum(r, 1e-9)
+
+    def ranges(self, t: np.ndarray | float, sensor_z: float = 0.0) -> np.ndarray:
+        """Path range (m): the one-way distance times the path factor."""
+        x, y, z = self.positions(t)
+        pf = self.path_factor[:, None] if np.ndim(t) else self.path_factor
+        return pf * np.sqrt(x * x + y * y + (z - sensor_z) ** 2)
+
+    def azimuth(self, t: float = 0.0) -> np.ndarray:
+        x, y, _ = self.positions(t)
+        return np.arctan2(y, x)
+
+    def select(self, mask: np.ndarray) -> "Scatterers":
+        return Scatterers(**{k: getattr(self, k)[mask] for k in self.__dataclass_fields__})
+
+    @staticmethod
+    def concat(parts: Sequence["Scatterers"]) -> "Scatterers":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return empty_scatterers()
+        return Scatterers(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in Scatterers.__dataclass_fields__})
+
+
+def empty_scatterers() -> Scatterers:
+    z = np.zeros(0)
+    zi = np.zeros(0, dtype=np.int32)
+    return Scatterers(*(z,) * len(_FIELDS), zi, zi.astype(np.int8), zi.astype(np.int8), z)
+
+
+def _make(n: int, **arrays: np.ndarray | float) -> Scatterers:
+    out = {k: np.broadcast_to(np.asarray(arrays.get(k, 0.0), dtype=float), (n,)).copy() for k in _FIELDS}
+    out["amplitude"] = np.broadcast_to(np.asarray(arrays["amplitude"], dtype=float), (n,)).copy()
+    return Scatterers(**out,
+                      object_id=np.full(n, int(arrays.get("object_id", 0)), dtype=np.int32),
+                      part=np.broadcast_to(np.asarray(arrays.get("part", int(Part.BODY)), dtype=np.int8), (n,)).copy(),
+                      wheel_index=np.broadcast_to(np.asarray(arrays.get("wheel_index", -1), dtype=np.int8), (n,)).copy(),
+                      path_factor=np.broadcast_to(np.asarray(arrays.get("path_factor", 1.0), dtype=float), (n,)).copy())
+
+
+def _swerling1(rng: np.random.Generator, n: int, rcs_each_m2: float) -> np.ndarray:
+    """Amplitudes with exponentially distributed power of mean rcs_each (Swerling 1)."""
+    return np.sqrt(rng.exponential(rcs_each_m2, n))
+
+
+def vehicle_scatterers(target: VehicleTarget, cfg: SceneConfig, rng: np.random.Generator,
+                       sensor_xy: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
+    """Body and wheel scatterers of one car as seen from sensor_xy (sensor frame)."""
+    c, s = math.cos(target.heading), math.sin(target.heading)
+    hl, hw = 0.5 * target.length, 0.5 * target.width
+    # corner offsets in the body frame, counter-clockwise from front-left
+    corners = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    normals = np.array([[0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])  # left, rear, right, front edges
+    rot = np.array([[c, -s], [s, c]])
+    centre = np.array([target.x, target.y])
+    los_body = rot.T @ (np.asarray(sensor_xy, dtype=float) - centre)  # sensor position in the body frame
+    v_body = np.array([target.speed * c, target.speed * s])
+
+    parts = []
+    # --- body: edges whose outward normal faces the sensor ---
+    for e in range(4):
+        p0, p1 = corners[e], corners[(e + 1) % 4]
+        mid = 0.5 * (p0 + p1)
+        facing = float(normals[e] @ (los_body - mid))
+        if facing <= 0.0:
+            continue
+        edge_len = float(np.linalg.norm(p1 - p0))
+        n = max(1, int(rng.poisson(cfg.body_points_per_m * edge_len)))
+        # position along the edge: a uniform share plus a share concentrated near both corners
+        near_corner = rng.random(n) < cfg.corner_share
+        u = rng.random(n)
+        d = np.minimum(rng.exponential(cfg.corner_spread_m, n) / edge_len, 1.0)
+        u = np.where(near_corner, np.where(rng.random(n) < 0.5, d, 1.0 - d), u)
+        depth = np.minimum(rng.exponential(cfg.penetration_m / 3.0, n), cfg.penetration_m)
+        pts = p0[None] + u[:, None] * (p1 - p0)[None] - depth[:, None] * normals[e][None]
+        world = centre[None] + pts @ rot.T
+        # points rotate with the body's yaw rate: v = v_body + omega x r
+        r = world - centre[None]
+        vx = v_body[0] - target.yaw_rate * r[:, 1]
+        vy = v_body[1] + target.yaw_rate * r[:, 0]
+        cos_inc = facing / max(np.linalg.norm(los_body - mid), 1e-9)
+        rcs_each = 10 ** (cfg.body_rcs_dbsm / 10) * cos_inc / max(cfg.body_points_per_m * (target.length + target.width), 1.0)
+        parts.append(_make(n, x=world[:, 0], y=world[:, 1], z=cfg.body_height_m, vx=vx, vy=vy,
+                           amplitude=_swerling1(rng, n, rcs_each), phase=rng.uniform(0, 2 * np.pi, n),
+                           object_id=target.object_id, part=int(Part.BODY)))
+
+    # --- wheels: near-side wheels face the sensor; end-on views see them faintly ---
+    half_base = 0.5 * cfg.wheelbase_fraction * target.length
+    omega = target.speed / cfg.wheel_radius_m  # rolling without slip
+    rng_dist = max(np.linalg.norm(los_body), 1e-9)
+    for w, (wx, wy) in enumerate(((half_base, hw - cfg.wheel_inset_m), (-half_base, hw - cfg.wheel_inset_m),
+                                  (-half_base, -hw + cfg.wheel_inset_m), (half_base, -hw + cfg.wheel_inset_m))):
+        side = 1.0 if wy > 0 else -1.0
+        side_facing = side * los_body[1] / rng_dist  # cosine between the side normal and the line of sight
+        visibility = max(side_facing, 0.0)
+        if visibility <= 0.0 and abs(los_body[0]) / rng_dist > 0.97:
+            visibility = cfg.end_on_wheel_visibility  # seen through the gap under the bumper
+        if visibility <= 0.0:
+            continue
+        n = cfg.wheel_points
+        rho = cfg.wheel_radius_m * np.sqrt(rng.uniform(0.05, 1.0, n))  # uniform over the wheel disc
+        phi0 = rng.uniform(-np.pi, np.pi, n)
+        hub = centre + rot @ np.array([wx, wy])
+        atten = np.where(np.sin(phi0) > 0.5, cfg.wheel_arch_attenuation, 1.0)
+        rcs_each = 10 ** (cfg.wheel_rcs_dbsm / 10) * visibility / n
+        parts.append(_make(n, x=hub[0], y=hub[1], z=cfg.wheel_radius_m, vx=v_body[0], vy=v_body[1],
+                           ux=c, uy=s, rho=rho, phi0=phi0, omega=omega,
+                           amplitude=atten * _swerling1(rng, n, rcs_each), phase=rng.uniform(0, 2 * np.pi, n),
+                           object_id=target.object_id, part=int(Part.WHEEL), wheel_index=w))
+    return Scatterers.concat(parts)
+
+
+def point_scatterers(target: PointTarget, rng: np.random.Generator, z: float = 0.5) -> Scatterers:
+    return _make(1, x=target.x, y=target.y, z=z, vx=target.vx, vy=target.vy,
+                 amplitude=math.sqrt(10 ** (target.rcs_dbsm / 10)), phase=rng.uniform(0, 2 * np.pi),
+                 object_id=target.object_id, part=int(Part.BODY))
+
+
+def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
+    """Images of the scatterers behind the reflecting line y = line_y (one-way reflection loss applied once
+    for the out-and-back image path: the sensor sees the image through the mirror)."""
+    if not len(sc):
+        return sc
+    same_side = np.sign(sc.y - line_y) == np.sign(0.0 - line_y)  # only points on the sensor's side reflect
+    g = sc.select(same_side & (sc.part != int(Part.GHOST)))
+    k = 10 ** (loss_db / 20)
+    return Scatterers(x=g.x, y=2 * line_y - g.y, z=g.z, vx=g.vx, vy=-g.vy, ux=g.ux, uy=-g.uy, rho=g.rho,
+                      phi0=g.phi0, omega=g.omega, amplitude=g.amplitude * k, phase=g.phase,
+                      object_id=g.object_id, part=np.full(len(g), int(Part.GHOST), np.int8),
+                      wheel_index=np.full(len(g), -1, np.int8), path_factor=g.path_factor)
+
+
+def double_bounce_ghosts(sc: Scatterers, n_points: int, loss_db: float) -> Scatterers:
+    """Sensor -> target -> ego -> target -> sensor: the strongest direct body returns reappear at twice
+    the range and twice the radial velocity, same azimuth, attenuated by `loss_db` (the ego's reflection)."""
+    body = sc.select((sc.part == int(Part.BODY)) & (sc.path_factor == 1.0))
+    if not len(body) or n_points == 0:
+        return empty_scatterers()
+    g = body.select(np.argsort(-body.amplitude)[:n_points])
+    k = 10 ** (loss_db / 20)  # the longer path's spreading comes from the radar equation at 2R
+    return Scatterers(x=g.x, y=g.y, z=g.z, vx=g.vx, vy=g.vy, ux=g.ux, uy=g.uy, rho=g.rho, phi0=g.phi0,
+                      omega=g.omega, amplitude=g.amplitude * k, phase=g.phase, object_id=g.object_id,
+                      part=np.full(len(g), int(Part.GHOST), np.int8), wheel_index=np.full(len(g), -1, np.int8),
+                      path_factor=np.full(len(g), 2.0))
+
+
+def clutter_scatterers(cfg: SceneConfig, rng: np.random.Generator, fov_half_rad: float,
+                       ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
+    """Static ground clutter inside the field of view (moves at minus the ego velocity in the sensor frame)."""
+    area = fov_half_rad * cfg.clutter_range_m ** 2
+    n = int(rng.poisson(cfg.clutter_density_per_m2 * area))
+    if n == 0:
+        return empty_scatterers()
+    r = cfg.clutter_range_m * np.sqrt(rng.random(n))
+    a = rng.uniform(-fov_half_rad, fov_half_rad, n)
+    return _make(n, x=r * np.cos(a), y=r * np.sin(a), z=0.0, vx=-ego_velocity[0], vy=-ego_velocity[1],
+                 amplitude=_swerling1(rng, n, 10 ** (cfg.clutter_rcs_dbsm / 10)),
+                 phase=rng.uniform(0, 2 * np.pi, n), object_id=-1, part=int(Part.CLUTTER))
+
+
+def occluded(sc: Scatterers, boxes: np.ndarray, box_ids: np.ndarray, sensor_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """True for scatterers whose line of sight from the sensor crosses another object's box.
+
+    boxes: (B, 5) [x, y, heading, length, width]; box_ids: (B,) object ids (a point never hides behind its
+    own box: self-occlusion is handled by the edge selection). Slab test in each box frame, vectorised.
+    """
+    n = len(sc)
+    hidden = np.zeros(n, dtype=bool)
+    if n == 0 or len(boxes) == 0:
+        return hidden
+    sx, sy = sensor_xy
+    for (bx, by, bh, bl, bw), bid in zip(boxes, box_ids):
+        c, s = math.cos(bh), math.sin(bh)
+        # segment sensor -> point, in the box frame
+        ox, oy = c * (sx - bx) + s * (sy - by), -s * (sx - bx) + c * (sy - by)
+        px, py = c * (sc.x - bx) + s * (sc.y - by), -s * (sc.x - bx) + c * (sc.y - by)
+        dx, dy = px - ox, py - oy
+        t0, t1 = np.zeros(n), np.ones(n) * (1.0 - 1e-6)
+        for o, d, h in ((ox, dx, 0.5 * bl), (oy, dy, 0.5 * bw)):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta, tb = (-h - o) / d, (h - o) / d
+            lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
+            parallel = np.abs(d) < 1e-12
+            inside = np.abs(o) <= h
+            lo = np.where(parallel, np.where(inside, -np.inf, np.inf), lo)
+            hi = np.where(parallel, np.where(inside, np.inf, -np.inf), hi)
+            t0, t1 = np.maximum(t0, lo), np.minimum(t1, hi)
+        hidden |= (t0 < t1) & (sc.object_id != bid)
+    return hidden
+
+
+def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
+                fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
+                ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
+    """All scatterers of a scene seen from a sensor at the origin: direct returns (minus occluded ones),
+    ghosts and clutter. Target velocities are over ground; the sensor moves at ego_velocity."""
+    direct = []
+    boxes, ids = [], []
+    for tgt in targets:
+        if isinstance(tgt, VehicleTarget):
+            direct.append(vehicle_scatterers(tgt, cfg, rng))
+            boxes.append((tgt.x, tgt.y, tgt.heading, tgt.length, tgt.width))
+            ids.append(tgt.object_id)
+        elif isinstance(tgt, PointTarget):
+            direct.append(point_scatterers(tgt, rng))
+        else:
+            raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
+    sc = Scatterers.concat(direct)
+    if len(sc):
+        sc = sc.select(~occluded(sc, np.array(boxes).reshape(-1, 5), np.array(ids, dtype=np.int32)))
+    ghosts = [double_bounce_ghosts(sc, cfg.double_bounce_points, cfg.double_bounce_db)]
+    if cfg.mirror_line_y is not None:
+        ghosts.append(mirror_ghosts(sc, cfg.mirror_line_y, cfg.mirror_reflection_db))
+    sc = Scatterers.concat([sc, *ghosts, clutter_scatterers(cfg, rng, fov_half_rad, ego_velocity)])
+    if ego_velocity != (0.0, 0.0) and len(sc):
+        moving = sc.part != int(Part.CLUTTER)
+        sc = Scatterers(**{**{k: getattr(sc, k) for k in sc.__dataclass_fields__},
+                           "vx": np.where(moving, sc.vx - ego_velocity[0], sc.vx),
+                           "vy": np.where(moving, sc.vy - ego_velocity[1], sc.vy)})
+    return sc
