@@ -1,7 +1,7 @@
 """IF cube synthesis: every scatterer's beat signal over (samples, chirps, virtual antennas), plus thermal noise.
 
 For a scatterer at path range R(t) (one-way equivalent), azimuth theta:
-  s[n, m, k] = a exp(j 2 pi f_b n / fs) exp(j (phi0 + 4 pi R(t_m) / lambda)) exp(j pi k sin theta)
+  s[n, m, k] = a exp(j 2 pi f_b n / fs) exp(j (phi0 + 4 pi R(t_m) f_start / c)) exp(j pi k sin theta)
 with f_b = 2 S R / c (the convention `perception.radar.dsp` processes). The
 cube is built as complex matrix products per block of chirps,
 (N x samples)^T @ (N x chirps*antennas): the slow-time phase uses the exact
@@ -71,7 +71,9 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
         cube[:] = 0
     if len(sc) == 0:
         return cube
-    lam = sensor.wavelength_m
+    # the chirp starts at the start frequency; with the fast-time sweep the phase progresses at the
+    # centre frequency on average, the one the Doppler axis uses
+    lam = SPEED_OF_LIGHT / sensor.start_frequency_hz
     tm = t0 + chirp_times(sensor)
     r_all = sc.ranges(tm, sensor_z)  # (N, M) path ranges of every chirp
     az = sc.azimuth(t0 + 0.5 * sensor.cpi_s)

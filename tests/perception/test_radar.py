@@ -1,0 +1,121 @@
+"""RadarSimulator end to end: analytic cells, aliasing, labels, and detection vs signal fidelity."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from perception.radar import PointTarget, RadarSimulator, SceneConfig, VehicleTarget
+from perception.sensors import RDL, SRR
+from perception.types import Part, PointCloud
+
+QUIET = SceneConfig(clutter_density_per_m2=0.0, double_bounce_points=0)
+V = 20 / 3.6
+
+
+def _strongest(pc):
+    return int(np.argmax(pc.snr))
+
+
+@pytest.mark.parametrize("fidelity", ["signal", "detection"])
+@pytest.mark.parametrize("r, v, az_deg", [(8.0, -3.0, 10.0), (15.3, 2.2, -25.0)])
+def test_point_target_lands_in_its_cells(fidelity, r, v, az_deg):
+    az = math.radians(az_deg)
+    x, y = r * math.cos(az), r * math.sin(az)
+    # velocity along the line of sight (receding positive)
+    tgt = PointTarget(x, y, vx=v * math.cos(az), vy=v * math.sin(az), rcs_dbsm=10.0)
+    pc = RadarSimulator(RDL, fidelity, seed=0, scene=QUIET).scan([tgt])
+    assert isinstance(pc, PointCloud) and len(pc) >= 1
+    i = _strongest(pc)
+    # the sensor is 0.3 m above the road, the point target at 0.5 m: slant range
+    r_slant = math.hypot(r, 0.2)
+    assert abs(pc.range[i] - r_slant) <= RDL.range_resolution_m
+    assert abs(pc.doppler[i] - v * r / r_slant) <= RDL.doppler_resolution_mps
+    assert abs(pc.azimuth[i] - az) <= math.radians(1.0)
+    assert pc.object_id[i] == 0 and pc.part[i] == Part.BODY
+
+
+@pytest.mark.parametrize("fidelity", ["signal", "detection"])
+def test_radial_velocity_beyond_vmax_aliases(fidelity):
+    vmax = RDL.max_unambiguous_velocity_mps
+    v = vmax + 3.0
+    pc = RadarSimulator(RDL, fidelity, seed=0, scene=QUIET).scan([PointTarget(10.0, 0.0, vx=v, rcs_dbsm=10.0)])
+    i = _strongest(pc)
+    v_slant = v * 10.0 / math.hypot(10.0, 0.2)
+    assert pc.doppler[i] == pytest.approx(v_slant - 2 * vmax, abs=RDL.doppler_resolution_mps)
+
+
+@pytest.mark.parametrize("fidelity", ["signal", "detection"])
+def test_passing_car_wheel_detections_span_zero_to_twice_the_body_velocity(fidelity):
+    sim = RadarSimulator(RDL, fidelity, seed=1, scene=QUIET)
+    pc = sim.scan([VehicleTarget(8.0, 2.5, math.pi, V)])
+    wheel = pc.part == Part.WHEEL
+    body = pc.part == Part.BODY
+    assert wheel.sum() > 20 and body.sum() > 3
+    vb = np.median(pc.doppler[body])  # approaching: negative
+    assert vb < 0
+    ratio = pc.doppler[wheel] / vb
+    assert ratio.min() > -0.15 and ratio.max() < 2.15
+    assert ratio.max() - ratio.min() > 1.5  # the micro-Doppler spread is visible
+
+
+@pytest.mark.parametrize("fidelity", ["signal", "detection"])
+def test_positions_of_car_detections_lie_on_the_car(fidelity):
+    pc = RadarSimulator(RDL, fidelity, seed=2, scene=QUIET).scan([VehicleTarget(8.0, 2.5, math.pi, V)])
+    car = pc.object_id == 0
+    assert np.all(np.abs(pc.x[car] - 8.0) < 2.25 + 0.6)
+    assert np.all(np.abs(pc.y[car] - 2.5) < 0.9 + 0.6)
+
+
+def test_srr_fuses_four_corner_sensors_into_the_rear_axle_frame():
+    sim = RadarSimulator(SRR, "detection", seed=0, scene=QUIET)
+    behind = sim.scan([PointTarget(-10.0, 0.0, rcs_dbsm=10.0)])
+    ahead = sim.scan([PointTarget(15.0, 0.0, rcs_dbsm=10.0)])
+    seen_by = lambda pc: set(pc.sensor[pc.object_id == 0].tolist())  # noqa: E731 (false alarms come from all)
+    assert seen_by(behind) and seen_by(behind) <= {2, 3}
+    assert seen_by(ahead) and seen_by(ahead) <= {0, 1}
+    i = _strongest(ahead)
+    assert ahead.x[i] == pytest.approx(15.0, abs=0.7) and ahead.y[i] == pytest.approx(0.0, abs=0.7)
+
+
+def test_same_seed_same_frames():
+    a = RadarSimulator(RDL, "detection", seed=5).scan([VehicleTarget(8.0, 2.5, math.pi, V)])
+    b = RadarSimulator(RDL, "detection", seed=5).scan([VehicleTarget(8.0, 2.5, math.pi, V)])
+    c = RadarSimulator(RDL, "detection", seed=6).scan([VehicleTarget(8.0, 2.5, math.pi, V)])
+    assert np.array_equal(a.data, b.data) and not np.array_equal(a.data, c.data)
+
+
+def test_noise_only_false_alarms_match_the_design_rate():
+    # detection fidelity: Poisson(Pfa x cells) false alarms
+    sim = RadarSimulator(RDL, "detection", seed=0, scene=QUIET)
+    counts = [len(sim.scan([])) for _ in range(200)]
+    assert np.mean(counts) == pytest.approx(1e-5 * 256 * 512, rel=0.25)
+
+
+def test_detection_fidelity_is_calibrated_against_the_signal_chain():
+    """Per-frame counts within 35 %, wheel share within 0.06, Doppler spread within 1 m/s (same scenes)."""
+    def stats(fidelity, d, frames):
+        sim = RadarSimulator(RDL, fidelity, seed=3)
+        out = []
+        for _ in range(frames):
+            pc = sim.scan([VehicleTarget(d, 2.5, math.pi, V)])
+            car = pc.object_id == 0
+            out.append((len(pc), np.mean(pc.part[car] == Part.WHEEL), np.ptp(pc.doppler[car])))
+        return np.mean(out, axis=0)
+
+    for d in (4.0, 9.0, 16.0):
+        n_s, w_s, s_s = stats("signal", d, 2)
+        n_d, w_d, s_d = stats("detection", d, 10)
+        assert n_d == pytest.approx(n_s, rel=0.35), d
+        assert abs(w_d - w_s) < 0.06, d
+        assert abs(s_d - s_s) < 1.0, d
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="fidelity"):
+        RadarSimulator(RDL, "cartoon")
+    with pytest.raises(TypeError, match="sensor"):
+        RadarSimulator("rdl")
+    small = replace(RDL, n_samples=64)
+    assert RadarSimulator(small, "detection").scan([]).t == 0.0
