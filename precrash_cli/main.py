@@ -92,8 +92,11 @@ def format_table(rows) -> str:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.what != "env":
-        raise SystemExit(f"unknown benchmark {args.what!r}; known: ['env']")
+    if args.what == "radar":
+        from benchmarks.bench_radar import format_results, run as run_radar
+
+        print(format_results(run_radar(args.repeats)))
+        return 0
     from benchmarks.bench_env import format_rows, run
 
     print(format_rows(run(args.steps, args.repeats)))
@@ -124,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_demo)
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("what", choices=["env"])
+    b.add_argument("what", choices=["env", "radar"])
     b.add_argument("--steps", type=int, default=2000)
     b.add_argument("--repeats", type=int, default=5)
     b.set_defaults(func=cmd_bench)

@@ -44,6 +44,7 @@ class RenderView:
     collision_time: float | None
     family: str
     sensor: str
+    detections: tuple = ()  # (x, y, doppler m/s) of the radar frame, world frame
 
 
 def view_of(env) -> RenderView:
@@ -60,13 +61,15 @@ def view_of(env) -> RenderView:
     boxes = tuple((v.kind, tuple(map(float, v.box()))) for v in (w.ego, *w.others))
     mounts = tuple((*to_world(m.x, m.y), oh + m.yaw, sensor.fov_half_rad, sensor.max_range_m) for m in sensor.mounts)
     estimates = tuple((*to_world(e.x, e.y), oh + e.heading, e.length, e.width) for e in env.estimates)
+    pc = env.pointcloud
+    detections = tuple((*to_world(float(x), float(y)), float(d)) for x, y, d in zip(pc.x, pc.y, pc.doppler))
     return RenderView(
         lanes=lanes, boxes=boxes, mounts=mounts, estimates=estimates,
         estimated_ttc=tuple(float(t) for t in env.estimated_ttc),
         true_ttc=0.0 if env.collision_time is not None else float(env.true_ttc()),
         time=float(env.time), reversible_on=r.reversible_on, reversible_readiness=r.reversible_readiness(env.time),
         fired=r.fired, irreversible_time=r.irreversible_time, outcome=env.outcome,
-        collision_time=env.collision_time, family=env.scenario.family, sensor=sensor.name,
+        collision_time=env.collision_time, family=env.scenario.family, sensor=sensor.name, detections=detections,
     )
 
 
@@ -141,6 +144,7 @@ class Renderer:
             pygame.draw.polygon(surf, _darker(colour), self._box_points(*box), 2)
             # windscreen-like bar behind the front: shows the heading, leaves the box centre in the fill colour
             pygame.draw.polygon(surf, _darker(colour), self._box_points(*box, 0.28, 0.4, -0.35, 0.35))
+        self._draw_detections(view.detections)
         for box, ttc in zip(view.estimates, view.estimated_ttc):
             pts = self._box_points(*box)
             pygame.draw.polygon(surf, ESTIMATE, pts, 2)
@@ -153,6 +157,13 @@ class Renderer:
         frame = pixels.transpose(1, 0, 2).copy()
         del pixels  # unlocks the surface for the next frame
         return frame
+
+    def _draw_detections(self, detections) -> None:
+        """Radar detections as dots: blue approaching, red receding, white near zero Doppler."""
+        for x, y, d in detections:
+            k = max(-1.0, min(1.0, d / 10.0))
+            colour = (255, int(255 * (1 - k)), int(255 * (1 - k))) if k > 0 else (int(255 * (1 + k)), int(255 * (1 + k)), 255)
+            pygame.draw.circle(self.surface, colour, self.px(x, y), 2)
 
     def _draw_road(self, lanes) -> None:
         surf = self.surface

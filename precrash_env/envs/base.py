@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
 import gymnasium as gym
@@ -12,11 +12,13 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
+from perception.radar import FIDELITIES, RadarSimulator, VehicleTarget
 from perception.sensors import RadarSensor, get_sensor
 from perception.types import ObjectEstimate, PointCloud, VehicleState
 from precrash_env.collision import time_to_collision
 from precrash_env.impact import BodyState, ImpactParams, resolve_impact
-from precrash_env.observation import ObservationConfig, build_observation, observation_space
+from precrash_env.observation import (ObservationConfig, build_observation, build_pointcloud_observation,
+                                      observation_space)
 from precrash_env.perceivers import PerceptionContext, perceiver_spec
 from precrash_env.restraints import RestraintConfig, Restraints
 from precrash_env.reward import RewardConfig, classify, injury_risk, risk_reduction, zero_rewards
@@ -56,6 +58,7 @@ class Settings:
     family: str
     scenario: Mapping[str, Any]
     sensor: RadarSensor
+    fidelity: str
     perception: str
     observation: ObservationConfig
     restraints: RestraintConfig
@@ -117,6 +120,7 @@ class PreCrashEnv(AbstractEnv):
         return {
             "scenario": {},  # family parameters, see README / precrash_env.scenarios
             "sensor": "srr",  # "srr" (four corners, 50 ms) or "rdl" (front, 30.72 ms)
+            "fidelity": "detection",  # radar model when something consumes radar frames: "detection" or "signal"
             "perception": "oracle",
             "observation": {f.name: f.default for f in fields(ObservationConfig)},
             "restraints": {f.name: f.default for f in fields(RestraintConfig)},
@@ -152,6 +156,8 @@ class PreCrashEnv(AbstractEnv):
             if key in given and not math.isclose(float(given[key]), 1.0 / sensor.cycle_time_s):
                 raise ValueError(f"config[{key!r}] is set by config['sensor'] (the radar cycle); do not set it")
         perceiver_spec(cfg["perception"])
+        if cfg["fidelity"] not in FIDELITIES:
+            raise ValueError(f"config['fidelity'] must be one of {list(FIDELITIES)}, got {cfg['fidelity']!r}")
         validate_scenario_config(self.FAMILY, cfg["scenario"])
         dur = cfg["max_duration_s"]
         if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
@@ -160,6 +166,7 @@ class PreCrashEnv(AbstractEnv):
             family=self.FAMILY,
             scenario=copy.deepcopy(dict(cfg["scenario"])),
             sensor=sensor,
+            fidelity=cfg["fidelity"],
             perception=cfg["perception"],
             observation=_dataclass_from(ObservationConfig, "observation", cfg["observation"]),
             restraints=_dataclass_from(RestraintConfig, "restraints", cfg["restraints"]),
@@ -172,6 +179,8 @@ class PreCrashEnv(AbstractEnv):
     def define_spaces(self) -> None:
         self.action_space = spaces.Discrete(3)
         self.observation_space = observation_space(self._settings.observation)
+        # the estimates' TTC is computed for every observation type (info["estimated_ttc"])
+        self._objects_space = observation_space(replace(self._settings.observation, type="objects"))
 
     # --- episode ----------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -211,8 +220,10 @@ class PreCrashEnv(AbstractEnv):
         self.controlled_vehicles = [self.world.ego]
         self.restraints = Restraints(s.restraints)
         spec = perceiver_spec(s.perception)
-        if spec.needs_pointcloud:
-            raise ValueError(f"perception {s.perception!r} needs radar frames; no radar simulator is plugged in yet")
+        # the radar runs only when something consumes its frames (it is the expensive part)
+        self.radar = (RadarSimulator(s.sensor, s.fidelity, seed=self.radar_rng)
+                      if spec.needs_pointcloud or s.observation.type == "pointcloud" else None)
+        self.pointcloud = PointCloud.empty(0.0)
         self.perceiver = spec.factory(PerceptionContext(s.sensor, self.perception_rng, self._visible_truth,
                                                         self._scene_truth))
         self.perceiver.reset()
@@ -295,15 +306,27 @@ class PreCrashEnv(AbstractEnv):
         ego = self.world.ego
         return np.array([-self._settings.sensor.frame_origin_x(ego.LENGTH), 0.0, 0.0, ego.LENGTH, ego.WIDTH])
 
+    def _radar_frame(self) -> PointCloud:
+        """This cycle's radar frame of the scene (empty when no radar runs)."""
+        if self.radar is None:
+            return PointCloud.empty(self.time)
+        targets = [VehicleTarget(st.x, st.y, st.heading, st.speed, st.length, st.width, st.yaw_rate, st.object_id)
+                   for st, _ in self._scene_truth()]
+        return self.radar.scan(targets, self.time, ego_velocity=(float(self.world.ego.speed), 0.0))
+
     def _observe(self) -> np.ndarray:
-        pc = PointCloud.empty(self.time)  # radar frames plug in here (needs_pointcloud perceivers)
-        self.estimates = self.perceiver.update(pc, self.time)
+        self.pointcloud = self._radar_frame()
+        self.estimates = self.perceiver.update(self.pointcloud, self.time)
         r = self.restraints
+        s = self._settings
+        ego_speed = float(self.world.ego.speed)
+        actuators = (float(r.reversible_on), r.reversible_readiness(self.time), float(r.fired))
         obs, self.estimated_ttc = build_observation(
-            self._settings.observation, self.observation_space, self.estimates, self.ego_box_sensor_frame(),
-            float(self.world.ego.speed),
-            (float(r.reversible_on), r.reversible_readiness(self.time), float(r.fired)),
-        )
+            s.observation if s.observation.type == "objects" else replace(s.observation, type="objects"),
+            self._objects_space, self.estimates, self.ego_box_sensor_frame(), ego_speed, actuators)
+        if s.observation.type == "pointcloud":
+            obs = build_pointcloud_observation(s.observation, self.observation_space, self.pointcloud, ego_speed,
+                                               actuators)
         return obs
 
     def true_ttc(self) -> float:

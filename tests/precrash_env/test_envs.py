@@ -281,3 +281,42 @@ def test_a_registered_perceiver_plugs_in_without_changing_the_env():
     obs, info = env.reset(seed=0)
     assert len(env.unwrapped.estimates) == 2  # target and occluder, occluded or not
     assert env.observation_space.contains(obs) and obs[9] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("sensor", ["rdl", "srr"])
+def test_pointcloud_observation_carries_the_radar_frame(sensor):
+    from precrash_env.observation import POINT_FEATURES
+
+    env = gym.make("PreCrash-Overlap-v0", config={"sensor": sensor, "observation": {"type": "pointcloud", "max_points": 128},
+                                                  "scenario": {"approach": "front", "time_to_contact_s": 1.0}})
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (128 * len(POINT_FEATURES) + 4,)
+    for _ in range(5):
+        obs, *_ = env.step(0)
+        assert env.observation_space.contains(obs)
+    rows = obs[:-4].reshape(128, len(POINT_FEATURES))
+    pc = env.unwrapped.pointcloud
+    assert rows[:, 0].sum() == min(len(pc), 128)
+    assert np.any(pc.object_id == 1)  # the target (object id 1) is detected
+    assert np.all(np.diff(rows[rows[:, 0] > 0, 3]) >= 0)  # nearest first
+
+
+def test_radar_runs_only_when_consumed_and_fidelity_is_validated():
+    env = gym.make("PreCrash-Overlap-v0")
+    env.reset(seed=0)
+    env.step(0)
+    assert env.unwrapped.radar is None and len(env.unwrapped.pointcloud) == 0
+    with pytest.raises(ValueError, match="fidelity"):
+        gym.make("PreCrash-Overlap-v0", config={"fidelity": "cartoon"})
+
+
+def test_pointcloud_env_is_reproducible():
+    def frames(seed):
+        env = gym.make("PreCrash-Sudden-v0", config={"observation": {"type": "pointcloud"}, "sensor": "rdl"})
+        out = [env.reset(seed=seed)[0]]
+        for _ in range(15):
+            out.append(env.step(0)[0])
+        return np.stack(out)
+
+    assert np.array_equal(frames(4), frames(4))
+    assert not np.array_equal(frames(4), frames(5))
