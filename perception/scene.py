@@ -69,13 +69,13 @@ class SceneConfig:
     corner_share: float = 0.35  # share of body scatterers concentrated near the corners
     corner_spread_m: float = 0.25  # e-folding distance of the corner concentration
     penetration_m: float = 0.3  # depth of the scattering layer (paper: ~0.3 m)
-    body_rcs_dbsm: float = 10.0  # total body RCS of a car, spread over its scatterers
+    body_rcs_dbsm: float = 14.0  # total body RCS of a car, spread over its scatterers (calibrated, see README)
     body_height_m: float = 0.5  # height of the body scattering centres
     wheel_radius_m: float = 0.32
     wheelbase_fraction: float = 0.6  # wheelbase / length
     wheel_inset_m: float = 0.1  # wheel plane inside the body side
     wheel_points: int = 60  # scatterers per visible wheel
-    wheel_rcs_dbsm: float = 0.0  # total RCS of one fully visible wheel
+    wheel_rcs_dbsm: float = -8.0  # total RCS of one fully visible wheel (calibrated: micro-Doppler fades by ~14 m)
     wheel_arch_attenuation: float = 0.5  # amplitude factor for points in the upper half (inside the arch)
     end_on_wheel_visibility: float = 0.2  # wheel visibility seen from the front or rear
     mirror_line_y: float | None = None  # reflecting line y = const (guard rail / wall); None: no mirror ghosts

@@ -527,8 +527,12 @@ def detections_from_peaks(
     n_fft: int = 256,
     order: int = 8,
     window: WindowSpec = "hann",
+    peaks: Literal["local-max", "all"] = "local-max",
 ) -> dict[str, NDArray[np.float64]]:
     """Point detections from the CFAR-masked local maxima of an integrated range-Doppler map.
+
+    With ``peaks="all"`` every CFAR cell is a detection at its cell centre (no refinement):
+    the dense detection lists of high-resolution research radars such as the paper's RDL.
 
     Peaks are the cells of ``mask`` that are maxima of ``integrated_map`` over their 3x3
     neighbourhood (`scipy.ndimage.maximum_filter`; Doppler circular, range clamped; a
@@ -571,8 +575,13 @@ def detections_from_peaks(
         raise ValueError(
             f"rd_cube must be (n_range, n_doppler, n_antennas) with {m.shape} leading, got {np.shape(rd_cube)}"
         )
+    if peaks not in ("local-max", "all"):
+        raise ValueError(f"peaks must be 'local-max' or 'all', got {peaks!r}")
     n_r, n_d = m.shape
-    r, d = _masked_local_maxima(m.astype(np.float64, copy=False), np.asarray(mask, dtype=bool))
+    if peaks == "all":
+        r, d = np.nonzero(np.asarray(mask, dtype=bool))
+    else:
+        r, d = _masked_local_maxima(m.astype(np.float64, copy=False), np.asarray(mask, dtype=bool))
     if r.size == 0:
         return {k: np.zeros(0) for k in ("range", "azimuth", "doppler", "power_db", "snr_db")}
 
@@ -588,6 +597,8 @@ def detections_from_peaks(
     dr = np.where(edge, 0.0, dr)
     hr = np.where(edge, y0, hr)
     dd, hd = parabolic_peak(power_db_at(r, (d - 1) % n_d), y0, power_db_at(r, (d + 1) % n_d))
+    if peaks == "all":
+        dr, dd, hr, hd = np.zeros_like(dr), np.zeros_like(dd), y0, y0
 
     v_max = sensor.max_unambiguous_velocity_mps
     rng_m = (r + dr) * (sensor.max_range_m / n_r)

@@ -28,6 +28,7 @@ class ProcessingConfig:
     azimuth_fft: int = 64
     burg_order: int = 4
     cfar: str = "ca"  # or "os"
+    peaks: str = "all"  # "all": every CFAR cell is a detection (dense, like the paper's RDL); "local-max": 3x3 peaks
     pfa: float = 1e-5
     guard: tuple[int, int] = (2, 2)
     train: tuple[int, int] = (6, 6)
@@ -35,6 +36,8 @@ class ProcessingConfig:
     def __post_init__(self) -> None:
         if self.azimuth_method not in ("fft", "burg"):
             raise ValueError(f"azimuth_method must be 'fft' or 'burg', got {self.azimuth_method!r}")
+        if self.peaks not in ("all", "local-max"):
+            raise ValueError(f"peaks must be 'all' or 'local-max', got {self.peaks!r}")
         if self.cfar not in ("ca", "os"):
             raise ValueError(f"cfar must be 'ca' or 'os', got {self.cfar!r}")
         if not 0 < self.pfa < 0.1:
@@ -99,7 +102,7 @@ class RadarSimulator:
         cfar = ca_cfar_2d if p.cfar == "ca" else os_cfar_2d
         mask, noise, _ = cfar(power, guard=p.guard, train=p.train, pfa=p.pfa, n_integrated=self.sensor.n_virtual)
         det = dsp.detections_from_peaks(power, mask, noise, rd, self.sensor, method=p.azimuth_method,
-                                        n_fft=p.azimuth_fft, order=p.burg_order)
+                                        n_fft=p.azimuth_fft, order=p.burg_order, peaks=p.peaks)
         inside = np.abs(det["azimuth"]) <= self.sensor.fov_half_rad
         det = {"range": det["range"][inside], "azimuth": det["azimuth"][inside],
                "doppler": det["doppler"][inside], "snr": det["snr_db"][inside]}

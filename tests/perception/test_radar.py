@@ -119,3 +119,23 @@ def test_bad_arguments():
         RadarSimulator("rdl")
     small = replace(RDL, n_samples=64)
     assert RadarSimulator(small, "detection").scan([]).t == 0.0
+
+
+@pytest.mark.parametrize("fidelity", ["signal", "detection"])
+def test_double_bounce_ghost_detected_at_twice_the_range_and_doppler(fidelity):
+    cfg = SceneConfig(clutter_density_per_m2=0.0, double_bounce_points=5, double_bounce_db=0.0)
+    pc = RadarSimulator(RDL, fidelity, seed=4, scene=cfg).scan([VehicleTarget(6.0, 0.0, math.pi, V)])
+    ghost, body = pc.part == Part.GHOST, pc.part == Part.BODY
+    assert ghost.any() and body.any()
+    r_front = math.hypot(6.0 - 2.25, 0.2)  # the car's front face; scatterers lie up to 0.3 m deeper
+    assert 2 * r_front - 0.15 <= np.median(pc.range[ghost]) <= 2 * (r_front + 0.3) + 0.15
+    assert np.median(pc.doppler[ghost]) == pytest.approx(2 * np.median(pc.doppler[body]), abs=0.3)
+    assert np.all(np.abs(pc.azimuth[ghost]) < math.radians(15))  # same direction as the car
+
+
+def test_mirror_ghost_detected_behind_the_reflecting_line():
+    cfg = SceneConfig(clutter_density_per_m2=0.0, double_bounce_points=0, mirror_line_y=4.0, mirror_reflection_db=-3.0)
+    pc = RadarSimulator(RDL, "detection", seed=4, scene=cfg).scan([VehicleTarget(10.0, 1.5, math.pi, V)])
+    ghost = pc.part == Part.GHOST
+    assert ghost.sum() > 5
+    assert np.median(pc.y[ghost]) == pytest.approx(8.0 - 1.5, abs=0.8)  # the image of the car at y = 2*4 - 1.5
