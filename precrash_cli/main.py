@@ -103,6 +103,41 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record radar runs of a catalogue into an HDF5 dataset and print a one-paragraph summary."""
+    from precrash_env.recording import dataset_summary, get_catalogue, record
+
+    try:
+        sensor = args.sensor or get_catalogue(args.catalog).sensor
+        t0 = time.perf_counter()
+        path = record(args.catalog, sensor, args.fidelity, args.runs, args.out, seed=args.seed,
+                      workers=args.workers, progress=not args.no_progress)
+    except ValueError as err:
+        raise SystemExit(f"precrash record: {err}") from None
+    elapsed = time.perf_counter() - t0
+    s = dataset_summary(path)
+    families = ", ".join(f"{k} {v}" for k, v in s["families"].items())
+    print(f"recorded {s['runs']} runs of {args.catalog} (sensor {s['sensor']}, {s['fidelity']} fidelity, "
+          f"seed {args.seed}) in {elapsed:.1f} s ({s['runs'] / elapsed:.2f} runs/s on {args.workers} workers): "
+          f"{s['frames']} frames, {s['detections_per_frame']:.1f} detections per frame on average, target truth "
+          f"valid on {s['frames_with_truth']} frames; families: {families}; split {s['train']} train / "
+          f"{s['test']} test runs; wrote {s['path']}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from perception.radar.report import format_report, sensor_statistics
+    from perception.sensors import get_sensor
+
+    sensors = ["rdl", "srr"] if args.sensor == "both" else [args.sensor]
+    for name in sensors:
+        sensor = get_sensor(name)
+        stats, md_range = sensor_statistics(sensor, args.fidelity, args.seed, args.passes)
+        print(format_report(sensor, stats, md_range, args.fidelity))
+        print()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="precrash", description="Radar pre-crash safety toolkit")
     sub = p.add_subparsers(dest="command", required=True)
@@ -126,11 +161,31 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(func=cmd_demo)
 
+    r = sub.add_parser("report", help="reports: 'sensor' = detection statistics per distance interval vs the paper")
+    r.add_argument("what", choices=["sensor"])
+    r.add_argument("--sensor", default="both", choices=["rdl", "srr", "both"])
+    r.add_argument("--fidelity", default="detection", choices=["detection", "signal"])
+    r.add_argument("--passes", type=int, default=3)
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=cmd_report)
+
     b = sub.add_parser("bench", help="speed benchmarks")
     b.add_argument("what", choices=["env", "radar"])
     b.add_argument("--steps", type=int, default=2000)
     b.add_argument("--repeats", type=int, default=5)
     b.set_defaults(func=cmd_bench)
+
+    r = sub.add_parser("record", help="record radar runs of a scenario catalogue into an HDF5 dataset")
+    r.add_argument("--catalog", required=True,
+                   help="paper-rdl, paper-srr or a family (overlap, passing, crossing, sudden, evasive, mixed)")
+    r.add_argument("--sensor", choices=["rdl", "srr"], help="sensor set-up (default: the catalogue's own)")
+    r.add_argument("--runs", type=int, required=True)
+    r.add_argument("--fidelity", default="detection", choices=["signal", "detection"])
+    r.add_argument("--out", required=True, help="HDF5 file to write (atomically), e.g. data/rdl.h5")
+    r.add_argument("--seed", type=int, default=0, help="run i uses seed + i; also seeds the 70/30 split")
+    r.add_argument("--workers", type=int, default=2, help="worker processes")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=cmd_record)
     return p
 
 

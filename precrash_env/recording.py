@@ -1,0 +1,392 @@
+"""Record radar runs of the pre-crash environments into HDF5 datasets (`perception.datasets.h5`).
+
+A *catalogue* maps a run index to an exact case: `(env id, scenario dict, seed)`. The
+scenario dict holds the explicit values that define the case (fixed numbers, choices,
+`[low, high]` ranges); every parameter it leaves out is drawn by the env's own seeded
+sampling, so the run seed (`base seed + run index`) fixes those too. The scenario
+parameters as drawn (`info["scenario"]`) are stored with each run, so a recorded case is
+reproduced by passing them as `config["scenario"]` of the family's env with the run's
+seed.
+
+A catalogue is a list of *groups* (the kinds of run), each a list of *variants* (explicit
+cases). Run `i` takes group `i % G` and, within it, variant `(i // G) % len(group)`: any N
+runs cover the groups evenly (each gets floor or ceil of N / G runs) and each group's
+variants evenly. Catalogues:
+
+``paper-rdl`` -- the paper's RDL database (REFERENCE.md: stationary research radar in the
+    centre of the test area, target car at 20 km/h; passing, overlap, diagonal, braking
+    and curve-avoidance runs). Native sensor ``rdl``; the ego stands still
+    (``ego_speed_kmh`` 0) and the target drives at 20 km/h in every group:
+
+    - ``passing``: near misses with lateral clearance 0.5 / 1.0 / 1.5 / 2.0 m, in both
+      directions (``oncoming``: driving towards the radar; ``same``: coming from behind
+      and driving away), alternating left and right sides (16 variants);
+    - ``overlap``: head-on into the ego front on the Euro NCAP overlap grid
+      100 / 75 / 50 / 25 / 0 / -25 / -50 / -75 / -100 % (9 variants);
+    - ``braking``: head-on (front approach) targets that brake hard late (evasive family,
+      manoeuvre ``brake``), overlap 100 / 50 / 0 / -50 / -100 %; deceleration and
+      manoeuvre start sampled (5 variants);
+    - ``crossing``: the paper's starting angles -- diagonal approaches at 30 / 45 / 60 deg
+      off the radar's boresight from the front left or right, i.e. crossing family
+      ``angle_deg`` 150 / 135 / 120 with ``impact_position`` 0.5 (the target's track meets
+      the ego's front corner; 6 variants). Crossing angles of 30-90 deg (or 120 deg into
+      the side) would keep the target outside the RDL's +-60 deg field of view for the
+      whole run -- no target frame at all -- so they are left to ``paper-srr``;
+    - ``avoidance``: the paper's curve-avoidance runs -- head-on targets that swerve
+      (lane change) or turn away late (evasive family; 2 variants).
+
+``paper-srr`` -- the paper's SRR database (series short-range radars at the four corners,
+    10-30 km/h; overtaking, overlapping and diagonal approaches). Native sensor ``srr``;
+    ego standing still, target speed 10 / 20 / 30 km/h in every group:
+
+    - ``overtaking``: passing family, direction ``same`` (the target comes from behind
+      and overtakes), left / right side, clearance sampled (6 variants);
+    - ``overlapping``: overlap family, approach ``front`` / ``rear``, overlap sampled
+      over -100..100 % (6 variants);
+    - ``diagonal``: crossing family, angle 30 / 45 / 60 deg, left / right side
+      (18 variants).
+
+``overlap``, ``passing``, ``crossing``, ``sudden``, ``evasive``, ``mixed`` -- that family's
+    env with its own documented sampling ranges (one variant, empty scenario dict; for
+    ``mixed`` the family is drawn per run and stored as the run's family). Native sensor
+    ``srr``.
+
+The sensor set-up is chosen separately (`record(..., sensor=...)`); `Catalogue.sensor`
+is the set-up the catalogue mirrors, the CLI's default.
+
+Recording is bit-reproducible: the same arguments give identical datasets for any
+number of worker processes (results are ordered by run index; every run is seeded by its
+own index; BLAS runs single-threaded in every recording process so the numerics do not
+depend on the process layout -- parallelism comes from the workers).
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+import numbers
+import os
+from collections import deque
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+import precrash_env  # noqa: F401  (registers the env ids)
+from perception.datasets.h5 import Run, iter_runs, open_info, split_runs, truth_from_states, write_runs
+from perception.radar import FIDELITIES
+from perception.types import POINT_DTYPE, PointCloud
+from precrash_env.envs import ENV_IDS
+from precrash_env.scenarios import FAMILIES
+
+__all__ = [
+    "CATALOGUES",
+    "SENSORS",
+    "TEST_FRACTION",
+    "Catalogue",
+    "Variant",
+    "catalogue_entry",
+    "catalogue_names",
+    "dataset_summary",
+    "get_catalogue",
+    "record",
+    "record_run",
+]
+
+SENSORS = ("rdl", "srr")
+TEST_FRACTION = 0.3  # the paper: 70 % train / 30 % test, by whole runs
+_FAMILY_ENV = {cls.FAMILY: env_id for env_id, cls in ENV_IDS.items()}
+_IN_FLIGHT_PER_WORKER = 4  # runs submitted ahead per worker (bounds memory of finished runs)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One explicit case of a catalogue: env id and the scenario values it fixes."""
+
+    env_id: str
+    scenario: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Catalogue:
+    """Named groups of variants; run index -> variant by round-robin over groups, then variants."""
+
+    name: str
+    sensor: str  # the sensor set-up it mirrors (the CLI default)
+    description: str
+    groups: tuple[tuple[str, tuple[Variant, ...]], ...]
+
+    @property
+    def n_variants(self) -> int:
+        return sum(len(v) for _, v in self.groups)
+
+    def variant(self, index: int) -> tuple[str, Variant]:
+        """(group name, variant) of run `index`."""
+        group, variants = self.groups[index % len(self.groups)]
+        return group, variants[(index // len(self.groups)) % len(variants)]
+
+
+def _grid(env_id: str, fixed: Mapping[str, Any], **axes: Sequence[Any]) -> tuple[Variant, ...]:
+    """Variants for the product of `axes` (last axis fastest), each with `fixed` added."""
+    names = list(axes)
+    return tuple(Variant(env_id, {**fixed, **dict(zip(names, values))})
+                 for values in itertools.product(*(axes[n] for n in names)))
+
+
+def _paper_rdl() -> Catalogue:
+    still = {"ego_speed_kmh": 0.0, "target_speed_kmh": 20.0}
+    ev = _FAMILY_ENV["evasive"]
+    return Catalogue(
+        "paper-rdl", "rdl",
+        "paper RDL runs: stationary radar, target at 20 km/h; passing, overlap, braking, crossing, avoidance",
+        (
+            ("passing", _grid(_FAMILY_ENV["passing"], still, clearance_m=(0.5, 1.0, 1.5, 2.0),
+                              direction=("oncoming", "same"), side=("left", "right"))),
+            ("overlap", _grid(_FAMILY_ENV["overlap"], {**still, "approach": "front"},
+                              overlap_pct=(100.0, 75.0, 50.0, 25.0, 0.0, -25.0, -50.0, -75.0, -100.0))),
+            ("braking", _grid(ev, {**still, "approach": "front", "manoeuvre": "brake"},
+                              overlap_pct=(100.0, 50.0, 0.0, -50.0, -100.0))),
+            # starting angles 30 / 45 / 60 deg off the radar boresight: crossing angle_deg 150 / 135 / 120
+            # meeting the ego's front corner (angles <= 120 deg into the side are outside the +-60 deg view)
+            ("crossing", _grid(_FAMILY_ENV["crossing"], {**still, "impact_position": 0.5},
+                               angle_deg=(150.0, 135.0, 120.0), side=("left", "right"))),
+            ("avoidance", _grid(ev, {**still, "approach": "front"}, manoeuvre=("swerve", "turn"))),
+        ),
+    )
+
+
+def _paper_srr() -> Catalogue:
+    still = {"ego_speed_kmh": 0.0}
+    speeds = (10.0, 20.0, 30.0)
+    return Catalogue(
+        "paper-srr", "srr",
+        "paper SRR runs: four corner radars, target at 10-30 km/h; overtaking, overlapping, diagonal",
+        (
+            ("overtaking", _grid(_FAMILY_ENV["passing"], {**still, "direction": "same"},
+                                 side=("left", "right"), target_speed_kmh=speeds)),
+            ("overlapping", _grid(_FAMILY_ENV["overlap"], still, approach=("front", "rear"),
+                                  target_speed_kmh=speeds)),
+            ("diagonal", _grid(_FAMILY_ENV["crossing"], still, angle_deg=(30.0, 45.0, 60.0),
+                               side=("left", "right"), target_speed_kmh=speeds)),
+        ),
+    )
+
+
+def _family(name: str) -> Catalogue:
+    return Catalogue(name, "srr", f"the {name!r} family with its own sampling ranges",
+                     ((name, (Variant(_FAMILY_ENV[name], {}),)),))
+
+
+CATALOGUES: dict[str, Catalogue] = {
+    c.name: c for c in (_paper_rdl(), _paper_srr(), *(_family(f) for f in (*FAMILIES, "mixed")))
+}
+
+
+def catalogue_names() -> list[str]:
+    return list(CATALOGUES)
+
+
+def get_catalogue(name: str) -> Catalogue:
+    if not isinstance(name, str) or name not in CATALOGUES:
+        raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names()}")
+    return CATALOGUES[name]
+
+
+def _check_int(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_sensor_fidelity(sensor: Any, fidelity: Any) -> None:
+    if sensor not in SENSORS:
+        raise ValueError(f"sensor must be one of {list(SENSORS)}, got {sensor!r}")
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {list(FIDELITIES)}, got {fidelity!r}")
+
+
+def catalogue_entry(catalog: str, index: int, seed: int = 0) -> tuple[str, dict[str, Any], int]:
+    """(env id, scenario dict of explicit values, run seed = seed + index) of run `index`."""
+    cat = get_catalogue(catalog)
+    index = _check_int("index", index, 0)
+    seed = _check_int("seed", seed, 0)
+    _, variant = cat.variant(index)
+    return variant.env_id, dict(variant.scenario), seed + index
+
+
+# --- one run -------------------------------------------------------------------------------
+
+@dataclass
+class _RawRun:
+    """A run as plain arrays (PointCloud does not pickle): what a worker sends back."""
+
+    run_id: int
+    family: str
+    seed: int
+    scenario: dict[str, Any]
+    frame_time: np.ndarray
+    frame_offset: np.ndarray
+    detections: np.ndarray
+    truth: np.ndarray
+    truth_valid: np.ndarray
+
+    def to_run(self, split: str) -> Run:
+        o = self.frame_offset
+        frames = [PointCloud(self.detections[o[i]:o[i + 1]], t) for i, t in enumerate(self.frame_time)]
+        return Run(self.run_id, self.family, self.seed, self.scenario, split, self.frame_time, frames,
+                   self.truth, self.truth_valid)
+
+
+def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
+    env_id, scenario, run_seed = catalogue_entry(catalog, index, seed)
+    config = {"sensor": sensor, "fidelity": fidelity, "observation": {"type": "pointcloud"}, "scenario": scenario}
+    env = gym.make(env_id, config=config)
+    try:
+        base = env.unwrapped
+        set_up = base._settings.sensor
+        frames: list[PointCloud] = []
+        states = []
+
+        def capture() -> None:
+            frames.append(base.pointcloud)
+            world = base.world
+            visible = world.visible_fraction(set_up, world.target) > 0.0
+            target = next((st for st, _ in base._scene_truth() if st.object_id == 1), None)
+            states.append(target if visible else None)
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            _, info = env.reset(seed=run_seed)
+            capture()
+            done = False
+            while not done:
+                _, _, terminated, truncated, info = env.step(0)
+                capture()
+                done = terminated or truncated
+    finally:
+        env.close()
+    truth, valid = truth_from_states(states)
+    sizes = np.array([len(f) for f in frames], dtype=np.int64)
+    offsets = np.zeros(len(frames) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    detections = np.concatenate([f.data for f in frames]) if frames else np.zeros(0, dtype=POINT_DTYPE)
+    return _RawRun(index, str(info["family"]), run_seed, dict(info["scenario"]),
+                   np.array([f.t for f in frames], dtype=np.float64), offsets, detections, truth, valid)
+
+
+def record_run(catalog: str, index: int, sensor: str, fidelity: str, seed: int = 0, split: str = "train") -> Run:
+    """Record run `index` of `catalog` (run seed `seed + index`) with action 0 (idle) until done.
+
+    One frame per radar cycle, the reset frame included: the radar PointCloud (fusion
+    frame, t = env time) and the target truth in the sensor frame; truth is not valid
+    where the target is outside the set-up's view (visible_fraction == 0). `split` is
+    only a label here; `record` assigns the real split.
+    """
+    get_catalogue(catalog)
+    _check_sensor_fidelity(sensor, fidelity)
+    return _record_raw(catalog, _check_int("index", index, 0), sensor, fidelity, _check_int("seed", seed, 0)
+                       ).to_run(split)
+
+
+def _task(args: tuple[str, int, str, str, int]) -> _RawRun:
+    return _record_raw(*args)
+
+
+# --- many runs -----------------------------------------------------------------------------
+
+def _raw_runs(catalog: str, sensor: str, fidelity: str, runs: int, seed: int, workers: int) -> Iterator[_RawRun]:
+    """The runs in index order, computed on `workers` spawned processes (in-process for 1)."""
+    tasks = [(catalog, i, sensor, fidelity, seed) for i in range(runs)]
+    if workers == 1:
+        for t in tasks:
+            yield _task(t)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pending: deque[Future] = deque()
+        it = iter(tasks)
+        try:
+            for t in itertools.islice(it, workers * _IN_FLIGHT_PER_WORKER):
+                pending.append(pool.submit(_task, t))
+            while pending:
+                result = pending.popleft().result()
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(pool.submit(_task, nxt))
+                yield result
+        finally:
+            for f in pending:
+                f.cancel()
+
+
+def record(
+    catalog: str,
+    sensor: str,
+    fidelity: str,
+    runs: int,
+    out: str | os.PathLike[str],
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+) -> Path:
+    """Record `runs` runs of `catalog` into the HDF5 dataset `out` (written atomically); returns its path.
+
+    Run i is `catalogue_entry(catalog, i, seed)`; runs are assigned to train / test by
+    `split_runs(range(runs), 0.3, seed)`. The same arguments give a bit-identical dataset
+    for any `workers`. Missing parent directories of `out` are created.
+    """
+    get_catalogue(catalog)
+    _check_sensor_fidelity(sensor, fidelity)
+    runs = _check_int("runs", runs, 1)
+    workers = _check_int("workers", workers, 1)
+    seed = _check_int("seed", seed, 0)
+    if not isinstance(out, (str, os.PathLike)) or not os.fspath(out):
+        raise ValueError(f"out must be a file path, got {out!r}")
+    path = Path(out)
+    if path.is_dir():
+        raise ValueError(f"out must be a file path, got the directory {os.fspath(out)!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    splits = split_runs(range(runs), TEST_FRACTION, seed)
+    workers = min(workers, runs)
+
+    def stream() -> Iterator[Run]:
+        with tqdm(total=runs, desc=f"record {catalog}/{sensor}/{fidelity}", unit="run", disable=not progress) as bar:
+            for raw in _raw_runs(catalog, sensor, fidelity, runs, seed, workers):
+                bar.update(1)
+                yield raw.to_run(splits[raw.run_id])
+
+    write_runs(path, stream(), sensor, fidelity)
+    return path
+
+
+def dataset_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Counts of a dataset file, read run by run: runs, frames, detections, splits, families."""
+    info = open_info(path)
+    n_runs = n_frames = n_det = n_valid = 0
+    splits = {"train": 0, "test": 0}
+    families: dict[str, int] = {}
+    for run in iter_runs(path):
+        n_runs += 1
+        n_frames += run.n_frames
+        n_det += sum(len(f) for f in run.frames)
+        n_valid += int(run.truth_valid.sum())
+        splits[run.split] += 1
+        families[run.family] = families.get(run.family, 0) + 1
+    return {
+        "path": os.fspath(path),
+        "sensor": info["sensor"],
+        "fidelity": info["fidelity"],
+        "runs": n_runs,
+        "frames": n_frames,
+        "detections": n_det,
+        "detections_per_frame": n_det / n_frames if n_frames else 0.0,
+        "frames_with_truth": n_valid,
+        "train": splits["train"],
+        "test": splits["test"],
+        "families": dict(sorted(families.items())),
+    }
+
