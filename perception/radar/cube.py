@@ -1,26 +1,39 @@
 """IF cube synthesis: every scatterer's beat signal over (samples, chirps, virtual antennas), plus thermal noise.
 
 For a scatterer at path range R(t) (one-way equivalent), azimuth theta:
-  s[n, m, k] = a exp(j 2 pi f_b n / fs) exp(j (phi0 + 4 pi R(t_m) f_start / c)) exp(j pi k sin theta)
-with f_b = 2 S R / c (the convention `perception.radar.dsp` processes). The
-cube is built as complex matrix products per block of chirps,
-(N x samples)^T @ (N x chirps*antennas): the slow-time phase uses the exact
-range of every chirp (wheel rotation and Doppler during the CPI), the fast-time
-frequency the block's mid range plus a first-order term in the range change
-inside the block (so range migration over the CPI stays smooth).
+  s[n, m, k] = a exp(j 2 pi f_b(t_m) n / fs) exp(j (phi0 + 4 pi R(t_m) f_start / c)) exp(j pi k sin theta)
+with f_b = 2 S R / c (the convention `perception.radar.dsp` processes); every chirp m uses every
+scatterer's exact range R(t_m), in the slow-time phase (wheel rotation and Doppler during the CPI) and
+in the beat frequency (range migration). The sum over scatterers is a type-1 non-uniform FFT over fast
+time (`_CubeJob`): per block of chirps the tones are spread onto an oversampled grid with a compact
+exponential-of-semicircle kernel and summed by one FFT, so the cost grows with scatterers x chirps x
+antennas x kernel width, not with scatterers x cube size; the relative error of the noise-free cube is
+about 5e-4 (tests/perception/test_radar_speed_equivalence.py checks it against the exact sum).
+`method="blocks"` keeps the former matrix-product synthesis as a reference.
 Amplitudes come from the radar equation, normalised so the noise has unit
 variance per complex sample.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
+import scipy.sparse
 
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
+
+try:  # the C kernel behind scipy.sparse's (CSC matrix) @ (dense matrix), accumulating into a given output
+    from scipy.sparse._sparsetools import csc_matvecs as _csc_matvecs
+except ImportError:  # pragma: no cover - private scipy module; the public product is the fallback
+    _csc_matvecs = None
 
 BOLTZMANN = 1.380649e-23
 
@@ -30,7 +43,7 @@ class LinkBudget:
     """Radar-equation parameters (all [EST]; typical 77 GHz MMIC front ends)."""
 
     tx_power_dbm: float = 12.0
-    antenna_gain_dbi: float = 15.0  # each of transmit and receive, at boresight
+    antenna_gain_dbi: float = 7.0  # each way, at boresight; calibrated so wheels fade by ~14 m (paper)
     noise_figure_db: float = 12.0
     system_loss_db: float = 3.0
     temperature_k: float = 290.0
@@ -49,7 +62,7 @@ class LinkBudget:
         pt = 10 ** ((self.tx_power_dbm - 30) / 10)
         g = 10 ** (self.antenna_gain_dbi / 10)
         k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (self.system_loss_db / 10))
-        pattern = np.clip(np.cos(azimuth), 0.0, None)
+        pattern = np.maximum(np.cos(azimuth), 0.0)
         return rcs_amplitude * pattern * np.sqrt(k / self.noise_power_w(sensor)) / np.maximum(path_range, 0.1) ** 2
 
 
@@ -57,44 +70,335 @@ def chirp_times(sensor: RadarSensor) -> np.ndarray:
     return np.arange(sensor.n_chirps) * sensor.chirp_repetition_s
 
 
+#: Non-uniform FFT over fast time: grid oversampling and kernel width (grid points per tone).
+NUFFT_OVERSAMPLING = 1.25
+NUFFT_KERNEL_WIDTH = 6
+#: Chirps per block: sized by the block's spreading grid (grid points x chirps x antennas, complex64), large
+#: enough that the per-block Python overhead stays small, small enough to stay in the cache (RDL: 6 blocks).
+_BLOCK_BYTES = 4 << 20
+#: Threads that share the blocks of a cube (numpy and scipy release the GIL in the heavy steps).
+_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
+def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray, chunk: int = 65536) -> np.ndarray:
+    """Fill the C-contiguous complex64 array `out` with i.i.d. circular complex Gaussian samples of unit
+    variance (variance 1/2 in I and in Q); returns `out`. The same generator state gives the same samples.
+
+    Box-Muller, exact in distribution: |z|^2 = -ln(1 - U) ~ Exp(1) with U uniform in float64 (the power's
+    tail is resolved to e^-36), the phase 2 pi V with V uniform. The 2n real numbers R cos, R sin of n pairs
+    are i.i.d. N(0, 1/2); per chunk of n samples the cosines fill the first n floats of the chunk's float32
+    view and the sines the other n, so every step is a contiguous SIMD ufunc on cache-resident data (about
+    2x faster than numpy's float32 ziggurat).
+    """
+    if out.dtype != np.complex64 or not out.flags.c_contiguous:
+        raise ValueError("out must be a C-contiguous complex64 array")
+    flat = out.reshape(-1).view(np.float32)
+    n_all = out.size
+    two_pi = np.float32(2 * math.pi)
+    for a in range(0, n_all, chunk):
+        n = min(chunk, n_all - a)
+        seg = flat[2 * a:2 * (a + n)]
+        power = rng.random(n)
+        np.negative(power, out=power)
+        np.log1p(power, out=power)  # ln(1 - U), finite for U < 1
+        np.negative(power, out=power)
+        radius = np.sqrt(power, out=power).astype(np.float32)
+        phase = rng.random(n, dtype=np.float32)
+        phase *= two_pi
+        np.cos(phase, out=seg[:n])
+        np.sin(phase, out=seg[n:])
+        seg[:n] *= radius
+        seg[n:] *= radius
+    return out
+
+
 def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator,
                     t0: float = 0.0, sensor_z: float = 0.0, block_chirps: int = 32,
-                    noise: bool = True) -> np.ndarray:
-    """(n_samples, n_chirps, n_virtual) complex64 cube, noise std 1 per complex sample."""
+                    noise: bool = True, method: str = "nufft") -> np.ndarray:
+    """(n_samples, n_chirps, n_virtual) complex64 cube, noise std 1 per complex sample.
+
+    The cube is built in blocks of chirps, shared by up to `_THREADS` threads; each block is written once:
+    its noise (`circular_gaussian_noise` from a generator of its own, spawned from `rng`, so the cube does not
+    depend on the scheduling and the same `rng` state gives the same cube) plus its signal.
+    method "nufft" (default): the non-uniform FFT (module docstring). method "blocks": the former reference,
+    matrix products per block of `block_chirps` chirps with the fast-time frequency at the block's mid range
+    plus a first-order correction (slower; exact with block_chirps=1).
+    """
+    if method not in ("nufft", "blocks"):
+        raise ValueError(f"method must be 'nufft' or 'blocks', got {method!r}")
     ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
-    cube = np.empty((ns, nm, nk), dtype=np.complex64)
-    if noise:
-        cube.real = rng.standard_normal(cube.shape, dtype=np.float32)
-        cube.imag = rng.standard_normal(cube.shape, dtype=np.float32)
-        cube *= np.float32(math.sqrt(0.5))
-    else:
-        cube[:] = 0
-    if len(sc) == 0:
+    view = _in_view(sensor, sc, link, t0, sensor_z)
+    if method == "blocks":
+        cube = np.zeros((ns, nm, nk), dtype=np.complex64) if view is None else _blocks(sensor, *view, block_chirps)
+        if noise:
+            cube += circular_gaussian_noise(rng, np.empty_like(cube))
         return cube
+    cube = np.empty((ns, nm, nk), dtype=np.complex64)
+    job = _CubeJob(sensor, cube, view, rng if noise else None)
+    failure: list[BaseException] = []
+
+    def helper() -> None:
+        try:
+            job.run()
+        except BaseException as exc:  # re-raised in the calling thread
+            failure.append(exc)
+            job.cancel()
+
+    helpers = [threading.Thread(target=helper, name=f"radar-cube-{i}", daemon=True)
+               for i in range(min(_THREADS, job.n_blocks) - 1)]
+    for thread in helpers:
+        thread.start()
+    try:
+        job.run()
+    except BaseException:
+        job.cancel()
+        raise
+    finally:
+        for thread in helpers:
+            thread.join()
+    if failure:
+        raise failure[0]
+    return cube
+
+
+def _in_view(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, t0: float, sensor_z: float):
+    """(scatterers with a non-zero amplitude, their amplitudes, mid-CPI azimuths, chirp times, sensor_z),
+    or None if there are none. Amplitudes from the radar equation at the range of the middle chirp."""
+    if len(sc) == 0:
+        return None
+    tm = t0 + chirp_times(sensor)
+    mid = sensor.n_chirps // 2
+    az = sc.azimuth(t0 + 0.5 * sensor.cpi_s)
+    amp = link.amplitude(sensor, sc.amplitude, sc.ranges(tm[mid:mid + 1], sensor_z)[:, 0], az)
+    keep = amp > 0
+    if not keep.any():
+        return None
+    return sc.select(keep), amp[keep], az[keep], tm, sensor_z
+
+
+def _wave(sensor: RadarSensor) -> tuple[float, float]:
+    """Wavelength of the slow-time phase, beat cycles per sample per metre of path range."""
     # the chirp starts at the start frequency; with the fast-time sweep the phase progresses at the
     # centre frequency on average, the one the Doppler axis uses
     lam = SPEED_OF_LIGHT / sensor.start_frequency_hz
-    tm = t0 + chirp_times(sensor)
+    return lam, 2.0 * sensor.slope_hz_per_s / SPEED_OF_LIGHT / sensor.sample_rate_hz
+
+
+def _antenna(sensor: RadarSensor, az: np.ndarray) -> np.ndarray:
+    """(N, K) complex64 phases of the virtual array, C-contiguous."""
+    return np.exp(1j * np.pi * np.arange(sensor.n_virtual)[None, :] * np.sin(az)[:, None]).astype(np.complex64)
+
+
+def _blocks(sensor: RadarSensor, sc: Scatterers, amp: np.ndarray, az: np.ndarray, tm: np.ndarray,
+            sensor_z: float, block_chirps: int) -> np.ndarray:
+    """Reference: (N x samples)^T @ (N x chirps*antennas) per block of chirps, the fast-time frequency at
+    the block's mid range plus a first-order term in the range change inside the block. With
+    block_chirps=1 every chirp has its exact range (the correction vanishes): the exact sum of tones."""
+    ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
+    lam, beat = _wave(sensor)
     r_all = sc.ranges(tm, sensor_z)  # (N, M) path ranges of every chirp
-    az = sc.azimuth(t0 + 0.5 * sensor.cpi_s)
-    amp = link.amplitude(sensor, sc.amplitude, r_all[:, nm // 2], az).astype(np.float32)
-    keep = amp > 0
-    r_all, az, amp, phase0 = r_all[keep], az[keep], amp[keep], sc.phase[keep]
-    if len(amp) == 0:
-        return cube
-    ant = np.exp(1j * np.pi * np.arange(nk)[None, :] * np.sin(az)[:, None]).astype(np.complex64)  # (N, K)
-    slow = (amp[:, None] * np.exp(1j * (phase0[:, None] + 4 * np.pi / lam * r_all))).astype(np.complex64)  # (N, M)
+    ant = _antenna(sensor, az)
+    out = np.empty((ns, nm, nk), dtype=np.complex64)
+    slow = (amp[:, None] * np.exp(1j * (sc.phase[:, None] + 4 * np.pi / lam * r_all))).astype(np.complex64)  # (N, M)
     n = np.arange(ns)
-    beat = 2.0 * sensor.slope_hz_per_s / SPEED_OF_LIGHT / sensor.sample_rate_hz  # cycles per sample per metre
     for b0 in range(0, nm, block_chirps):
         b1 = min(b0 + block_chirps, nm)
         r_mid = r_all[:, (b0 + b1) // 2]
         fast = np.exp(2j * np.pi * beat * r_mid[:, None] * n[None, :]).astype(np.complex64)  # (N, ns)
         b = slow[:, b0:b1, None] * ant[:, None, :]  # (N, Bc, K)
         # first-order correction of the beat frequency for the range change inside the block
-        # (exp(j x) ~ 1 + j x, |x| < 0.1 rad): keeps range migration smooth across blocks
+        # (exp(j x) ~ 1 + j x): keeps range migration smooth across blocks
         dr = (r_all[:, b0:b1] - r_mid[:, None]).astype(np.float32)
         fast_n = fast * (2j * np.pi * beat * n[None, :]).astype(np.complex64)
-        cube[:, b0:b1, :] += (fast.T @ b.reshape(len(amp), -1)
-                              + fast_n.T @ (b * dr[:, :, None]).reshape(len(amp), -1)).reshape(ns, b1 - b0, nk)
-    return cube
+        out[:, b0:b1, :] = (fast.T @ b.reshape(len(amp), -1)
+                            + fast_n.T @ (b * dr[:, :, None]).reshape(len(amp), -1)).reshape(ns, b1 - b0, nk)
+    return out
+
+
+class _Workspace:
+    """Scratch arrays reused between calls (a fresh multi-megabyte array costs page faults, and numpy's
+    huge-page zeroing, on every call: more than the arithmetic done in it). One worker uses one at a time:
+    `_workspace()` lends one from a pool."""
+
+    def __init__(self) -> None:
+        self.arrays: dict[tuple, np.ndarray] = {}
+
+    def flat(self, name: str, size: int, dtype: type) -> np.ndarray:
+        """The first `size` elements of a 1-D scratch array (contiguous, contents undefined)."""
+        key = (name, np.dtype(dtype).str)
+        arr = self.arrays.get(key)
+        if arr is None or arr.size < size:
+            arr = self.arrays[key] = np.zeros(size, dtype)
+        return arr[:size]
+
+
+_POOL: list[_Workspace] = []
+_POOL_LOCK = threading.Lock()
+
+
+def _reset_pool() -> None:  # a forked child starts with a free lock (another thread may have held it)
+    global _POOL, _POOL_LOCK
+    _POOL, _POOL_LOCK = [], threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_reset_pool)
+
+
+@contextlib.contextmanager
+def _workspace():
+    with _POOL_LOCK:
+        ws = _POOL.pop() if _POOL else _Workspace()
+    try:
+        yield ws
+    finally:
+        with _POOL_LOCK:
+            _POOL.append(ws)
+
+
+def _es_kernel(d: np.ndarray, width: int, beta: float) -> np.ndarray:
+    """Exponential of semicircle, psi(d) = exp(beta (sqrt(1 - (2d/w)^2) - 1)) on |d| <= w/2, 0 outside."""
+    z = 2.0 * d / width
+    return np.where(np.abs(z) <= 1.0, np.exp(beta * (np.sqrt(np.maximum(1.0 - z * z, 0.0)) - 1.0)), 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _nufft_plan(ns: int) -> tuple[int, float, np.ndarray]:
+    """Grid size L, kernel shape beta and the deconvolution 1 / Psi(n'/L), n' = n - ns // 2 (float32), for
+    ns fast-time samples; Psi(xi) = integral of psi(d) cos(2 pi d xi) dd (psi is even), by Gauss-Legendre
+    quadrature on each unit piece of the support."""
+    w = NUFFT_KERNEL_WIDTH
+    grid = scipy.fft.next_fast_len(math.ceil(NUFFT_OVERSAMPLING * ns))
+    beta = 0.97 * math.pi * w * (1.0 - 0.5 * ns / grid)  # FINUFFT's shape for this oversampling
+    xq, wq = np.polynomial.legendre.leggauss(48)
+    d = (np.arange(w)[:, None] - 0.5 * w + 0.5 * (xq[None, :] + 1.0)).reshape(-1)
+    weights = np.tile(0.5 * wq, w) * _es_kernel(d, w, beta)
+    n_prime = np.arange(ns) - ns // 2
+    big_psi = weights @ np.cos(2 * np.pi * np.outer(d, n_prime) / grid)
+    return grid, beta, (1.0 / big_psi).astype(np.float32)
+
+
+class _CubeJob:
+    """One cube, block of chirps by block of chirps; `run()` may be called from several threads at once
+    (they share the blocks, each block is written to `cube` once).
+
+    Signal, a type-1 non-uniform FFT over fast time: s[n, m, k] = sum_i c_i[m] a_i[k] exp(j 2 pi nu_i[m] n),
+    nu = beat * R_i(t_m) cycles per sample, c the amplitude and slow-time phase, a the antenna phases. With
+    n = n' + ns/2, c_i[m] exp(j 2 pi nu ns/2) is spread with the kernel psi onto an L-point periodic grid at
+    x = L frac(nu): g[u, m, :] = sum_i psi(u - x) c a; then sum_u g[u] exp(j 2 pi u n'/L) / Psi(n'/L) is the
+    sum of tones to the kernel's accuracy (Poisson summation; the aliased terms are what the width and the
+    oversampling control). Per block the spreading is one sparse (L*B x N) @ (N x K) product and the sum
+    one FFT, in the cache.
+    """
+
+    def __init__(self, sensor: RadarSensor, cube: np.ndarray, view, rng: np.random.Generator | None) -> None:
+        self.sensor, self.cube = sensor, cube
+        ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
+        self.grid, self.beta, self.deconv = _nufft_plan(ns)
+        self.n_ext = self.grid + 2 * NUFFT_KERNEL_WIDTH  # w extra grid points on each side, folded back
+        bc = max(1, min(nm, _BLOCK_BYTES // (self.n_ext * nk * 8)))
+        n_blocks = -(-nm // bc)
+        # an even number of blocks (balanced on two threads); never the thread count, which would make the
+        # noise (one generator per block) depend on the machine
+        n_blocks = min(nm, n_blocks + n_blocks % 2)
+        self.bc = -(-nm // n_blocks)
+        self.n_blocks = -(-nm // self.bc)
+        self.signal = view is not None
+        if self.signal:
+            self.sc, amp, az, self.tm, self.sensor_z = view
+            self.amp = amp.astype(np.float32)[:, None]
+            self.phase0 = self.sc.phase[:, None]
+            self.ant = _antenna(sensor, az)
+            self.lam, self.beat = _wave(sensor)
+        self.rngs = None
+        if rng is not None:  # one generator per block, so that threads need not draw in order
+            seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
+            self.rngs = [np.random.Generator(np.random.PCG64(s)) for s in seed.spawn(self.n_blocks)]
+        self.next_block = 0
+        self.lock = threading.Lock()
+
+    def cancel(self) -> None:
+        with self.lock:
+            self.next_block = self.n_blocks
+
+    def run(self) -> None:
+        with _workspace() as ws:
+            while True:
+                with self.lock:
+                    b = self.next_block
+                    self.next_block += 1
+                if b >= self.n_blocks:
+                    return
+                self._block(b, ws)
+
+    def _block(self, b: int, ws: _Workspace) -> None:
+        ns, nm, nk = self.sensor.n_samples, self.sensor.n_chirps, self.sensor.n_virtual
+        b0, b1 = b * self.bc, min((b + 1) * self.bc, nm)
+        buf = ws.flat("cube-block", ns * (b1 - b0) * nk, np.complex64).reshape(ns, b1 - b0, nk)
+        if self.rngs is not None:
+            circular_gaussian_noise(self.rngs[b], buf)
+        else:
+            buf.fill(0)
+        if self.signal:
+            half, grid = ns // 2, self.grid
+            f = self._fast_time_sums(b0, b1, ws)
+            low, high = f[grid - half:], f[:ns - half]  # n' = -ns/2 .. -1 and 0 .. ns - ns/2 - 1
+            low *= self.deconv[:half, None, None]
+            high *= self.deconv[half:, None, None]
+            buf[:half] += low
+            buf[half:] += high
+        self.cube[:, b0:b1] = buf
+
+    def _fast_time_sums(self, b0: int, b1: int, ws: _Workspace) -> np.ndarray:
+        """sum_u g[u] exp(j 2 pi u n'/L) for the chirps b0 .. b1 - 1: (L, B, K), before the deconvolution."""
+        nk, w, grid, bc = self.sensor.n_virtual, NUFFT_KERNEL_WIDTH, self.grid, b1 - b0
+        n_sc = len(self.amp)
+        r = self.sc.ranges(self.tm[b0:b1], self.sensor_z)  # (N, B) exact path ranges of these chirps
+        nu = self.beat * r
+        frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
+        # amplitude and slow-time phase, plus the shift to the centred n'
+        phase = r * (4 * np.pi / self.lam)
+        phase += self.phase0
+        phase += (2 * np.pi * (self.sensor.n_samples // 2)) * frac
+        phase -= (2 * np.pi) * np.floor(phase * (0.5 / np.pi))
+        phase = phase.astype(np.float32)
+        c = np.empty((n_sc, bc), dtype=np.complex64)
+        c.real = np.cos(phase) * self.amp
+        c.imag = np.sin(phase) * self.amp
+        x = frac
+        x *= grid  # tone position in grid points, [0, L)
+        first = np.ceil(x - 0.5 * w)  # first grid point of the kernel support
+        # kernel of tap t at grid point first + t: psi with argument (first + t - x) / (w / 2), in [-1, 1)
+        z = ((first - x) * (2.0 / w)).astype(np.float32)[:, None, :] + _taps(w)[:, None]  # (N, w, B)
+        np.multiply(z, z, out=z)
+        np.subtract(np.float32(1.0), z, out=z)
+        np.maximum(z, np.float32(0.0), out=z)
+        np.sqrt(z, out=z)
+        z -= np.float32(1.0)
+        z *= np.float32(self.beta)
+        np.exp(z, out=z)
+        data = z * c[:, None, :]  # (N, w, B) complex64, chirps fastest: neighbouring grid rows
+        # row of tap t of chirp j in the block's extended grid (L + 2w, B, K): (first + w + t) * B + j
+        idx = np.int32 if max(self.n_ext * bc * nk, (n_sc + 1) * w * bc) < 2**31 else np.int64
+        rows = ((first.astype(idx) + idx(w)) * idx(bc) + np.arange(bc, dtype=idx))[:, None, :] \
+            + (np.arange(w, dtype=idx) * idx(bc))[:, None]
+        indptr = np.arange(n_sc + 1, dtype=idx) * idx(w * bc)
+        ext = ws.flat("nufft-grid", self.n_ext * bc * nk, np.complex64)
+        ext.fill(0)
+        if _csc_matvecs is not None:
+            _csc_matvecs(self.n_ext * bc, n_sc, nk, indptr, rows.reshape(-1), data.reshape(-1),
+                         self.ant.reshape(-1), ext)
+        else:  # pragma: no cover
+            spread = scipy.sparse.csc_matrix((data.reshape(-1), rows.reshape(-1), indptr),
+                                             shape=(self.n_ext * bc, n_sc))
+            ext[:] = (spread @ self.ant).reshape(-1)
+        ext = ext.reshape(self.n_ext, bc, nk)
+        g = ext[w:w + grid]
+        g[:w] += ext[grid + w:]  # grid points L .. L + w - 1 are 0 .. w - 1
+        g[grid - w:] += ext[:w]  # grid points -w .. -1 are L - w .. L - 1
+        return scipy.fft.ifft(g, axis=0, norm="forward", overwrite_x=True, workers=1)
+
+
+@functools.lru_cache(maxsize=32)
+def _taps(w: int) -> np.ndarray:
+    return np.arange(w, dtype=np.float32) * np.float32(2.0 / w)

@@ -10,14 +10,22 @@ design Pfa; range, Doppler and azimuth get interpolation noise that shrinks
 with SNR (Cramér-Rao form) and the sensor's accuracy floor; false alarms are
 Poisson with Pfa times the number of cells. Labels come from the cell's
 strongest scatterer.
+
+The power map, its main-lobe smear and the peak test are evaluated on the
+occupied cells and their neighbours only (`_smeared_peaks`), with the same
+floating-point operations as the dense-map filters, so a frame costs
+O(scatterers) and the results equal the dense computation bit for bit
+(tests/perception/test_radar_speed_equivalence.py).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 
 import numpy as np
-from scipy.ndimage import convolve1d, maximum_filter
+from scipy.ndimage import uniform_filter
 
 from perception.radar.cube import LinkBudget
 from perception.scene import Scatterers
@@ -25,7 +33,62 @@ from perception.sensors import RadarSensor
 from perception.types import Part
 
 
-_MAIN_LOBE = np.array([0.25, 1.0, 0.25])
+_SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
+_OFF3 = np.arange(-1, 2)
+_OFF5 = np.arange(-2, 3)
+
+
+_scratch = threading.local()
+
+
+def _zeros(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two all-zero (n_r + 2) * n_d float64 maps (one zero row above and below), reused between calls
+    (per thread): the caller writes a sparse set of cells and must zero them again."""
+    maps = getattr(_scratch, "maps", None)
+    if maps is None:
+        maps = _scratch.maps = {}
+    if (n_r, n_d) not in maps:
+        maps[(n_r, n_d)] = (np.zeros((n_r + 2) * n_d), np.zeros((n_r + 2) * n_d))
+    return maps[(n_r, n_d)]
+
+
+def _smeared_peaks(occupied: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
+    """The main-lobe smear and the 3x3 peak test of a sparse range-Doppler power map.
+
+    `occupied`: unique cell ids (range bin * n_d + Doppler bin) holding `power`; every other cell is 0.
+    Returns, at the occupied cells, the smeared power (the map convolved with [0.25, 1, 0.25] along range,
+    zero outside, then along Doppler, wrapping) and whether it is a positive local maximum of the smeared map
+    over its 3x3 neighbourhood (range neighbours clipped at the edges, Doppler neighbours wrapping): the dense
+    `convolve1d(convolve1d(p, k, 0, mode="constant"), k, 1, mode="wrap")` and
+    `maximum_filter(size=3, mode=("nearest", "wrap"))`, evaluated only where they can differ from 0, with the
+    same floating-point operations (x * 1 + (x[-1] + x[+1]) * 0.25 per axis), so the results are identical.
+    The cost is O(occupied cells), independent of the map size.
+    """
+    n = len(occupied)
+    if n == 0:
+        return np.zeros(0), np.zeros(0, dtype=bool)
+    p_map, q_map = _zeros(n_r, n_d)  # padded by one zero row on each side: range neighbours need no test
+    row, col = occupied // n_d + 1, occupied % n_d
+    at = row * n_d + col
+    # rows of the 3x3 neighbourhoods, clipped to the map: a range neighbour beyond the edge is the edge cell
+    # itself (mode "nearest", which cannot change a maximum); Doppler columns -2..2, wrapping
+    rows = np.minimum(np.maximum(row[:, None] + _OFF3[None, :], 1), n_r) * n_d  # (n, 3)
+    cols = (col[:, None] + _OFF5[None, :]) % n_d  # (n, 5)
+    # the cells within +-1 range bin of an occupied cell: the only ones the range smear makes non-zero
+    a = (rows + cols[:, 2:3]).reshape(-1)
+    try:
+        p_map[at] = power
+        q_map[a] = p_map[a] * 1.0 + (p_map[a - n_d] + p_map[a + n_d]) * _SIDE_LOBE
+        # Doppler smear on the 3x3 neighbourhood of every occupied cell, from the range-smeared map on the
+        # 3 x 5 cells around it
+        q = q_map[rows[:, :, None] + cols[:, None, :]]  # (n, 3, 5)
+    finally:
+        p_map[at] = 0.0
+        q_map[a] = 0.0
+    smeared = q[:, :, 1:4] * 1.0 + (q[:, :, 0:3] + q[:, :, 2:5]) * _SIDE_LOBE
+    smeared = smeared.reshape(n, 9)
+    here = smeared[:, 4]
+    return here, (here == smeared.max(axis=1)) & (here > 0)
 
 
 def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float:
@@ -36,14 +99,36 @@ def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float
             + 5 * math.log10(sensor.n_virtual))
 
 
+def _gains(sensor: RadarSensor, link: LinkBudget, window_loss_db: float) -> tuple[float, float]:
+    """The signal chain's amplitude gain, and the amplitude of a unit scatterer at 1 m on boresight times it."""
+    g = 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
+    return g, link.amplitude(sensor, np.ones(1), np.ones(1), np.zeros(1))[0] * g
+
+
+_cached_gains = functools.lru_cache(maxsize=64)(_gains)
+
+
+def _chain_gains(sensor: RadarSensor, link: LinkBudget, window_loss_db: float) -> tuple[float, float]:
+    try:
+        return _cached_gains(sensor, link, window_loss_db)
+    except TypeError:  # an unhashable link budget
+        return _gains(sensor, link, window_loss_db)
+
+
 def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
     """Alias radial velocities into [-v_max, v_max)."""
     return (v + v_max) % (2 * v_max) - v_max
 
 
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
-           t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76) -> dict[str, np.ndarray]:
-    """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB), object_id, part, wheel_index."""
+           t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76,
+           peaks: str = "local-max") -> dict[str, np.ndarray]:
+    """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB), object_id, part, wheel_index.
+
+    peaks="local-max" models the 3x3 peak search of the signal chain; peaks="all" models its
+    dense mode, where every cell above the CFAR threshold is a detection at its cell centre."""
+    if peaks == "all":
+        return _detect_dense(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db)
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
     tm = t0 + 0.5 * sensor.cpi_s
@@ -51,7 +136,7 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         r = sc.ranges(tm, sensor_z)
         v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
         az = sc.azimuth(tm)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * _chain_gains(sensor, link, window_loss_db)[0]
         inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
         r, v, az, amp = r[inside], v[inside], az[inside], amp[inside]
         phase = sc.phase[inside]
@@ -59,28 +144,29 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     else:
         r = v = az = amp = phase = np.zeros(0)
         labels = (np.zeros(0, np.int32), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0))
-    ri = np.floor(r / dr).astype(np.int64)
+    ri = np.minimum(np.floor(r / dr).astype(np.int64), n_r - 1)  # r < max range: the clip only catches rounding
     di = np.floor((v + vmax) / dv).astype(np.int64) % n_d
     cell = ri * n_d + di
     # coherent sum per cell, and the strongest member for labels and azimuth
-    field = np.zeros(n_r * n_d, dtype=np.complex128)
-    np.add.at(field, cell, amp * np.exp(1j * phase))
-    power = np.abs(field) ** 2  # relative to the noise power of one cell
     order = np.lexsort((-amp, cell))
     first = np.ones(len(order), dtype=bool)
     first[1:] = cell[order][1:] != cell[order][:-1]
-    strongest = order[first]  # index of the strongest scatterer of each occupied cell
-    # the Hann main lobe spreads every return over neighbouring cells (power 0.25 at +-1 bin):
-    # smear the map the same way so that close returns merge into one peak as in the signal chain
-    pmap = convolve1d(convolve1d(power.reshape(n_r, n_d), _MAIN_LOBE, axis=0, mode="constant"),
-                      _MAIN_LOBE, axis=1, mode="wrap")
-    power = pmap.reshape(-1)
-    peaks = (pmap == maximum_filter(pmap, size=3, mode=("nearest", "wrap"))) & (pmap > 0)
-    cand = strongest[peaks.reshape(-1)[cell[strongest]]]
-    snr = power[cell[cand]]
+    strongest = order[first]  # index of the strongest scatterer of each occupied cell, cells ascending
+    occupied = cell[strongest]  # the sorted occupied cells
+    # (bincount sums every cell's members in scatterer order, as a dense np.add.at would)
+    member = np.empty(len(cell), dtype=np.intp)
+    member[order] = np.cumsum(first) - 1
+    z = amp * np.exp(1j * phase)
+    field = np.empty(len(occupied), dtype=np.complex128)
+    field.real = np.bincount(member, z.real, len(occupied))
+    field.imag = np.bincount(member, z.imag, len(occupied))
+    power = np.abs(field) ** 2  # relative to the noise power of one cell
+    peak_power, is_peak = _smeared_peaks(occupied, power, n_r, n_d)
+    cand = strongest[is_peak]
+    snr = peak_power[is_peak]
     pd = pfa ** (1.0 / (1.0 + snr))
-    hit = cand[rng.random(len(cand)) < pd]
-    snr = power[cell[hit]]
+    hit_sel = rng.random(len(cand)) < pd
+    hit, snr = cand[hit_sel], snr[hit_sel]
     # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor
     s = 1.0 / np.sqrt(2.0 * np.maximum(snr, 1.0))
     rng_meas = r[hit] + rng.normal(0, 1, len(hit)) * dr * s / 1.8
@@ -94,7 +180,7 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
     fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)  # exceedance of an exponential over the threshold
     # RCS estimate from the radar equation inverted at the measured range
-    gain = link.amplitude(sensor, np.ones(1), np.ones(1), np.zeros(1))[0] * 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
+    gain = _chain_gains(sensor, link, window_loss_db)[1]
     all_r = np.concatenate([rng_meas, fa_r])
     all_snr = np.concatenate([snr, fa_snr])
     all_az = np.concatenate([az_meas, fa_az])
@@ -110,4 +196,107 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         "object_id": np.concatenate([oid[hit], np.full(n_fa, -1, np.int32)]),
         "part": np.concatenate([part[hit], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
         "wheel_index": np.concatenate([wheel[hit], np.full(n_fa, -1, np.int8)]),
+    }
+
+
+# CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
+_GUARD, _OUTER = 2, 8
+
+
+def _ring_mean(cells: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> np.ndarray:
+    """Mean power over the CA-CFAR training ring around each cell (box sums on a dense map)."""
+    dense = np.zeros((n_r, n_d))
+    dense.reshape(-1)[cells] = power
+    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
+    s_big = uniform_filter(dense, size=big, mode=("constant", "wrap")) * big * big
+    s_small = uniform_filter(dense, size=small, mode=("constant", "wrap")) * small * small
+    return ((s_big - s_small).reshape(-1)[cells]) / (big * big - small * small)
+# main-lobe spread over the 3x3 neighbourhood (Hann: power 0.25 at +-1 bin per axis)
+_OFFSETS = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)])
+_OFFSET_WEIGHT = np.array([(1.0 if a == 0 else _SIDE_LOBE) * (1.0 if b == 0 else _SIDE_LOBE) for a, b in _OFFSETS])
+
+
+def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
+                  t0: float, sensor_z: float, window_loss_db: float) -> dict[str, np.ndarray]:
+    """Every cell whose main-lobe-smeared power passes the Swerling-1 CFAR draw becomes a detection at the
+    cell centre (FFT bin i sits at i cells); labels and azimuth come from its strongest contribution."""
+    n_r, n_d = sensor.n_samples, sensor.n_chirps
+    dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
+    tm = t0 + 0.5 * sensor.cpi_s
+    hits = {"range": np.zeros(0), "azimuth": np.zeros(0), "doppler": np.zeros(0), "snr_lin": np.zeros(0),
+            "object_id": np.zeros(0, np.int32), "part": np.zeros(0, np.int8), "wheel_index": np.zeros(0, np.int8)}
+    if len(sc):
+        r = sc.ranges(tm, sensor_z)
+        v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
+        az = sc.azimuth(tm)
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * _chain_gains(sensor, link, window_loss_db)[0]
+        inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
+        idx = np.nonzero(inside)[0]
+        # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the
+        # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
+        # (the Hann window weights the middle of the CPI: count the sweep over its central half)
+        v0 = sc.radial_velocity(t0 + 0.25 * sensor.cpi_s, sensor_z)[idx]
+        v1 = sc.radial_velocity(t0 + 0.75 * sensor.cpi_s, sensor_z)[idx]
+        n_sweep = np.maximum(1, np.ceil(np.abs(v1 - v0) / dv).astype(np.int64))
+        rep = np.repeat(np.arange(len(idx)), n_sweep)
+        step = np.arange(len(rep)) - np.repeat(np.cumsum(n_sweep) - n_sweep, n_sweep)
+        v_rep = np.where(n_sweep[rep] > 1, np.minimum(v0, v1)[rep] + (step + 0.5) * dv, v[idx][rep])
+        src_rep = idx[rep]
+        ri = np.minimum(np.rint(r[src_rep] / dr).astype(np.int64), n_r - 1)
+        di = np.rint((wrap_velocity(v_rep, vmax) + vmax) / dv).astype(np.int64) % n_d
+        cell = ri * n_d + di
+        amp_rep = amp[src_rep] / np.sqrt(n_sweep[rep])
+        # coherent sum per cell
+        occ, member = np.unique(cell, return_inverse=True)
+        z = amp_rep * np.exp(1j * sc.phase[src_rep])
+        power = np.abs(np.bincount(member, z.real, len(occ)) + 1j * np.bincount(member, z.imag, len(occ))) ** 2
+        best = np.full(len(occ), -1, np.int64)
+        idx = src_rep
+        order = np.lexsort((-amp_rep, member))
+        first = np.ones(len(order), bool)
+        first[1:] = member[order][1:] != member[order][:-1]
+        best[member[order][first]] = idx[order][first]  # strongest scatterer of each occupied cell
+        # spread each cell over its 3x3 neighbourhood with the main-lobe weights
+        orow, ocol = occ // n_d, occ % n_d
+        nr = orow[:, None] + _OFFSETS[None, :, 0]
+        nd = (ocol[:, None] + _OFFSETS[None, :, 1]) % n_d
+        contrib = power[:, None] * _OFFSET_WEIGHT[None, :]
+        valid = (nr >= 0) & (nr < n_r)
+        ncell = (nr * n_d + nd)[valid]
+        contrib = contrib[valid]
+        source = np.broadcast_to(best[:, None], nr.shape)[valid]
+        cells, inv = np.unique(ncell, return_inverse=True)
+        smeared = np.bincount(inv, contrib, len(cells))
+        order = np.lexsort((-contrib, inv))
+        first = np.ones(len(order), bool)
+        first[1:] = inv[order][1:] != inv[order][:-1]
+        label_src = np.empty(len(cells), np.int64)
+        label_src[inv[order][first]] = source[order][first]
+        # CA-CFAR masking: strong returns in the training ring raise the noise estimate. With the mean
+        # signal power m of the ring, Pd = Pfa^((1 + m) / (1 + S)) (Swerling 1, many training cells).
+        m = _ring_mean(cells, smeared, n_r, n_d)
+        m = m / math.sqrt(sensor.n_virtual)  # in the per-antenna units of the integrated map
+        hit = rng.random(len(cells)) < pfa ** ((1.0 + m) / (1.0 + smeared))
+        cells, snr, src = cells[hit], smeared[hit], label_src[hit]
+        az_sigma = np.hypot(sensor.beamwidth_rad / (1.6 * np.sqrt(2.0 * np.maximum(snr, 1.0))),
+                            math.radians(sensor.azimuth_accuracy_deg))
+        hits = {"range": (cells // n_d) * dr, "azimuth": az[src] + rng.normal(0, 1, len(src)) * az_sigma,
+                "doppler": (cells % n_d) * dv - vmax, "snr_lin": snr, "object_id": sc.object_id[src],
+                "part": sc.part[src], "wheel_index": sc.wheel_index[src]}
+    n_fa = int(rng.poisson(pfa * n_r * n_d))
+    fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)
+    all_r = np.concatenate([hits["range"], rng.integers(0, n_r, n_fa) * dr])
+    all_az = np.concatenate([hits["azimuth"], rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)])
+    all_snr = np.concatenate([hits["snr_lin"], fa_snr])
+    gain = _chain_gains(sensor, link, window_loss_db)[1]
+    pattern = np.clip(np.cos(all_az), 1e-3, None)
+    return {
+        "range": all_r,
+        "azimuth": all_az,
+        "doppler": np.concatenate([hits["doppler"], rng.integers(0, n_d, n_fa) * dv - vmax]),
+        "rcs": 10 * np.log10(np.maximum(all_snr, 1e-12) * np.maximum(all_r, 0.1) ** 4 / (gain * pattern) ** 2),
+        "snr": 10 * np.log10(np.maximum(all_snr, 1e-12)),
+        "object_id": np.concatenate([hits["object_id"], np.full(n_fa, -1, np.int32)]),
+        "part": np.concatenate([hits["part"], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
+        "wheel_index": np.concatenate([hits["wheel_index"], np.full(n_fa, -1, np.int8)]),
     }

@@ -29,6 +29,7 @@ class ProcessingConfig:
     burg_order: int = 4
     cfar: str = "ca"  # or "os"
     peaks: str = "all"  # "all": every CFAR cell is a detection (dense, like the paper's RDL); "local-max": 3x3 peaks
+    max_detections: int | None = None  # per sensor and frame, strongest first (series radars' output lists)
     pfa: float = 1e-5
     guard: tuple[int, int] = (2, 2)
     train: tuple[int, int] = (6, 6)
@@ -40,8 +41,19 @@ class ProcessingConfig:
             raise ValueError(f"peaks must be 'all' or 'local-max', got {self.peaks!r}")
         if self.cfar not in ("ca", "os"):
             raise ValueError(f"cfar must be 'ca' or 'os', got {self.cfar!r}")
+        if self.max_detections is not None and not (isinstance(self.max_detections, int) and self.max_detections >= 1):
+            raise ValueError(f"max_detections must be None or an int >= 1, got {self.max_detections!r}")
         if not 0 < self.pfa < 0.1:
             raise ValueError(f"pfa must be in (0, 0.1), got {self.pfa!r}")
+
+
+# Per set-up defaults: the research radar reports every CFAR cell (~700 detections on a near car, as
+# the paper's RDL database); the series radar reports a short list of peaks (~10 per fused frame). [EST]
+DEFAULT_PROCESSING = {"rdl": ProcessingConfig(peaks="all"), "srr": ProcessingConfig(peaks="local-max", max_detections=4, pfa=1e-6)}
+
+
+def default_processing(sensor: RadarSensor) -> ProcessingConfig:
+    return DEFAULT_PROCESSING.get(sensor.name, ProcessingConfig())
 
 
 def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | VehicleTarget:
@@ -66,13 +78,14 @@ class RadarSimulator:
 
     def __init__(self, sensor: RadarSensor, fidelity: str = "signal", seed: int | np.random.Generator = 0,
                  scene: SceneConfig = SceneConfig(), link: LinkBudget = LinkBudget(),
-                 processing: ProcessingConfig = ProcessingConfig()) -> None:
+                 processing: ProcessingConfig | None = None) -> None:
         if fidelity not in FIDELITIES:
             raise ValueError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
         if not isinstance(sensor, RadarSensor):
             raise TypeError(f"sensor must be a RadarSensor (perception.sensors.RDL or SRR), got {type(sensor).__name__}")
         self.sensor, self.fidelity = sensor, fidelity
-        self.scene, self.link, self.processing = scene, link, processing
+        self.scene, self.link = scene, link
+        self.processing = default_processing(sensor) if processing is None else processing
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
     def scatterers(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
@@ -89,8 +102,9 @@ class RadarSimulator:
         for k, mount in enumerate(self.sensor.mounts):
             sc = self.scatterers(targets, mount, ego_velocity)
             det = self._signal(sc, mount) if self.fidelity == "signal" else detect(
-                self.sensor, sc, self.link, self.rng, self.processing.pfa, sensor_z=mount.z)
-            chunks.append(_fuse(det, mount, k))
+                self.sensor, sc, self.link, self.rng, self.processing.pfa, sensor_z=mount.z,
+                peaks=self.processing.peaks)
+            chunks.append(_fuse(_strongest(det, self.processing.max_detections), mount, k))
         data = np.concatenate(chunks) if chunks else np.zeros(0, POINT_DTYPE)
         return PointCloud(data, t)
 
@@ -108,6 +122,13 @@ class RadarSimulator:
                "doppler": det["doppler"][inside], "snr": det["snr_db"][inside]}
         det.update(_labels(det, sc, self.sensor, self.link, mount.z))
         return det
+
+
+def _strongest(det: dict[str, np.ndarray], n: int | None) -> dict[str, np.ndarray]:
+    if n is None or len(det["snr"]) <= n:
+        return det
+    keep = np.sort(np.argsort(-det["snr"], kind="stable")[:n])
+    return {k: v[keep] for k, v in det.items()}
 
 
 def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, link: LinkBudget,

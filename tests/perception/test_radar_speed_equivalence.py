@@ -1,0 +1,286 @@
+"""The fast radar paths against their references.
+
+- `detect` (sparse main-lobe smear and peak test over the occupied cells) against the dense-map
+  implementation it replaced, frozen below: bit-for-bit equal outputs and the same RNG draws.
+- `synthesize_cube` (non-uniform FFT over fast time, blocks of chirps in threads) against the exact sum of
+  tones (the matrix-product reference with one chirp per block): relative error of the noise-free cube.
+- The cube noise: i.i.d. circular complex Gaussian, unit variance; the same generator state gives the
+  same cube, whatever the number of threads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import convolve1d, maximum_filter
+
+from perception.radar import cube as cube_mod
+from perception.radar.cube import LinkBudget, circular_gaussian_noise, synthesize_cube
+from perception.radar.detection import _smeared_peaks, coherent_gain_db, detect, wrap_velocity
+from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
+from perception.sensors import RDL, SRR, RadarSensor
+from perception.types import Part
+
+LINK = LinkBudget()
+V = 20 / 3.6
+
+
+# --------------------------------------------------------------------------- detection fidelity
+def _dense_detect(sensor, sc, link, rng, pfa, t0=0.0, sensor_z=0.0, window_loss_db=1.76):
+    """The dense-map detect() this project shipped before the sparse one (REFERENCE, frozen)."""
+    n_r, n_d = sensor.n_samples, sensor.n_chirps
+    dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
+    tm = t0 + 0.5 * sensor.cpi_s
+    if len(sc):
+        r = sc.ranges(tm, sensor_z)
+        v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
+        az = sc.azimuth(tm)
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
+        inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
+        r, v, az, amp = r[inside], v[inside], az[inside], amp[inside]
+        phase = sc.phase[inside]
+        labels = (sc.object_id[inside], sc.part[inside], sc.wheel_index[inside], sc.amplitude[inside])
+    else:
+        r = v = az = amp = phase = np.zeros(0)
+        labels = (np.zeros(0, np.int32), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0))
+    ri = np.floor(r / dr).astype(np.int64)
+    di = np.floor((v + vmax) / dv).astype(np.int64) % n_d
+    cell = ri * n_d + di
+    field = np.zeros(n_r * n_d, dtype=np.complex128)
+    np.add.at(field, cell, amp * np.exp(1j * phase))
+    power = np.abs(field) ** 2
+    order = np.lexsort((-amp, cell))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cell[order][1:] != cell[order][:-1]
+    strongest = order[first]
+    lobe = np.array([0.25, 1.0, 0.25])
+    pmap = convolve1d(convolve1d(power.reshape(n_r, n_d), lobe, axis=0, mode="constant"), lobe, axis=1, mode="wrap")
+    power = pmap.reshape(-1)
+    peaks = (pmap == maximum_filter(pmap, size=3, mode=("nearest", "wrap"))) & (pmap > 0)
+    cand = strongest[peaks.reshape(-1)[cell[strongest]]]
+    snr = power[cell[cand]]
+    pd = pfa ** (1.0 / (1.0 + snr))
+    hit = cand[rng.random(len(cand)) < pd]
+    snr = power[cell[hit]]
+    s = 1.0 / np.sqrt(2.0 * np.maximum(snr, 1.0))
+    rng_meas = r[hit] + rng.normal(0, 1, len(hit)) * dr * s / 1.8
+    dop_meas = wrap_velocity(v[hit] + rng.normal(0, 1, len(hit)) * dv * s / 1.8, vmax)
+    az_sigma = np.hypot(sensor.beamwidth_rad * s / 1.6, math.radians(sensor.azimuth_accuracy_deg))
+    az_meas = az[hit] + rng.normal(0, 1, len(hit)) * az_sigma
+    n_fa = int(rng.poisson(pfa * n_r * n_d))
+    fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
+    fa_v = (rng.integers(0, n_d, n_fa) + rng.random(n_fa)) * dv - vmax
+    fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
+    fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)
+    gain = (link.amplitude(sensor, np.ones(1), np.ones(1), np.zeros(1))[0]
+            * 10 ** (coherent_gain_db(sensor, window_loss_db) / 20))
+    all_r = np.concatenate([rng_meas, fa_r])
+    all_snr = np.concatenate([snr, fa_snr])
+    all_az = np.concatenate([az_meas, fa_az])
+    pattern = np.clip(np.cos(all_az), 1e-3, None)
+    rcs = 10 * np.log10(np.maximum(all_snr, 1e-12) * np.maximum(all_r, 0.1) ** 4 / (gain * pattern) ** 2)
+    oid, part, wheel, _ = labels
+    return {
+        "range": all_r, "azimuth": all_az, "doppler": np.concatenate([dop_meas, fa_v]), "rcs": rcs,
+        "snr": 10 * np.log10(np.maximum(all_snr, 1e-12)),
+        "object_id": np.concatenate([oid[hit], np.full(n_fa, -1, np.int32)]),
+        "part": np.concatenate([part[hit], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
+        "wheel_index": np.concatenate([wheel[hit], np.full(n_fa, -1, np.int8)]),
+    }
+
+
+def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
+    rs = np.random.default_rng(seed)
+    targets = [VehicleTarget(rs.uniform(1, 30), rs.uniform(-6, 6), rs.uniform(-math.pi, math.pi), rs.uniform(0, 35),
+                             object_id=i) for i in range(int(rs.integers(0, 4)))]
+    targets += [PointTarget(rs.uniform(0.3, 40), rs.uniform(-10, 10), rs.uniform(-60, 60), rs.uniform(-60, 60),
+                            object_id=9)]
+    cfg = SceneConfig(clutter_density_per_m2=rs.uniform(0, 0.05), mirror_line_y=rs.choice([None, 4.0]))
+    return build_scene(targets, cfg, rs, sensor.fov_half_rad, 0.3)
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype, k
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_sparse_detect_is_the_dense_one_bit_for_bit(seed):
+    sensor = SRR if seed % 4 == 0 else RDL
+    sc = _random_scene(seed, sensor)
+    r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+    _assert_same(detect(sensor, sc, LINK, r1, 1e-5, sensor_z=0.3),
+                 _dense_detect(sensor, sc, LINK, r2, 1e-5, sensor_z=0.3))
+    assert r1.random() == r2.random()  # the same draws, in the same order
+
+
+def test_sparse_detect_on_an_empty_scene_and_a_small_sensor():
+    small = dataclasses.replace(RDL, n_samples=64)
+    for sensor in (RDL, small):
+        sc = build_scene([], SceneConfig(clutter_density_per_m2=0.0), np.random.default_rng(0), sensor.fov_half_rad)
+        _assert_same(detect(sensor, sc, LINK, np.random.default_rng(1), 1e-3),
+                     _dense_detect(sensor, sc, LINK, np.random.default_rng(1), 1e-3))
+
+
+def _dense_smeared_peaks(occupied, power, n_r, n_d):
+    dense = np.zeros(n_r * n_d)
+    dense[occupied] = power
+    lobe = np.array([0.25, 1.0, 0.25])
+    pmap = convolve1d(convolve1d(dense.reshape(n_r, n_d), lobe, axis=0, mode="constant"), lobe, axis=1, mode="wrap")
+    peaks = (pmap == maximum_filter(pmap, size=3, mode=("nearest", "wrap"))) & (pmap > 0)
+    return pmap.reshape(-1)[occupied], peaks.reshape(-1)[occupied]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_sparse_smear_and_peak_test_equal_the_dense_filters_at_the_map_edges(seed):
+    rs = np.random.default_rng(seed)
+    n_r, n_d = 12, 10
+    n = int(rs.integers(1, 60))
+    # crowd the edges: range bins 0 and n_r - 1, Doppler bins 0 and n_d - 1 (wrapping)
+    ri = rs.choice([0, 1, n_r - 2, n_r - 1, *range(n_r)], n)
+    di = rs.choice([0, 1, n_d - 2, n_d - 1, *range(n_d)], n)
+    occupied = np.unique(ri * n_d + di)
+    power = rs.exponential(1.0, len(occupied)) * rs.choice([1.0, 1e-3, 1e3], len(occupied))
+    power[rs.random(len(occupied)) < 0.1] = 0.0  # cells whose returns cancelled exactly
+    got = _smeared_peaks(occupied, power, n_r, n_d)
+    want = _dense_smeared_peaks(occupied, power, n_r, n_d)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+
+
+def test_sparse_smear_of_equal_neighbours_keeps_the_plateau_rule():
+    # two equal cells side by side: both are maxima of the smeared map (ties count as peaks), as densely
+    occupied = np.array([5 * 8 + 3, 5 * 8 + 4])
+    got = _smeared_peaks(occupied, np.array([2.0, 2.0]), 10, 8)
+    want = _dense_smeared_peaks(occupied, np.array([2.0, 2.0]), 10, 8)
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[0], want[0])
+
+
+# --------------------------------------------------------------------------- cube synthesis
+SMALL_RDL = dataclasses.replace(RDL, n_samples=128, n_chirps=96)
+SMALL_SRR = dataclasses.replace(SRR, n_chirps=150)
+
+
+def _car_scene(sensor: RadarSensor, seed: int, **kw) -> Scatterers:
+    targets = kw.pop("targets", [VehicleTarget(8.0, 2.5, math.pi, V)])
+    return build_scene(targets, SceneConfig(**kw), np.random.default_rng(seed), sensor.fov_half_rad, 0.3)
+
+
+def _relative_error(sensor: RadarSensor, sc: Scatterers, t0: float = 0.0) -> float:
+    fast = synthesize_cube(sensor, sc, LINK, np.random.default_rng(0), t0=t0, sensor_z=0.3, noise=False)
+    exact = synthesize_cube(sensor, sc, LINK, np.random.default_rng(0), t0=t0, sensor_z=0.3, noise=False,
+                            method="blocks", block_chirps=1)
+    assert fast.dtype == np.complex64 and fast.shape == (sensor.n_samples, sensor.n_chirps, sensor.n_virtual)
+    assert fast.flags.c_contiguous
+    return float(np.linalg.norm(fast - exact) / np.linalg.norm(exact))
+
+
+def test_cube_matches_the_exact_sum_of_tones_for_the_benchmark_car():
+    """RDL 256 x 512 x 16, one car at 8 m (the benchmark scene): relative error below 1e-2 (the old
+    32-chirp blocks were at 1.1e-2); the non-uniform FFT reaches ~5e-4."""
+    assert _relative_error(RDL, _car_scene(RDL, 0)) < 2e-3
+
+
+@pytest.mark.parametrize("sensor", [SMALL_RDL, SMALL_SRR], ids=["rdl", "srr"])
+@pytest.mark.parametrize("case", ["fast-car", "aliased", "t0", "point"])
+def test_cube_matches_the_exact_sum_of_tones(sensor, case):
+    if case == "fast-car":  # 30 m/s: the wheels spin at ~94 rad/s, strong range migration
+        sc = _car_scene(sensor, 1, targets=[VehicleTarget(6.0, -2.0, 0.3, 30.0)])
+    elif case == "aliased":  # beyond the maximum range: the beat frequency wraps (complex sampling)
+        far = 1.3 * sensor.max_range_m
+        sc = _car_scene(sensor, 2, targets=[VehicleTarget(far, 1.0, math.pi, V), PointTarget(far * 1.7, 0.0)],
+                        clutter_density_per_m2=0.0)
+    elif case == "t0":
+        sc = _car_scene(sensor, 3)
+        assert _relative_error(sensor, sc, t0=0.37) < 2e-3
+        return
+    else:  # a single point at the first range bin
+        sc = _car_scene(sensor, 4, targets=[PointTarget(0.05, 0.0, 1.0)], clutter_density_per_m2=0.0)
+    assert _relative_error(sensor, sc) < 2e-3
+
+
+def test_cube_without_scatterers_in_view_is_noise_only_or_zero():
+    sc = build_scene([PointTarget(-5.0, 0.0)], SceneConfig(clutter_density_per_m2=0.0), np.random.default_rng(0))
+    assert len(sc) > 0  # behind the sensor: the radar equation gives every scatterer amplitude 0
+    zero = synthesize_cube(SMALL_RDL, sc, LINK, np.random.default_rng(0), noise=False)
+    assert not zero.any()
+    noisy = synthesize_cube(SMALL_RDL, sc, LINK, np.random.default_rng(0))
+    assert 0.9 < np.mean(np.abs(noisy) ** 2) < 1.1
+
+
+def test_noise_is_circular_complex_gaussian_with_unit_variance():
+    sc = _car_scene(RDL, 0)
+    cube = synthesize_cube(RDL, sc, LINK, np.random.default_rng(7), sensor_z=0.3)
+    signal = synthesize_cube(RDL, sc, LINK, np.random.default_rng(7), sensor_z=0.3, noise=False)
+    z = (cube - signal).reshape(-1).astype(np.complex128)  # the noise alone, 2M samples
+    n = z.size
+    assert abs(np.mean(z)) < 5 / math.sqrt(n)
+    assert np.mean(np.abs(z) ** 2) == pytest.approx(1.0, abs=5 * math.sqrt(1 / n))
+    assert np.var(z.real) == pytest.approx(0.5, abs=5 * math.sqrt(0.5 / n))
+    assert np.var(z.imag) == pytest.approx(0.5, abs=5 * math.sqrt(0.5 / n))
+    # circular: E[z^2] = 0 (I and Q uncorrelated and of equal power); white: no correlation between neighbours
+    assert abs(np.mean(z * z)) < 5 / math.sqrt(n)
+    assert abs(np.mean(z.real * z.imag)) < 5 * 0.5 / math.sqrt(n)
+    for lag in (1, 16, 2 * RDL.n_chirps * RDL.n_virtual):
+        assert abs(np.mean(z[lag:] * np.conj(z[:-lag]))) < 5 / math.sqrt(n)
+    # Gaussian: |z|^2 ~ Exp(1), tail included; I alone ~ N(0, 1/2)
+    power = np.abs(z) ** 2
+    for x in (0.1, 1.0, 3.0, 8.0):
+        p = math.exp(-x)
+        assert np.mean(power > x) == pytest.approx(p, abs=5 * math.sqrt(p * (1 - p) / n))
+    i = z.real * math.sqrt(2)
+    assert np.mean(i**4) == pytest.approx(3.0, abs=0.02)  # normal kurtosis
+    assert np.mean(np.abs(i) > 3.0) == pytest.approx(0.0026998, abs=5 * math.sqrt(0.0027 / n))
+
+
+def test_circular_gaussian_noise_fills_any_contiguous_complex64_array():
+    out = np.empty((7, 3, 5), np.complex64)
+    assert circular_gaussian_noise(np.random.default_rng(0), out, chunk=8) is out
+    assert np.all(np.isfinite(out)) and len(np.unique(out)) == out.size
+    a = circular_gaussian_noise(np.random.default_rng(3), np.empty(1000, np.complex64))
+    b = circular_gaussian_noise(np.random.default_rng(3), np.empty(1000, np.complex64))
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError):
+        circular_gaussian_noise(np.random.default_rng(0), np.empty((4, 4), np.complex64)[:, ::2])
+    with pytest.raises(ValueError):
+        circular_gaussian_noise(np.random.default_rng(0), np.empty(4, np.complex128))
+
+
+def test_same_seed_same_cube_whatever_the_threads(monkeypatch):
+    sc = _car_scene(SMALL_SRR, 5)
+    cubes = []
+    for threads in (1, 2, 3):
+        monkeypatch.setattr(cube_mod, "_THREADS", threads)
+        cubes.append(synthesize_cube(SMALL_SRR, sc, LINK, np.random.default_rng(11), sensor_z=0.3))
+    for c in cubes[1:]:
+        np.testing.assert_array_equal(c, cubes[0])
+    other = synthesize_cube(SMALL_SRR, sc, LINK, np.random.default_rng(12), sensor_z=0.3)
+    assert not np.array_equal(other, cubes[0])
+    # the generator advances: two cubes in a row differ
+    rng = np.random.default_rng(11)
+    first = synthesize_cube(SMALL_SRR, sc, LINK, rng, sensor_z=0.3)
+    np.testing.assert_array_equal(first, cubes[0])
+    assert not np.array_equal(synthesize_cube(SMALL_SRR, sc, LINK, rng, sensor_z=0.3), first)
+
+
+def test_a_failing_block_is_raised_in_the_caller(monkeypatch):
+    sc = _car_scene(SMALL_RDL, 0)
+
+    def boom(self, b0, b1, ws):
+        raise RuntimeError("block failed")
+
+    monkeypatch.setattr(cube_mod._CubeJob, "_fast_time_sums", boom)
+    monkeypatch.setattr(cube_mod, "_THREADS", 2)
+    with pytest.raises(RuntimeError, match="block failed"):
+        synthesize_cube(SMALL_RDL, sc, LINK, np.random.default_rng(0), sensor_z=0.3)
+
+
+def test_bad_method():
+    with pytest.raises(ValueError, match="method"):
+        synthesize_cube(RDL, _car_scene(RDL, 0), LINK, np.random.default_rng(0), method="fast")
