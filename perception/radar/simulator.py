@@ -143,7 +143,7 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame
     tk = np.linspace(0.0, sensor.cpi_s, 9)
     vmax = sensor.max_unambiguous_velocity_mps
-    xs, ys, zs = sc.positions(tk)
+    xs, ys, _ = sc.positions(tk)
     r_k = sc.ranges(tk, sensor_z)
     v_k = np.stack([sc.radial_velocity(t, sensor_z) for t in tk], axis=1)
     v_k = (v_k + vmax) % (2 * vmax) - vmax

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from perception.scene import (PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene,
-                              double_bounce_ghosts, mirror_ghosts, occluded, vehicle_scatterers)
+                              mirror_ghosts, occluded, vehicle_scatterers)
 from perception.types import Part
 
 V = 20 / 3.6

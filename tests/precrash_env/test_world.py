@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 import pytest
 from highway_env.vehicle.kinematics import Vehicle
 from scipy.integrate import solve_ivp
