@@ -1,11 +1,19 @@
-"""`precrash` subcommands: evaluate, demo, bench."""
+"""`precrash` entry point: evaluate, demo, record, report, bench, plus every `cmd_*` module.
+
+A command family lives in its own `precrash_cli/cmd_<family>.py` with
+`register(groups: Subcommands)`; it is discovered here, so families never edit
+this file to add a command.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import pkgutil
 import sys
 import time
+from dataclasses import dataclass
 
 import precrash_env
 from policies.evaluate import format_summary, results_payload, run_episodes, summarise, write_json_atomic
@@ -91,12 +99,14 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    if args.what == "radar":
-        from benchmarks.bench_radar import format_results, run as run_radar
+def cmd_bench_radar(args: argparse.Namespace) -> int:
+    from benchmarks.bench_radar import format_results, run
 
-        print(format_results(run_radar(args.repeats)))
-        return 0
+    print(format_results(run(args.repeats)))
+    return 0
+
+
+def cmd_bench_env(args: argparse.Namespace) -> int:
     from benchmarks.bench_env import format_rows, run
 
     print(format_rows(run(args.steps, args.repeats)))
@@ -161,19 +171,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-progress", action="store_true")
     d.set_defaults(func=cmd_demo)
 
-    r = sub.add_parser("report", help="reports: 'sensor' = detection statistics per distance interval vs the paper")
-    r.add_argument("what", choices=["sensor"])
+    report = sub.add_parser("report", help="reports beside the paper's figures (see `precrash report -h`)")
+    reports = report.add_subparsers(dest="report", required=True)
+    r = reports.add_parser("sensor", help="detection statistics per distance interval vs the paper")
     r.add_argument("--sensor", default="both", choices=["rdl", "srr", "both"])
     r.add_argument("--fidelity", default="detection", choices=["detection", "signal"])
     r.add_argument("--passes", type=int, default=3)
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=cmd_report)
 
-    b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("what", choices=["env", "radar"])
+    bench = sub.add_parser("bench", help="speed benchmarks (see `precrash bench -h`)")
+    benches = bench.add_subparsers(dest="bench", required=True)
+    b = benches.add_parser("env", help="env steps/s vs highway-fast-v0")
     b.add_argument("--steps", type=int, default=2000)
     b.add_argument("--repeats", type=int, default=5)
-    b.set_defaults(func=cmd_bench)
+    b.set_defaults(func=cmd_bench_env)
+    b = benches.add_parser("radar", help="signal and detection fidelity frame times vs the FFT floor")
+    b.add_argument("--repeats", type=int, default=5)
+    b.set_defaults(func=cmd_bench_radar)
 
     r = sub.add_parser("record", help="record radar runs of a scenario catalogue into an HDF5 dataset")
     r.add_argument("--catalog", required=True,
@@ -186,7 +201,28 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=2, help="worker processes")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=cmd_record)
+
+    groups = Subcommands(top=sub, report=reports, bench=benches)
+    for module in command_modules():
+        module.register(groups)
     return p
+
+
+@dataclass(frozen=True)
+class Subcommands:
+    """Where a `precrash_cli.cmd_*` module adds its parsers (each sets `func`)."""
+
+    top: argparse._SubParsersAction
+    report: argparse._SubParsersAction
+    bench: argparse._SubParsersAction
+
+
+def command_modules() -> list:
+    """Every `precrash_cli/cmd_*.py`, imported, in name order: one file per command family."""
+    import precrash_cli
+
+    names = sorted(m.name for m in pkgutil.iter_modules(precrash_cli.__path__) if m.name.startswith("cmd_"))
+    return [importlib.import_module(f"precrash_cli.{name}") for name in names]
 
 
 def main(argv: list[str] | None = None) -> int:
