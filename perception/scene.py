@@ -180,86 +180,106 @@ def empty_scatterers() -> Scatterers:
     return Scatterers(*(z,) * len(_FIELDS), zi, zi.astype(np.int8), zi.astype(np.int8), z)
 
 
+def _column(value: np.ndarray | float, n: int, dtype: type) -> np.ndarray:
+    value = np.asarray(value, dtype=dtype)
+    return np.full(n, value, dtype=dtype) if value.ndim == 0 else value.copy()
+
+
 def _make(n: int, **arrays: np.ndarray | float) -> Scatterers:
-    out = {k: np.broadcast_to(np.asarray(arrays.get(k, 0.0), dtype=float), (n,)).copy() for k in _FIELDS}
-    out["amplitude"] = np.broadcast_to(np.asarray(arrays["amplitude"], dtype=float), (n,)).copy()
+    """Scatterers from per-point arrays or scalars (broadcast); missing float fields are 0."""
+    out = {k: _column(arrays.get(k, 0.0), n, float) for k in _FIELDS}
     return Scatterers(**out,
                       object_id=np.full(n, int(arrays.get("object_id", 0)), dtype=np.int32),
-                      part=np.broadcast_to(np.asarray(arrays.get("part", int(Part.BODY)), dtype=np.int8), (n,)).copy(),
-                      wheel_index=np.broadcast_to(np.asarray(arrays.get("wheel_index", -1), dtype=np.int8), (n,)).copy(),
-                      path_factor=np.broadcast_to(np.asarray(arrays.get("path_factor", 1.0), dtype=float), (n,)).copy())
+                      part=_column(arrays.get("part", int(Part.BODY)), n, np.int8),
+                      wheel_index=_column(arrays.get("wheel_index", -1), n, np.int8),
+                      path_factor=_column(arrays.get("path_factor", 1.0), n, float))
 
 
-def _swerling1(rng: np.random.Generator, n: int, rcs_each_m2: float) -> np.ndarray:
+def _swerling1(rng: np.random.Generator, n: int, rcs_each_m2: float | np.ndarray) -> np.ndarray:
     """Amplitudes with exponentially distributed power of mean rcs_each (Swerling 1)."""
-    return np.sqrt(rng.exponential(rcs_each_m2, n))
+    return np.sqrt(rng.exponential(1.0, n) * rcs_each_m2)
+
+
+# corner offsets in units of (half length, half width), counter-clockwise from front-left, and the
+# outward normals of the edges that follow each corner: left, rear, right, front
+_CORNERS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+_NORMALS = np.array([[0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])
 
 
 def vehicle_scatterers(target: VehicleTarget, cfg: SceneConfig, rng: np.random.Generator,
                        sensor_xy: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
-    """Body and wheel scatterers of one car as seen from sensor_xy (sensor frame)."""
+    """Body and wheel scatterers of one car as seen from sensor_xy (sensor frame).
+
+    All edges and wheels are drawn in one vectorised pass (no loop per edge or wheel)."""
     c, s = math.cos(target.heading), math.sin(target.heading)
     hl, hw = 0.5 * target.length, 0.5 * target.width
-    # corner offsets in the body frame, counter-clockwise from front-left
-    corners = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-    normals = np.array([[0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])  # left, rear, right, front edges
+    corners = _CORNERS * (hl, hw)
     rot = np.array([[c, -s], [s, c]])
     centre = np.array([target.x, target.y])
     los_body = rot.T @ (np.asarray(sensor_xy, dtype=float) - centre)  # sensor position in the body frame
     v_body = np.array([target.speed * c, target.speed * s])
 
-    parts = []
     # --- body: edges whose outward normal faces the sensor ---
-    for e in range(4):
-        p0, p1 = corners[e], corners[(e + 1) % 4]
-        mid = 0.5 * (p0 + p1)
-        facing = float(normals[e] @ (los_body - mid))
-        if facing <= 0.0:
-            continue
-        edge_len = float(np.linalg.norm(p1 - p0))
-        n = max(1, int(rng.poisson(cfg.body_points_per_m * edge_len)))
-        # position along the edge: a uniform share plus a share concentrated near both corners
-        near_corner = rng.random(n) < cfg.corner_share
-        u = rng.random(n)
-        d = np.minimum(rng.exponential(cfg.corner_spread_m, n) / edge_len, 1.0)
-        u = np.where(near_corner, np.where(rng.random(n) < 0.5, d, 1.0 - d), u)
-        depth = np.minimum(rng.exponential(cfg.penetration_m / 3.0, n), cfg.penetration_m)
-        pts = p0[None] + u[:, None] * (p1 - p0)[None] - depth[:, None] * normals[e][None]
-        world = centre[None] + pts @ rot.T
-        # points rotate with the body's yaw rate: v = v_body + omega x r
-        r = world - centre[None]
-        vx = v_body[0] - target.yaw_rate * r[:, 1]
-        vy = v_body[1] + target.yaw_rate * r[:, 0]
-        cos_inc = facing / max(np.linalg.norm(los_body - mid), 1e-9)
-        rcs_each = 10 ** (cfg.body_rcs_dbsm / 10) * cos_inc / max(cfg.body_points_per_m * (target.length + target.width), 1.0)
-        parts.append(_make(n, x=world[:, 0], y=world[:, 1], z=cfg.body_height_m, vx=vx, vy=vy,
-                           amplitude=_swerling1(rng, n, rcs_each), phase=rng.uniform(0, 2 * np.pi, n),
-                           object_id=target.object_id, part=int(Part.BODY)))
+    p0, p1 = corners, np.roll(corners, -1, axis=0)
+    mid = 0.5 * (p0 + p1)
+    facing = np.einsum("ij,ij->i", _NORMALS, los_body[None] - mid)
+    edges = np.nonzero(facing > 0.0)[0]
+    edge_len = np.linalg.norm(p1 - p0, axis=1)[edges]
+    counts = np.maximum(1, rng.poisson(cfg.body_points_per_m * edge_len))
+    e = np.repeat(edges, counts)
+    length_e = np.repeat(edge_len, counts)
+    n = len(e)
+    # position along the edge: a uniform share plus a share concentrated near both corners
+    near_corner = rng.random(n) < cfg.corner_share
+    u = rng.random(n)
+    d = np.minimum(rng.exponential(cfg.corner_spread_m, n) / length_e, 1.0)
+    u = np.where(near_corner, np.where(rng.random(n) < 0.5, d, 1.0 - d), u)
+    depth = np.minimum(rng.exponential(cfg.penetration_m / 3.0, n), cfg.penetration_m)
+    pts = p0[e] + u[:, None] * (p1 - p0)[e] - depth[:, None] * _NORMALS[e]
+    r = pts @ rot.T  # offsets from the centre in the sensor frame
+    cos_inc = facing[edges] / np.maximum(np.linalg.norm(los_body[None] - mid[edges], axis=1), 1e-9)
+    rcs_each = (10 ** (cfg.body_rcs_dbsm / 10) * np.repeat(cos_inc, counts)
+                / max(cfg.body_points_per_m * (target.length + target.width), 1.0))
+    body_amp = _swerling1(rng, n, rcs_each)
+    body_phase = rng.uniform(0, 2 * np.pi, n)
 
     # --- wheels: near-side wheels face the sensor; end-on views see them faintly ---
     half_base = 0.5 * cfg.wheelbase_fraction * target.length
-    omega = target.speed / cfg.wheel_radius_m  # rolling without slip
-    rng_dist = max(np.linalg.norm(los_body), 1e-9)
-    for w, (wx, wy) in enumerate(((half_base, hw - cfg.wheel_inset_m), (-half_base, hw - cfg.wheel_inset_m),
-                                  (-half_base, -hw + cfg.wheel_inset_m), (half_base, -hw + cfg.wheel_inset_m))):
-        side = 1.0 if wy > 0 else -1.0
-        side_facing = side * los_body[1] / rng_dist  # cosine between the side normal and the line of sight
-        visibility = max(side_facing, 0.0)
-        if visibility <= 0.0 and abs(los_body[0]) / rng_dist > 0.97:
-            visibility = cfg.end_on_wheel_visibility  # seen through the gap under the bumper
-        if visibility <= 0.0:
-            continue
-        n = cfg.wheel_points
-        rho = cfg.wheel_radius_m * np.sqrt(rng.uniform(0.05, 1.0, n))  # uniform over the wheel disc
-        phi0 = rng.uniform(-np.pi, np.pi, n)
-        hub = centre + rot @ np.array([wx, wy])
-        atten = np.where(np.sin(phi0) > 0.5, cfg.wheel_arch_attenuation, 1.0)
-        rcs_each = 10 ** (cfg.wheel_rcs_dbsm / 10) * visibility / n
-        parts.append(_make(n, x=hub[0], y=hub[1], z=cfg.wheel_radius_m, vx=v_body[0], vy=v_body[1],
-                           ux=c, uy=s, rho=rho, phi0=phi0, omega=omega,
-                           amplitude=atten * _swerling1(rng, n, rcs_each), phase=rng.uniform(0, 2 * np.pi, n),
-                           object_id=target.object_id, part=int(Part.WHEEL), wheel_index=w))
-    return Scatterers.concat(parts)
+    hubs_body = np.array([[half_base, 1.0], [-half_base, 1.0], [-half_base, -1.0], [half_base, -1.0]])
+    hubs_body[:, 1] *= hw - cfg.wheel_inset_m
+    rng_dist = max(float(np.linalg.norm(los_body)), 1e-9)
+    side_facing = np.sign(hubs_body[:, 1]) * los_body[1] / rng_dist  # cosine of side normal and line of sight
+    visibility = np.maximum(side_facing, 0.0)
+    if abs(los_body[0]) / rng_dist > 0.97:  # seen through the gap under the bumper
+        visibility = np.where(visibility <= 0.0, cfg.end_on_wheel_visibility, visibility)
+    wheels = np.nonzero(visibility > 0.0)[0]
+    m = cfg.wheel_points * len(wheels)
+    w = np.repeat(wheels, cfg.wheel_points)
+    rho = cfg.wheel_radius_m * np.sqrt(rng.uniform(0.05, 1.0, m))  # uniform over the wheel disc
+    phi0 = rng.uniform(-np.pi, np.pi, m)
+    hubs = centre + hubs_body @ rot.T
+    atten = np.where(np.sin(phi0) > 0.5, cfg.wheel_arch_attenuation, 1.0)
+    wheel_amp = atten * _swerling1(rng, m, 10 ** (cfg.wheel_rcs_dbsm / 10) * visibility[w] / cfg.wheel_points)
+    wheel_phase = rng.uniform(0, 2 * np.pi, m)
+
+    # points rotate with the body's yaw rate: v = v_body + omega x r (hubs move with the body too)
+    hub_r = hubs[w] - centre
+    x = np.concatenate([centre[0] + r[:, 0], hubs[w, 0]])
+    y = np.concatenate([centre[1] + r[:, 1], hubs[w, 1]])
+    rx, ry = np.concatenate([r[:, 0], hub_r[:, 0]]), np.concatenate([r[:, 1], hub_r[:, 1]])
+    wheel = np.concatenate([np.zeros(n, bool), np.ones(m, bool)])
+    yaw = np.where(wheel, 0.0, target.yaw_rate)  # wheel hubs keep the former model: body velocity only
+    return Scatterers(
+        x=x, y=y, z=np.where(wheel, cfg.wheel_radius_m, cfg.body_height_m),
+        vx=v_body[0] - yaw * ry, vy=v_body[1] + yaw * rx,
+        ux=np.where(wheel, c, 0.0), uy=np.where(wheel, s, 0.0),
+        rho=np.concatenate([np.zeros(n), rho]), phi0=np.concatenate([np.zeros(n), phi0]),
+        omega=np.where(wheel, target.speed / cfg.wheel_radius_m, 0.0),  # rolling without slip
+        amplitude=np.concatenate([body_amp, wheel_amp]), phase=np.concatenate([body_phase, wheel_phase]),
+        object_id=np.full(n + m, target.object_id, np.int32),
+        part=np.where(wheel, int(Part.WHEEL), int(Part.BODY)).astype(np.int8),
+        wheel_index=np.concatenate([np.full(n, -1), w]).astype(np.int8),
+        path_factor=np.ones(n + m))
 
 
 def point_scatterers(target: PointTarget, rng: np.random.Generator, z: float = 0.5) -> Scatterers:

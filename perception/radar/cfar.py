@@ -42,7 +42,6 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
-import scipy.ndimage
 import scipy.optimize
 import scipy.special
 import scipy.stats
@@ -234,6 +233,27 @@ def os_noise_scale(n_train: int, k: int, n_integrated: int = 1) -> float:
 
 
 # --------------------------------------------------------------------------- detectors
+def box_sums(p: NDArray[np.floating], sizes: tuple[tuple[int, int], ...]) -> tuple[NDArray[np.float64], ...]:
+    """Sum of `p` over a centred (odd rows x odd cols) box around every cell, one map per size: zero beyond
+    the first (range) axis, circular along the second (Doppler). All sizes from one float64 integral image
+    of the map padded by the largest half-size (two cumulative sums, then four gathers per size)."""
+    n_r, n_d = p.shape
+    hr = max(sz[0] for sz in sizes) // 2
+    hd = max(sz[1] for sz in sizes) // 2
+    cols = np.arange(-hd, n_d + hd) % n_d  # the circular Doppler margin
+    sat = np.zeros((n_r + 2 * hr + 1, len(cols) + 1))
+    sat[1 + hr:1 + hr + n_r, 1:] = p[:, cols]
+    np.cumsum(sat, axis=0, out=sat)
+    np.cumsum(sat, axis=1, out=sat)
+    out = []
+    for rows_, cols_ in sizes:
+        a, b = rows_ // 2, cols_ // 2
+        r0, r1 = slice(hr - a, hr - a + n_r), slice(hr + a + 1, hr + a + 1 + n_r)
+        c0, c1 = slice(hd - b, hd - b + n_d), slice(hd + b + 1, hd + b + 1 + n_d)
+        out.append(sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0])
+    return tuple(out)
+
+
 def ca_cfar_2d(
     power_map: NDArray[np.floating],
     guard: tuple[int, int] = (2, 2),
@@ -243,8 +263,8 @@ def ca_cfar_2d(
 ) -> CfarResult:
     """Cell-averaging CFAR on a square-law (n_range, n_doppler) map.
 
-    Ring sums come from two box sums (`scipy.ndimage.uniform_filter`, zero outside the
-    range axis, circular over Doppler) minus each other; the number of existing training
+    Ring sums come from two box sums (`box_sums`: zero outside the range axis, circular over
+    Doppler) minus each other; the number of existing training
     cells per range row sets the per-row threshold factor (see module docstring).
 
     Args:
@@ -262,9 +282,7 @@ def ca_cfar_2d(
     n_r = p.shape[0]
     outer = (2 * (g[0] + t[0]) + 1, 2 * (g[1] + t[1]) + 1)
     inner = (2 * g[0] + 1, 2 * g[1] + 1)
-    modes = ("constant", "wrap")
-    s_out = scipy.ndimage.uniform_filter(p, size=outer, mode=modes, cval=0.0) * (outer[0] * outer[1])
-    s_in = scipy.ndimage.uniform_filter(p, size=inner, mode=modes, cval=0.0) * (inner[0] * inner[1])
+    s_out, s_in = box_sums(p, (outer, inner))
     counts = training_cell_counts(n_r, g, t)
     noise = np.maximum(s_out - s_in, 0.0) / counts[:, None]
     uniq, inv = np.unique(counts, return_inverse=True)

@@ -27,6 +27,7 @@ import numpy as np
 import scipy.fft
 import scipy.sparse
 
+from perception.radar.dsp import WindowSpec, fft_weights
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
 
@@ -80,35 +81,21 @@ _BLOCK_BYTES = 4 << 20
 _THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
-def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray, chunk: int = 65536) -> np.ndarray:
+def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
     """Fill the C-contiguous complex64 array `out` with i.i.d. circular complex Gaussian samples of unit
     variance (variance 1/2 in I and in Q); returns `out`. The same generator state gives the same samples.
 
-    Box-Muller, exact in distribution: |z|^2 = -ln(1 - U) ~ Exp(1) with U uniform in float64 (the power's
-    tail is resolved to e^-36), the phase 2 pi V with V uniform. The 2n real numbers R cos, R sin of n pairs
-    are i.i.d. N(0, 1/2); per chunk of n samples the cosines fill the first n floats of the chunk's float32
-    view and the sines the other n, so every step is a contiguous SIMD ufunc on cache-resident data (about
-    2x faster than numpy's float32 ziggurat).
+    The interleaved (I, Q) floats are drawn by torch's vectorised normal sampler (Box-Muller on float32
+    uniforms, about 1.8x faster than numpy's fastest float32 path here), seeded by one draw from `rng`;
+    the only departure from the exact law is the tail of |z|^2 ~ Exp(1), cut at about 16.6 (probability
+    6e-8 per sample), far beyond what a CFAR threshold at Pfa >= 1e-7 over integrated cells reaches.
     """
     if out.dtype != np.complex64 or not out.flags.c_contiguous:
         raise ValueError("out must be a C-contiguous complex64 array")
-    flat = out.reshape(-1).view(np.float32)
-    n_all = out.size
-    two_pi = np.float32(2 * math.pi)
-    for a in range(0, n_all, chunk):
-        n = min(chunk, n_all - a)
-        seg = flat[2 * a:2 * (a + n)]
-        power = rng.random(n)
-        np.negative(power, out=power)
-        np.log1p(power, out=power)  # ln(1 - U), finite for U < 1
-        np.negative(power, out=power)
-        radius = np.sqrt(power, out=power).astype(np.float32)
-        phase = rng.random(n, dtype=np.float32)
-        phase *= two_pi
-        np.cos(phase, out=seg[:n])
-        np.sin(phase, out=seg[n:])
-        seg[:n] *= radius
-        seg[n:] *= radius
+    import torch  # lazily: only the signal fidelity needs it
+
+    gen = torch.Generator().manual_seed(int(rng.integers(0, 2**63)))
+    torch.from_numpy(out.reshape(-1).view(np.float32)).normal_(0.0, math.sqrt(0.5), generator=gen)
     return out
 
 
@@ -134,7 +121,29 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
             cube += circular_gaussian_noise(rng, np.empty_like(cube))
         return cube
     cube = np.empty((ns, nm, nk), dtype=np.complex64)
-    job = _CubeJob(sensor, cube, view, rng if noise else None)
+    _run(_CubeJob(sensor, cube, view, rng if noise else None))
+    return cube
+
+
+def synthesize_range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator,
+                             t0: float = 0.0, sensor_z: float = 0.0, window: WindowSpec = "hann") -> np.ndarray:
+    """(n_samples, n_chirps, n_virtual) complex64 range-Doppler cube of one frame: what
+    `dsp.doppler_fft(dsp.range_fft(synthesize_cube(...), window), window)` gives for the same `rng` state
+    (to float32 rounding), in fewer passes over memory: each block of chirps is weighted by both windows
+    and range-transformed while in the cache, then one Doppler FFT runs in place."""
+    ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
+    w_range, _ = fft_weights(window, ns, ns, False)
+    w_doppler, shift = fft_weights(window, nm, nm, True)
+    cube = np.empty((ns, nm, nk), dtype=np.complex64)
+    job = _CubeJob(sensor, cube, _in_view(sensor, sc, link, t0, sensor_z), rng,
+                   weights=np.outer(w_range, w_doppler).astype(np.float32))
+    _run(job)
+    out = scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1)
+    return np.fft.fftshift(out, axes=1) if shift else out
+
+
+def _run(job: "_CubeJob") -> None:
+    """Run the job's blocks on up to `_THREADS` threads; an exception in any of them is re-raised here."""
     failure: list[BaseException] = []
 
     def helper() -> None:
@@ -158,7 +167,6 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
             thread.join()
     if failure:
         raise failure[0]
-    return cube
 
 
 def _in_view(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, t0: float, sensor_z: float):
@@ -291,8 +299,11 @@ class _CubeJob:
     one FFT, in the cache.
     """
 
-    def __init__(self, sensor: RadarSensor, cube: np.ndarray, view, rng: np.random.Generator | None) -> None:
-        self.sensor, self.cube = sensor, cube
+    def __init__(self, sensor: RadarSensor, cube: np.ndarray, view, rng: np.random.Generator | None,
+                 weights: np.ndarray | None = None) -> None:
+        # weights: None (the IF cube), or (samples, chirps) float32 input weights of a range FFT done per
+        # block (range window times Doppler window, for `synthesize_range_doppler`)
+        self.sensor, self.cube, self.weights = sensor, cube, weights
         ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
         self.grid, self.beta, self.deconv = _nufft_plan(ns)
         self.n_ext = self.grid + 2 * NUFFT_KERNEL_WIDTH  # w extra grid points on each side, folded back
@@ -347,7 +358,11 @@ class _CubeJob:
             high *= self.deconv[half:, None, None]
             buf[:half] += low
             buf[half:] += high
-        self.cube[:, b0:b1] = buf
+        if self.weights is None:
+            self.cube[:, b0:b1] = buf
+        else:
+            buf *= self.weights[:, b0:b1, None]
+            self.cube[:, b0:b1] = scipy.fft.fft(buf, axis=0, overwrite_x=True, workers=1)
 
     def _fast_time_sums(self, b0: int, b1: int, ws: _Workspace) -> np.ndarray:
         """sum_u g[u] exp(j 2 pi u n'/L) for the chirps b0 .. b1 - 1: (L, B, K), before the deconvolution."""

@@ -25,7 +25,6 @@ import math
 import threading
 
 import numpy as np
-from scipy.ndimage import uniform_filter
 
 from perception.radar.cube import LinkBudget
 from perception.scene import Scatterers
@@ -203,14 +202,46 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
 _GUARD, _OUTER = 2, 8
 
 
+def _circular_span(cols: np.ndarray, n: int) -> tuple[int, int]:
+    """(start, length) of the shortest circular arc of 0..n-1 that holds every value of `cols`."""
+    u = np.unique(cols)
+    gaps = np.diff(np.append(u, u[0] + n))  # gap after each occupied column, the last one wrapping
+    k = int(np.argmax(gaps))
+    return int(u[(k + 1) % len(u)]), int(n - gaps[k] + 1)
+
+
 def _ring_mean(cells: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> np.ndarray:
-    """Mean power over the CA-CFAR training ring around each cell (box sums on a dense map)."""
-    dense = np.zeros((n_r, n_d))
-    dense.reshape(-1)[cells] = power
+    """Mean power over the CA-CFAR training ring around each cell (zero beyond the range axis, circular in
+    Doppler), by box sums on an integral image of the window that holds the cells plus the ring margin:
+    the same sums a dense map's uniform filters give, at the cost of the occupied patch only."""
+    rows, cols = cells // n_d, cells % n_d
+    r0 = int(rows.min()) - _OUTER
+    c0, span = _circular_span(cols, n_d)
+    c0 -= _OUTER
+    h = int(rows.max()) + _OUTER + 1 - r0
+    w = min(span + 2 * _OUTER, n_d)
+    # the patch is zero-padded by the margin, so box sums inside it never reach past its border
+    patch = np.zeros((h + 1, w + 2 * _OUTER + 1)) if w == n_d else np.zeros((h + 1, w + 1))
+    pc = (cols - c0) % n_d
+    if w == n_d:  # occupied all round the Doppler axis: unroll the wrap by copying the margins
+        dense = np.zeros((h, n_d))
+        dense[rows - r0, pc] = power
+        patch[1:, 1:] = np.concatenate([dense[:, -_OUTER:], dense, dense[:, :_OUTER]], axis=1)
+        pc = pc + _OUTER
+    else:
+        patch[rows - r0 + 1, pc + 1] = power
+    sat = patch.cumsum(0).cumsum(1)
+    pr = rows - r0
+
+    def box(half: int) -> np.ndarray:
+        a, b = np.clip(pr - half, 0, h), np.clip(pr + half + 1, 0, h)
+        c, d = pc - half, pc + half + 1
+        return sat[b, d] - sat[a, d] - sat[b, c] + sat[a, c]
+
     big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
-    s_big = uniform_filter(dense, size=big, mode=("constant", "wrap")) * big * big
-    s_small = uniform_filter(dense, size=small, mode=("constant", "wrap")) * small * small
-    return ((s_big - s_small).reshape(-1)[cells]) / (big * big - small * small)
+    return (box(_OUTER) - box(_GUARD)) / (big * big - small * small)
+
+
 # main-lobe spread over the 3x3 neighbourhood (Hann: power 0.25 at +-1 bin per axis)
 _OFFSETS = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)])
 _OFFSET_WEIGHT = np.array([(1.0 if a == 0 else _SIDE_LOBE) * (1.0 if b == 0 else _SIDE_LOBE) for a, b in _OFFSETS])

@@ -182,12 +182,24 @@ def _shaped(w: NDArray[np.floating], ndim: int, axis: int) -> NDArray[np.floatin
     return w.reshape(shape)
 
 
+def fft_weights(spec: WindowSpec, n: int, n_fft: int, shift: bool) -> tuple[NDArray[np.float64], bool]:
+    """The (n,) weights every windowed FFT here multiplies its input by: the window over n (coherent gain 1
+    and 1/n scaling, so a tone keeps its amplitude), times (-1)^i when an even-length fftshift is asked
+    for (the shift is then done: second value False; otherwise the caller still shifts)."""
+    w = _window_vector(spec, n) / n
+    if shift and n_fft % 2 == 0:
+        # An even-length fftshift is a modulation by (-1)^i of the input: fold it into the window.
+        return w * np.where(np.arange(n) % 2 == 0, 1.0, -1.0), False
+    return w, shift
+
+
 def _windowed_fft(
     x: NDArray[np.complexfloating],
     spec: WindowSpec,
     axis: int,
     n_fft: int | None,
     shift: bool,
+    workers: int = -1,
 ) -> NDArray[np.complexfloating]:
     x = np.asarray(x)
     if not np.iscomplexobj(x):
@@ -197,21 +209,18 @@ def _windowed_fft(
     n_fft = n if n_fft is None else int(n_fft)
     if n_fft < n:
         raise ValueError(f"n_fft must be >= the axis length {n}, got {n_fft}")
-    w = _window_vector(spec, n) / n  # coherent gain 1 and 1/n scaling: a tone keeps its amplitude
-    if shift and n_fft % 2 == 0:
-        # An even-length fftshift is a modulation by (-1)^i of the input: fold it into the window.
-        w = w * np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
-        shift = False
+    w, shift = fft_weights(spec, n, n_fft, shift)
     real_dtype = np.float32 if x.dtype == np.complex64 else np.float64
     xw = x * _shaped(w.astype(real_dtype), x.ndim, axis)
-    out = scipy.fft.fft(xw, n=n_fft, axis=axis, overwrite_x=True, workers=-1)
+    out = scipy.fft.fft(xw, n=n_fft, axis=axis, overwrite_x=True, workers=workers)
     if shift:
         out = np.fft.fftshift(out, axes=axis)
     return out
 
 
 def range_fft(
-    cube: NDArray[np.complexfloating], window: WindowSpec = "hann", axis: int = 0, n_fft: int | None = None
+    cube: NDArray[np.complexfloating], window: WindowSpec = "hann", axis: int = 0, n_fft: int | None = None,
+    workers: int = -1,
 ) -> NDArray[np.complexfloating]:
     """Range FFT over the fast-time (sample) axis.
 
@@ -220,12 +229,13 @@ def range_fft(
         window: window name (see `window`), an explicit (n_samples,) array, or None (rect).
         axis: fast-time axis.
         n_fft: FFT length (zero padding); default n_samples.
+        workers: FFT threads (scipy.fft; -1 all cores).
 
     Returns:
         Same shape with ``axis`` of length n_fft, same complex precision; bin i is range
         ``i * max_range / n_fft`` (see `range_axis`). Not shifted: bins cover [0, max_range).
     """
-    return _windowed_fft(cube, window, axis, n_fft, shift=False)
+    return _windowed_fft(cube, window, axis, n_fft, shift=False, workers=workers)
 
 
 def doppler_fft(
@@ -312,6 +322,10 @@ def noncoherent_power(rd_cube: NDArray[np.complexfloating], axis: int = -1) -> N
         (n_range, n_doppler) real power map (amplitude^2 units).
     """
     x = np.asarray(rd_cube)
+    if axis % max(x.ndim, 1) == x.ndim - 1 and x.dtype in (np.complex64, np.complex128) and x.flags.c_contiguous:
+        # sum of squares of the interleaved (re, im) floats in one pass, without |x|^2 temporaries
+        v = x.view(np.float32 if x.dtype == np.complex64 else np.float64)
+        return np.einsum("...k,...k->...", v, v) / x.shape[-1]
     return (x.real**2 + x.imag**2).mean(axis=axis)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from perception.radar import dsp
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
-from perception.radar.cube import LinkBudget, synthesize_cube
+from perception.radar.cube import LinkBudget, synthesize_range_doppler
 from perception.radar.detection import detect
 from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
 from perception.sensors import Mount, RadarSensor
@@ -110,8 +110,7 @@ class RadarSimulator:
 
     def _signal(self, sc: Scatterers, mount: Mount) -> dict[str, np.ndarray]:
         p = self.processing
-        cube = synthesize_cube(self.sensor, sc, self.link, self.rng, sensor_z=mount.z)
-        rd = dsp.doppler_fft(dsp.range_fft(cube, window=p.window), window=p.window)
+        rd = synthesize_range_doppler(self.sensor, sc, self.link, self.rng, sensor_z=mount.z, window=p.window)
         power = dsp.noncoherent_power(rd)
         cfar = ca_cfar_2d if p.cfar == "ca" else os_cfar_2d
         mask, noise, _ = cfar(power, guard=p.guard, train=p.train, pfa=p.pfa, n_integrated=self.sensor.n_virtual)
@@ -150,16 +149,25 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     az = np.arctan2(ys[:, 4], xs[:, 4])
     amp = link.amplitude(sensor, sc.amplitude, r_k[:, 4], az)
 
-    def gap(value: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> np.ndarray:
-        return np.maximum(0.0, np.maximum(lo[None] - value[:, None], value[:, None] - hi[None])) / cell
+    def gap2(value: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> np.ndarray:
+        """(detections x scatterers) squared distance, in cells, from each value to each interval (float32)."""
+        v = (value / cell).astype(np.float32)[:, None]
+        g = np.maximum((lo / cell).astype(np.float32)[None] - v, v - (hi / cell).astype(np.float32)[None])
+        np.maximum(g, np.float32(0.0), out=g)
+        return np.square(g, out=g)
 
-    dr = gap(det["range"], r_k.min(1), r_k.max(1), sensor.range_resolution_m)
-    dv = gap(det["doppler"], v_k.min(1), v_k.max(1), sensor.doppler_resolution_mps)
-    da = (det["azimuth"][:, None] - az[None]) / sensor.beamwidth_rad
-    score = amp[None] * np.exp(-0.5 * (dr * dr + dv * dv + da * da))
-    best = np.argmax(score, axis=1)
-    # a detection is explained by a scatterer if that one lies within ~2 cells in each dimension
-    explained = np.exp(-0.5 * (dr[np.arange(n), best] ** 2 + dv[np.arange(n), best] ** 2)) > math.exp(-0.5 * 8)
+    d2 = gap2(det["range"], r_k.min(1), r_k.max(1), sensor.range_resolution_m)
+    d2 += gap2(det["doppler"], v_k.min(1), v_k.max(1), sensor.doppler_resolution_mps)
+    # the score amp exp(-d^2/2), maximised in the log domain
+    da = ((det["azimuth"] / sensor.beamwidth_rad).astype(np.float32)[:, None]
+          - (az / sensor.beamwidth_rad).astype(np.float32)[None])
+    cost = np.square(da, out=da)
+    cost += d2
+    cost *= np.float32(-0.5)
+    cost += np.log(np.maximum(amp, 1e-30)).astype(np.float32)[None]
+    best = np.argmax(cost, axis=1)
+    # a detection is explained by a scatterer if that one lies within ~2 cells in range and Doppler
+    explained = d2[np.arange(n), best] < 8.0
     out["object_id"] = np.where(explained, sc.object_id[best], -1).astype(np.int32)
     out["part"] = np.where(explained, sc.part[best], int(Part.CLUTTER)).astype(np.int8)
     out["wheel_index"] = np.where(explained, sc.wheel_index[best], -1).astype(np.int8)

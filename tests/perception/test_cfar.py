@@ -155,3 +155,16 @@ def test_invalid_arguments_raise(kwargs, match):
 def test_os_k_fraction_validation():
     with pytest.raises(ValueError, match="k_fraction"):
         cfar.os_cfar_2d(np.ones((64, 64)), k_fraction=0.0)
+
+
+def test_box_sums_equal_the_uniform_filters_zero_in_range_circular_in_doppler():
+    from scipy.ndimage import uniform_filter
+
+    from perception.radar.cfar import box_sums
+
+    rng = np.random.default_rng(3)
+    for shape, sizes in (((40, 64), ((17, 17), (5, 5))), ((9, 12), ((21, 15), (3, 1))), ((256, 512), ((17, 17),))):
+        p = rng.exponential(1.0, shape) * np.where(rng.random(shape) < 0.01, 1e6, 1.0)
+        for got, size in zip(box_sums(p, sizes), sizes):
+            want = uniform_filter(p, size=size, mode=("constant", "wrap")) * (size[0] * size[1])
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-6)

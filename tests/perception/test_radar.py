@@ -64,8 +64,12 @@ def test_passing_car_wheel_detections_span_zero_to_twice_the_body_velocity(fidel
 def test_positions_of_car_detections_lie_on_the_car(fidelity):
     pc = RadarSimulator(RDL, fidelity, seed=2, scene=QUIET).scan([VehicleTarget(8.0, 2.5, math.pi, V)])
     car = pc.object_id == 0
-    assert np.all(np.abs(pc.x[car] - 8.0) < 2.25 + 0.6)
-    assert np.all(np.abs(pc.y[car] - 2.5) < 0.9 + 0.6)
+    # the box plus the 0.3 m scattering layer and azimuth noise (a weak point at SNR ~1 may err by
+    # ~3 deg, 0.5 m at 9 m): nearly all inside 0.6 m, every one inside 1.2 m
+    dx, dy = np.abs(pc.x[car] - 8.0) - 2.25, np.abs(pc.y[car] - 2.5) - 0.9
+    assert car.sum() > 50
+    assert np.mean((dx < 0.6) & (dy < 0.6)) > 0.98
+    assert np.all(dx < 1.2) and np.all(dy < 1.2)
 
 
 def test_srr_fuses_four_corner_sensors_into_the_rear_axle_frame():

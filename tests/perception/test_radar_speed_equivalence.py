@@ -241,7 +241,7 @@ def test_noise_is_circular_complex_gaussian_with_unit_variance():
 
 def test_circular_gaussian_noise_fills_any_contiguous_complex64_array():
     out = np.empty((7, 3, 5), np.complex64)
-    assert circular_gaussian_noise(np.random.default_rng(0), out, chunk=8) is out
+    assert circular_gaussian_noise(np.random.default_rng(0), out) is out
     assert np.all(np.isfinite(out)) and len(np.unique(out)) == out.size
     a = circular_gaussian_noise(np.random.default_rng(3), np.empty(1000, np.complex64))
     b = circular_gaussian_noise(np.random.default_rng(3), np.empty(1000, np.complex64))
@@ -284,3 +284,45 @@ def test_a_failing_block_is_raised_in_the_caller(monkeypatch):
 def test_bad_method():
     with pytest.raises(ValueError, match="method"):
         synthesize_cube(RDL, _car_scene(RDL, 0), LINK, np.random.default_rng(0), method="fast")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_ring_mean_on_the_occupied_patch_equals_the_dense_uniform_filters(seed):
+    """The CA-CFAR ring mean of the dense model, from an integral image of the occupied patch, equals the
+    dense map's box filters (zero beyond the range axis, circular in Doppler), also when the cells wrap."""
+    from scipy.ndimage import uniform_filter
+
+    from perception.radar.detection import _GUARD, _OUTER, _ring_mean
+
+    rng = np.random.default_rng(seed)
+    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
+    for trial in range(100):
+        n_r, n_d = int(rng.choice([20, 64, 256])), int(rng.choice([16, 40, 512]))
+        k = int(rng.integers(1, 200))
+        if trial % 3 == 0:  # anywhere
+            cells = rng.choice(n_r * n_d, size=min(k, n_r * n_d), replace=False)
+        else:  # a patch, across the Doppler wrap on every third trial
+            start = n_d - 4 if trial % 3 == 1 else int(rng.integers(0, n_d))
+            cells = np.unique(rng.integers(0, n_r, k) * n_d + (rng.integers(0, 8, k) + start) % n_d)
+        power = rng.random(len(cells))
+        dense = np.zeros((n_r, n_d))
+        dense.reshape(-1)[cells] = power
+        want = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
+                - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small).reshape(-1)[cells]
+        np.testing.assert_allclose(_ring_mean(cells, power, n_r, n_d), want / (big * big - small * small),
+                                   rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("window", ["hann", "rect"])
+def test_fused_range_doppler_synthesis_equals_the_ffts_of_the_if_cube(window):
+    """synthesize_range_doppler (both windows and the range FFT per block, one Doppler FFT in place) is
+    the range and Doppler FFT of the IF cube drawn from the same generator state."""
+    from perception.radar import dsp
+    from perception.radar.cube import synthesize_range_doppler
+
+    sc = _car_scene(SMALL_RDL, 4)
+    want = dsp.doppler_fft(dsp.range_fft(synthesize_cube(SMALL_RDL, sc, LINK, np.random.default_rng(5), sensor_z=0.3),
+                                         window=window), window=window)
+    got = synthesize_range_doppler(SMALL_RDL, sc, LINK, np.random.default_rng(5), sensor_z=0.3, window=window)
+    assert got.shape == want.shape and got.dtype == np.complex64
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * np.abs(want).max())
