@@ -214,6 +214,8 @@ def _ring_mean(cells: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> np.n
     """Mean power over the CA-CFAR training ring around each cell (zero beyond the range axis, circular in
     Doppler), by box sums on an integral image of the window that holds the cells plus the ring margin:
     the same sums a dense map's uniform filters give, at the cost of the occupied patch only."""
+    if len(cells) == 0:
+        return np.zeros(0)
     rows, cols = cells // n_d, cells % n_d
     r0 = int(rows.min()) - _OUTER
     c0, span = _circular_span(cols, n_d)

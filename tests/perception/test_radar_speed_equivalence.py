@@ -326,3 +326,11 @@ def test_fused_range_doppler_synthesis_equals_the_ffts_of_the_if_cube(window):
     got = synthesize_range_doppler(SMALL_RDL, sc, LINK, np.random.default_rng(5), sensor_z=0.3, window=window)
     assert got.shape == want.shape and got.dtype == np.complex64
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * np.abs(want).max())
+
+
+def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
+    """A car wholly behind the sensor has scatterers but no cell in view: only false alarms, no crash."""
+    from perception.radar import RadarSimulator
+
+    pc = RadarSimulator(RDL, "detection", seed=0).scan([VehicleTarget(-8.0, 0.0, 0.0, 5.0)])
+    assert np.all(pc.part == int(Part.CLUTTER))
