@@ -14,7 +14,7 @@ import numpy as np
 import scipy.fft
 
 from perception.radar import LinkBudget, RadarSimulator, VehicleTarget
-from perception.radar.cube import chirp_times, synthesize_cube
+from perception.radar.cube import chirp_times, synthesize_cube, synthesize_range_doppler
 from perception.sensors import RDL, SPEED_OF_LIGHT, SRR
 
 CAR = [VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)]
@@ -55,6 +55,8 @@ def run(repeats: int = 5) -> dict[str, float]:
     out = {"scatterers": float(len(sc))}
     out["signal_frame_ms"] = 1e3 * _median_time(lambda: sim.scan(CAR), repeats)
     out["synthesis_ms"] = 1e3 * _median_time(lambda: synthesize_cube(RDL, sc, sim.link, rng, sensor_z=0.3), repeats)
+    out["range_doppler_ms"] = 1e3 * _median_time(lambda: synthesize_range_doppler(RDL, sc, sim.link, rng, sensor_z=0.3),
+                                                 repeats)
     out["fftn_floor_ms"] = 1e3 * _median_time(lambda: scipy.fft.fftn(cube, axes=(0, 1), workers=-1), repeats)
     sub = sc.select(np.arange(min(40, len(sc))))  # the loop is slow: time 40 scatterers, scale linearly
     out["naive_loop_ms"] = 1e3 * _median_time(lambda: naive_cube(RDL, sub, LinkBudget(), 0.3), 1) * len(sc) / len(sub)
@@ -70,7 +72,8 @@ def format_results(r: dict[str, float]) -> str:
         f"signal fidelity, RDL 256 x 512 x 16, one car at 8 m ({r['scatterers']:.0f} scatterers):",
         f"  frame (synthesis + FFTs + CFAR + peaks)  {r['signal_frame_ms']:8.1f} ms   "
         f"= {r['signal_frame_ms'] / r['fftn_floor_ms']:.1f} x the fftn floor",
-        f"  cube synthesis alone                     {r['synthesis_ms']:8.1f} ms",
+        f"  IF cube synthesis alone (with noise)     {r['synthesis_ms']:8.1f} ms",
+        f"  fused synthesis + range/Doppler FFTs     {r['range_doppler_ms']:8.1f} ms",
         f"  scipy.fft.fftn of the cube (floor)       {r['fftn_floor_ms']:8.1f} ms",
         f"  naive per-scatterer loop (extrapolated)  {r['naive_loop_ms']:8.1f} ms   "
         f"= {r['naive_loop_ms'] / r['synthesis_ms']:.0f} x slower than the synthesis",

@@ -1,0 +1,116 @@
+"""ComplexYOLO speed on this CPU: inference ms per 416 x 416 frame (batch 1, eval,
+channels_last) of the small and paper presets, next to a baseline measured in the same
+process (one plain 3 -> 16 3x3 conv layer at 416 x 416); the full per-frame detector path
+(projection + dilation + network + decode + NMS) of the small preset; training throughput
+(frames/s, batch 8, small preset, loss and backward included).
+
+Run: `precrash bench detector` or `python -m benchmarks.bench_detector`. Medians.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from perception.bev import BEVConfig
+from perception.complexyolo.config import preset
+from perception.complexyolo.data import Sample, make_batch
+from perception.complexyolo.detector import ComplexYOLODetector, DetectConfig
+from perception.complexyolo.loss import yolo_loss
+from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.velocity import VelocityMLP
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.sensors import RDL
+
+
+def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def run(repeats: int = 20, paper: bool = True, train_steps: int = 5, threads: int = 1) -> dict[str, float]:
+    """Medians (ms, frames/s) with `threads` torch threads (restored afterwards). One thread is
+    the default: on a 2-core machine shared with other processes a 2-thread parallel region
+    waits for its descheduled partner (measured: a 3 -> 16 conv takes 0.8 ms or 16 ms)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _run(repeats, paper, train_steps)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
+    torch.manual_seed(0)
+    x = torch.randn(1, 3, 416, 416).contiguous(memory_format=torch.channels_last)
+    out: dict[str, float] = {"threads": float(torch.get_num_threads())}
+    with torch.inference_mode():
+        conv = torch.nn.Conv2d(3, 16, 3, padding=1).eval().to(memory_format=torch.channels_last)
+        out["baseline_conv_ms"] = _median_ms(lambda: conv(x), repeats)
+        small = ComplexYOLO(preset("small")).eval()
+        out["small_default_format_ms"] = _median_ms(lambda: small(x.contiguous()), max(1, repeats // 4))
+        small = small.to(memory_format=torch.channels_last)
+        out["small_ms"] = _median_ms(lambda: small(x), repeats)
+        fused = copy.deepcopy(small).fuse_batchnorm()
+        out["small_fused_ms"] = _median_ms(lambda: fused(x), repeats)
+        if paper:
+            big = ComplexYOLO(preset("paper")).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
+            out["paper_ms"] = _median_ms(lambda: big(x), max(1, repeats // 5))
+            out["paper_params_m"] = sum(p.numel() for p in big.parameters()) / 1e6
+            del big
+    out["small_params_m"] = sum(p.numel() for p in small.parameters()) / 1e6
+    sim = RadarSimulator(RDL, fidelity="detection", seed=0)
+    pc = sim.scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
+    det = ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEVConfig(), 3, DetectConfig(0.3))
+    out["detector_frame_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
+    out["detections"] = float(len(pc))
+    # training throughput
+    bev = BEVConfig()
+    batch = [Sample(pc, np.array([[8.0, 2.5, 4.5, 1.8, math.pi]]), np.array([20 / 3.6]))] * 8
+    model = ComplexYOLO(preset("small")).to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def step():
+        xb, tb = make_batch(batch, bev, 3)
+        loss, _ = yolo_loss(model(xb), tb, model.config.anchors, bev)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    out["train_frames_per_s"] = 8 / (_median_ms(step, train_steps) / 1e3)
+    return out
+
+
+def format_results(r: dict[str, float]) -> str:
+    base = r["baseline_conv_ms"]
+    lines = [f"ComplexYOLO on this CPU ({int(r['threads'])} torch threads), 416 x 416, batch 1, medians",
+             f"{'':48s} {'ms':>9s} {'x baseline':>11s}",
+             f"{'baseline: one 3->16 3x3 conv (channels_last)':48s} {base:9.2f} {1.0:11.1f}",
+             f"{'small preset, default memory format':48s} {r['small_default_format_ms']:9.2f} "
+             f"{r['small_default_format_ms'] / base:11.1f}",
+             f"{'small preset, channels_last (%.2f M params)' % r['small_params_m']:48s} {r['small_ms']:9.2f} "
+             f"{r['small_ms'] / base:11.1f}"]
+    if "paper_ms" in r:
+        lines.append(f"{'paper preset, channels_last + BN folded (%.1f M)' % r['paper_params_m']:48s} {r['paper_ms']:9.1f} "
+                     f"{r['paper_ms'] / base:11.1f}")
+    lines.append(f"{'small preset, channels_last + BatchNorm folded':48s} {r['small_fused_ms']:9.2f} "
+                 f"{r['small_fused_ms'] / base:11.1f}")
+    lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
+                 f"{r['detector_frame_ms'] / base:11.1f}")
+    lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(format_results(run()))

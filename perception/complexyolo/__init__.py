@@ -1,0 +1,11 @@
+"""ComplexYOLO (CSP-Darknet53 + SPP + PANet + E-RPN heads) on radar BEV images, with a velocity MLP.
+
+Modules: config (presets), model, rotated (rotated IoU / NMS in torch), encoding (E-RPN
+encode / decode), anchors (k-means on rotated IoU), loss, data (HDF5 runs, augmentation),
+velocity (MLP), train (loop), checkpoint (format), detector (`ComplexYOLODetector`).
+"""
+
+from perception.complexyolo.config import PRESETS, ModelConfig, preset
+from perception.complexyolo.detector import ComplexYOLODetector, DetectConfig
+
+__all__ = ["PRESETS", "ComplexYOLODetector", "DetectConfig", "ModelConfig", "preset"]

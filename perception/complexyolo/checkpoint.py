@@ -1,0 +1,77 @@
+"""ComplexYOLO checkpoints: format "precrash-complexyolo", version 1.
+
+A checkpoint is a plain dict (torch.save) of tensors, numbers, strings, lists and dicts,
+so it loads with ``torch.load(weights_only=True)`` (no pickled code)::
+
+    format, format_version, model_config (ModelConfig.to_dict), bev (BEVConfig fields),
+    dilation, model (state_dict), velocity (state_dict of VelocityMLP),
+    detect (score_threshold, nms_iou, max_candidates), train (epoch, history, options,
+    optimizer state for resuming; absent in shipped weights)
+
+Writing is atomic (temporary file in the target directory + os.replace).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import secrets
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "load_checkpoint", "save_checkpoint"]
+
+FORMAT = "precrash-complexyolo"
+FORMAT_VERSION = 1
+_REQUIRED = ("model_config", "bev", "dilation", "model", "velocity", "detect")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable, truncated, of another format or of a newer version."""
+
+
+def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
+    """Write `payload` plus the format header to `path` atomically; returns the path."""
+    missing = [k for k in _REQUIRED if k not in payload]
+    if missing:
+        raise ValueError(f"checkpoint payload lacks {missing}")
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    data = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
+    try:
+        torch.save(data, tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return target
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and check a checkpoint (weights_only=True). Raises FileNotFoundError when absent,
+    CheckpointError (a ValueError) naming the path for any corrupt or foreign file."""
+    spath = os.fspath(path)
+    if not os.path.isfile(spath):
+        raise FileNotFoundError(f"no ComplexYOLO checkpoint at {spath}")
+    try:
+        data = torch.load(spath, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise CheckpointError(f"{spath}: not a readable ComplexYOLO checkpoint (truncated or corrupt?): {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        fmt = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(f"{spath}: format is {fmt!r}, expected {FORMAT!r}")
+    version = data.get("format_version")
+    if not isinstance(version, int) or version < 1:
+        raise CheckpointError(f"{spath}: invalid format_version {version!r}")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(f"{spath}: format_version {version} is newer than this reader ({FORMAT_VERSION})")
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise CheckpointError(f"{spath}: checkpoint lacks {missing}")
+    return data

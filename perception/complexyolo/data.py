@@ -1,0 +1,111 @@
+"""Training data from recorded runs (`perception.datasets.h5`): frames, boxes, augmentation, batches.
+
+A sample is one radar frame with its target boxes (K, 5) = (x, y, length, width, heading)
+and speeds (K,) in the sensor frame. Frames whose target truth is invalid or whose box
+centre lies outside the BEV region of interest are kept as negatives (no box).
+
+Augmentations act on the point cloud *before* projection so the radar geometry stays
+consistent:
+
+- mirror about the x axis: y -> -y, azimuth -> -azimuth, heading -> -heading; the Doppler
+  (radial velocity) is unchanged, because range and the radial component of every
+  velocity are invariant under the reflection;
+- rotation by a small angle theta about the sensor: (x, y) rotated, azimuth += theta,
+  heading += theta; the Doppler is again unchanged (rotation about the sensor keeps
+  ranges and radial velocities).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from perception.bev import BEVConfig, dilate, metre_to_pixel, project
+from perception.datasets.h5 import read_runs
+from perception.types import PointCloud
+
+__all__ = ["Augment", "Sample", "augment", "load_samples", "make_batch", "sample_boxes"]
+
+
+@dataclass(frozen=True)
+class Sample:
+    pc: PointCloud
+    boxes: np.ndarray  # (K, 5) float64
+    speeds: np.ndarray  # (K,) float64, m/s
+    run_id: int = -1
+    family: str = ""
+
+
+@dataclass(frozen=True)
+class Augment:
+    mirror_p: float = 0.5
+    max_rotation_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.mirror_p <= 1.0:
+            raise ValueError(f"mirror_p must be in [0, 1], got {self.mirror_p!r}")
+        if not 0.0 <= self.max_rotation_deg <= 45.0:
+            raise ValueError(f"max_rotation_deg must be in [0, 45], got {self.max_rotation_deg!r}")
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def sample_boxes(truth: np.ndarray, valid: bool, bev: BEVConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(boxes (K, 5), speeds (K,)) of one truth row; empty when invalid or off the image."""
+    if not valid:
+        return np.zeros((0, 5)), np.zeros(0)
+    row, col = metre_to_pixel(truth["x"], truth["y"], bev)
+    if not (0 <= row < bev.size[0] and 0 <= col < bev.size[1]):
+        return np.zeros((0, 5)), np.zeros(0)
+    box = np.array([[truth["x"], truth["y"], truth["length"], truth["width"], _wrap(truth["heading"])]])
+    return box, np.array([float(truth["speed"])])
+
+
+def load_samples(path: str | os.PathLike[str], split: str | None, bev: BEVConfig) -> list[Sample]:
+    """Every frame of the runs of `split` ("train", "test" or None for all) as samples."""
+    out = []
+    for run in read_runs(path, split):
+        for i, pc in enumerate(run.frames):
+            boxes, speeds = sample_boxes(run.truth[i], bool(run.truth_valid[i]), bev)
+            out.append(Sample(pc, boxes, speeds, run.run_id, run.family))
+    return out
+
+
+def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment()) -> Sample:
+    """Mirror (probability `mirror_p`) and rotate (uniform +-`max_rotation_deg`) a sample."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator")
+    mirror = rng.random() < config.mirror_p
+    theta = np.radians(rng.uniform(-config.max_rotation_deg, config.max_rotation_deg))
+    d = sample.pc.data.copy()
+    boxes = sample.boxes.copy()
+    if mirror:
+        d["y"] = -d["y"]
+        d["azimuth"] = -d["azimuth"]
+        boxes[:, 1] = -boxes[:, 1]
+        boxes[:, 4] = -boxes[:, 4]
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = d["x"].copy(), d["y"].copy()
+    d["x"], d["y"] = c * x - s * y, s * x + c * y
+    d["azimuth"] = _wrap(d["azimuth"] + theta)
+    bx, by = boxes[:, 0].copy(), boxes[:, 1].copy()
+    boxes[:, 0], boxes[:, 1] = c * bx - s * by, s * bx + c * by
+    boxes[:, 4] = _wrap(boxes[:, 4] + theta)
+    return Sample(PointCloud(d, sample.pc.t), boxes, sample.speeds.copy(), sample.run_id, sample.family)
+
+
+def bev_image(pc: PointCloud, bev: BEVConfig, dilation: int) -> np.ndarray:
+    """The detector's input for one frame: projection then dilation, (3, H, W) float32."""
+    return dilate(project(pc, config=bev), dilation)
+
+
+def make_batch(samples: list[Sample], bev: BEVConfig, dilation: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """(images (B, 3, H, W) float32 channels_last, list of (K_i, 5) float32 box tensors)."""
+    imgs = np.stack([bev_image(s.pc, bev, dilation) for s in samples])
+    x = torch.from_numpy(imgs).contiguous(memory_format=torch.channels_last)
+    return x, [torch.from_numpy(s.boxes.astype(np.float32)) for s in samples]

@@ -1,0 +1,153 @@
+"""CSP-Darknet53 backbone + SPP + PANet neck + three YOLO heads with E-RPN outputs.
+
+Output per anchor and grid cell (raw, `encoding.decode` interprets them): tx, ty (cell
+offset logits), tl, tw (log scale of the anchor length / width), im, re (E-RPN, unbounded),
+objectness logit: `N_OUT` = 7 numbers.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from perception.complexyolo.config import N_ANCHORS_PER_SCALE, ModelConfig
+
+__all__ = ["N_OUT", "ComplexYOLO"]
+
+N_OUT = 7
+
+
+def _act(name: str) -> nn.Module:
+    if name == "mish":
+        return nn.Mish(inplace=True)
+    if name == "silu":
+        return nn.SiLU(inplace=True)
+    return nn.LeakyReLU(0.1, inplace=True)
+
+
+class Conv(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, act: str = "leaky") -> None:
+        super().__init__(nn.Conv2d(c_in, c_out, k, s, k // 2, bias=False), nn.BatchNorm2d(c_out), _act(act))
+
+
+class Residual(nn.Module):
+    def __init__(self, c: int, hidden: int, act: str) -> None:
+        super().__init__()
+        self.body = nn.Sequential(Conv(c, hidden, 1, act=act), Conv(hidden, c, 3, act=act))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.body(x)
+
+
+class CSPStage(nn.Module):
+    """Downsample by 2, split into a shortcut and a residual path, merge (CSPNet)."""
+
+    def __init__(self, c_in: int, c_out: int, n: int, act: str) -> None:
+        super().__init__()
+        half = c_out // 2
+        self.down = Conv(c_in, c_out, 3, 2, act)
+        self.split_a = Conv(c_out, half, 1, act=act)
+        self.split_b = Conv(c_out, half, 1, act=act)
+        self.blocks = nn.Sequential(*[Residual(half, half, act) for _ in range(n)], Conv(half, half, 1, act=act))
+        self.merge = Conv(2 * half, c_out, 1, act=act)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.down(x)
+        return self.merge(torch.cat([self.blocks(self.split_b(x)), self.split_a(x)], 1))
+
+
+class SPP(nn.Module):
+    def __init__(self, c_in: int, c_out: int, act: str) -> None:
+        super().__init__()
+        hidden = c_in // 2
+        self.pre = nn.Sequential(Conv(c_in, hidden, 1, act="leaky"), Conv(hidden, c_in, 3, act="leaky"),
+                                 Conv(c_in, hidden, 1, act="leaky"))
+        self.pools = nn.ModuleList([nn.MaxPool2d(k, 1, k // 2) for k in (5, 9, 13)])
+        self.post = nn.Sequential(Conv(4 * hidden, hidden, 1, act="leaky"), Conv(hidden, c_in, 3, act="leaky"),
+                                  Conv(c_in, c_out, 1, act="leaky"))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.pre(x)
+        return self.post(torch.cat([x] + [p(x) for p in self.pools], 1))
+
+
+def _five(c_in: int, c: int) -> nn.Sequential:
+    return nn.Sequential(Conv(c_in, c, 1), Conv(c, 2 * c, 3), Conv(2 * c, c, 1), Conv(c, 2 * c, 3), Conv(2 * c, c, 1))
+
+
+class ComplexYOLO(nn.Module):
+    """Input (B, 3, H, W) BEV images (H, W multiples of 32); output three tensors
+    (B, A, H/s, W/s, N_OUT) for strides s = 8, 16, 32 (A = 3 anchors per scale)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        ch, dp, act = config.channels, config.depths, config.activation
+        self.stem = Conv(3, ch[0], 3, 1, act)
+        self.stage1 = CSPStage(ch[0], ch[1], dp[0], act)  # /2
+        self.stage2 = CSPStage(ch[1], ch[2], dp[1], act)  # /4
+        self.stage3 = CSPStage(ch[2], ch[3], dp[2], act)  # /8
+        self.stage4 = CSPStage(ch[3], ch[4], dp[3], act)  # /16
+        self.stage5 = CSPStage(ch[4], ch[5], dp[4], act)  # /32
+        c3, c4, c5 = ch[3], ch[4], ch[5]
+        self.spp = SPP(c5, c4, act)  # -> c4 at /32
+        # top-down (FPN)
+        self.lat5 = Conv(c4, c3, 1)
+        self.lat4 = Conv(c4, c3, 1)
+        self.td4 = _five(2 * c3, c3)  # /16
+        self.lat4b = Conv(c3, c3 // 2, 1)
+        self.lat3 = Conv(c3, c3 // 2, 1)
+        self.td3 = _five(c3, c3 // 2)  # /8
+        # bottom-up (PAN)
+        self.down3 = Conv(c3 // 2, c3, 3, 2)
+        self.bu4 = _five(2 * c3, c3)  # /16
+        self.down4 = Conv(c3, c4, 3, 2)
+        self.bu5 = _five(2 * c4, c4)  # /32
+        na = N_ANCHORS_PER_SCALE
+        self.head3 = nn.Sequential(Conv(c3 // 2, c3, 3), nn.Conv2d(c3, na * N_OUT, 1))
+        self.head4 = nn.Sequential(Conv(c3, c4, 3), nn.Conv2d(c4, na * N_OUT, 1))
+        self.head5 = nn.Sequential(Conv(c4, c5, 3), nn.Conv2d(c5, na * N_OUT, 1))
+        self.up = nn.Upsample(scale_factor=2, mode="nearest")
+        self._init_heads()
+
+    def _init_heads(self) -> None:
+        for head in (self.head3, self.head4, self.head5):
+            conv = head[-1]
+            nn.init.normal_(conv.weight, std=0.01)
+            b = conv.bias.detach().view(N_ANCHORS_PER_SCALE, N_OUT)
+            b.zero_()
+            b[:, 6] = -4.6  # objectness prior ~1 %: few cells hold a target
+            b[:, 5] = 1.0  # re = cos 0
+
+    @torch.no_grad()
+    def fuse_batchnorm(self) -> ComplexYOLO:
+        """Fold every BatchNorm into its convolution, in place (inference only: call after
+        `eval()`; the outputs are unchanged up to rounding, a forward pass is ~10-20 % cheaper)."""
+        if self.training:
+            raise RuntimeError("fuse_batchnorm is for inference: call model.eval() first")
+        for m in self.modules():
+            if isinstance(m, Conv) and isinstance(m[1], nn.BatchNorm2d):
+                conv, bn = m[0], m[1]
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                                  conv.padding, bias=True)
+                fused.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
+                fused.bias.copy_(bn.bias - bn.running_mean * scale)
+                m[0], m[1] = fused, nn.Identity()
+        return self
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        x = self.stage2(self.stage1(self.stem(x)))
+        f3 = self.stage3(x)
+        f4 = self.stage4(f3)
+        p5 = self.spp(self.stage5(f4))
+        p4 = self.td4(torch.cat([self.lat4(f4), self.up(self.lat5(p5))], 1))
+        p3 = self.td3(torch.cat([self.lat3(f3), self.up(self.lat4b(p4))], 1))
+        n4 = self.bu4(torch.cat([self.down3(p3), p4], 1))
+        n5 = self.bu5(torch.cat([self.down4(n4), p5], 1))
+        outs = []
+        for head, feat in ((self.head3, p3), (self.head4, n4), (self.head5, n5)):
+            y = head(feat)
+            b, _, h, w = y.shape
+            outs.append(y.view(b, N_ANCHORS_PER_SCALE, N_OUT, h, w).permute(0, 1, 3, 4, 2))
+        return outs

@@ -1,0 +1,241 @@
+"""Training loop for ComplexYOLO on recorded runs (`perception.datasets.h5`).
+
+- anchors: k-means on rotated IoU of the training boxes (seeded);
+- velocity MLP: fitted on the ground-truth boxes of the training frames (as in the paper);
+- detector: Adam (lr 1e-3, paper), mini-batches of augmented frames (mirror, small
+  rotations; `data.augment`), shuffled per epoch by ``default_rng([seed, epoch])``;
+- validation every `val_every` epochs on the test runs: loss and the simple matching rule
+  of `match_metrics` (nearest estimate within 2 m of the ground truth);
+- a checkpoint (model, velocity MLP, configs, optimizer, epoch, history) is written
+  atomically after every epoch; `resume=` continues from one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception.bev import BEVConfig
+from perception.complexyolo.anchors import kmeans_anchors
+from perception.complexyolo.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from perception.complexyolo.config import ModelConfig, preset
+from perception.complexyolo.data import (
+    Augment,
+    Sample,
+    augment,
+    load_samples,
+    make_batch,
+)
+from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_boxes
+from perception.complexyolo.loss import LossWeights, yolo_loss
+from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.velocity import (
+    VelocityMLP,
+    fit_velocity_mlp,
+    mean_doppler_in_boxes,
+    velocity_features,
+)
+
+__all__ = ["TrainOptions", "evaluate_samples", "match_metrics", "train"]
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    preset: str = "small"
+    dilation: int = 3
+    epochs: int = 10
+    batch_size: int = 8
+    lr: float = 1e-3
+    seed: int = 0
+    val_every: int = 1
+    val_frames: int = 400  # test frames used per validation (evenly spaced), 0 = all
+    train_frames: int = 0  # frames drawn per epoch (0 = all training frames)
+    mirror_p: float = 0.5
+    max_rotation_deg: float = 5.0
+    image_size: int = 416
+    roi_m: float = 40.0
+
+    def __post_init__(self) -> None:
+        preset(self.preset)
+        for name in ("epochs", "batch_size", "val_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.dilation < 1 or self.dilation % 2 == 0:
+            raise ValueError(f"dilation must be an odd integer >= 1, got {self.dilation!r}")
+        if self.image_size % 32:
+            raise ValueError(f"image_size must be a multiple of 32, got {self.image_size!r}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+
+
+def _wrap(a):
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def match_metrics(truth: list[np.ndarray], truth_speed: list[np.ndarray], est: list[np.ndarray],
+                  est_speed: list[np.ndarray], gate_m: float = 2.0) -> dict[str, float]:
+    """Simple matching: each ground-truth box takes the nearest estimate within `gate_m`;
+    a ground truth without one is a false negative (FN). RMSE over matched pairs:
+    x, y (m), heading (deg, wrapped difference), speed (km/h). FP = unmatched estimates."""
+    dx, dy, dh, dv = [], [], [], []
+    fn = fp = n_gt = 0
+    for t, ts, e, es in zip(truth, truth_speed, est, est_speed):
+        n_gt += t.shape[0]
+        if t.shape[0] == 0:
+            fp += e.shape[0]
+            continue
+        if e.shape[0] == 0:
+            fn += t.shape[0]
+            continue
+        d = np.hypot(t[:, None, 0] - e[None, :, 0], t[:, None, 1] - e[None, :, 1])
+        j = d.argmin(1)
+        ok = d[np.arange(t.shape[0]), j] <= gate_m
+        fn += int((~ok).sum())
+        fp += e.shape[0] - len(set(j[ok].tolist()))
+        dx.append(e[j[ok], 0] - t[ok, 0])
+        dy.append(e[j[ok], 1] - t[ok, 1])
+        dh.append(_wrap(e[j[ok], 4] - t[ok, 4]))
+        dv.append(es[j[ok]] - ts[ok])
+
+    def rmse(parts, scale=1.0):
+        v = np.concatenate(parts) if parts else np.zeros(0)
+        return float(np.sqrt(np.mean((v * scale) ** 2))) if v.size else float("nan")
+
+    return {"rmse_x_m": rmse(dx), "rmse_y_m": rmse(dy), "rmse_heading_deg": rmse(dh, 180 / math.pi),
+            "rmse_speed_kmh": rmse(dv, 3.6), "fn": fn, "fp": fp, "gt": n_gt,
+            "fn_rate": fn / n_gt if n_gt else float("nan")}
+
+
+def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sample], bev: BEVConfig,
+                     dilation: int, detect: DetectConfig = DetectConfig(), batch_size: int = 8) -> dict[str, float]:
+    """`match_metrics` of the detector (and velocity MLP) on `samples` (no augmentation)."""
+    model.eval()
+    est, est_v = [], []
+    for k in range(0, len(samples), batch_size):
+        chunk = samples[k:k + batch_size]
+        x, _ = make_batch(chunk, bev, dilation)
+        for s, (boxes, _scores) in zip(chunk, detect_boxes(model, x, bev, detect)):
+            est.append(boxes)
+            est_v.append(velocity.predict(s.pc, boxes) if boxes.shape[0] else np.zeros(0))
+    return match_metrics([s.boxes for s in samples], [s.speeds for s in samples], est, est_v)
+
+
+def _velocity_training_set(samples: list[Sample]) -> tuple[np.ndarray, np.ndarray]:
+    feats, speeds = [], []
+    for s in samples:
+        if s.boxes.shape[0]:
+            dopp, _count = mean_doppler_in_boxes(s.pc, s.boxes)
+            feats.append(velocity_features(s.boxes, dopp))
+            speeds.append(s.speeds)
+    if not feats:
+        raise ValueError("no training frame holds a target box: cannot fit the velocity MLP or anchors")
+    return np.concatenate(feats), np.concatenate(speeds)
+
+
+def _evenly(samples: list, n: int) -> list:
+    if n <= 0 or n >= len(samples):
+        return samples
+    return [samples[i] for i in np.linspace(0, len(samples) - 1, n).round().astype(int)]
+
+
+def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: TrainOptions = TrainOptions(),
+          resume: str | os.PathLike[str] | None = None, progress: bool = True,
+          log: Callable[[str], None] = print, samples: tuple[list[Sample], list[Sample]] | None = None) -> dict:
+    """Train (or resume) a detector on the runs of `data`; checkpoint to `out` after each epoch.
+
+    Returns the final checkpoint payload's ``train`` section (epoch, history, options).
+    `samples` = (train, test) replaces reading `data` (used by tests).
+    """
+    bev = BEVConfig(roi=(options.roi_m, options.roi_m), size=(options.image_size, options.image_size))
+    if samples is None:
+        train_s, test_s = load_samples(data, "train", bev), load_samples(data, "test", bev)
+    else:
+        train_s, test_s = samples
+    if not train_s:
+        raise ValueError(f"{data}: no training frames")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(options.seed)
+        return _train(train_s, test_s, bev, out, options, resume, progress, log)
+
+
+def _train(train_s, test_s, bev, out, options, resume, progress, log):
+    if resume is not None:
+        ck = load_checkpoint(resume)
+        if "train" not in ck or "optimizer" not in ck["train"]:
+            raise CheckpointError(f"{resume}: has no training state (shipped weights cannot be resumed)")
+        mcfg = ModelConfig.from_dict(ck["model_config"])
+        model = ComplexYOLO(mcfg)
+        model.load_state_dict(ck["model"])
+        velocity = VelocityMLP()
+        velocity.load_state_dict(ck["velocity"])
+        start = int(ck["train"]["epoch"]) + 1
+        history = list(ck["train"]["history"])
+        log(f"resumed from {resume} after epoch {start - 1}")
+    else:
+        boxes = np.concatenate([s.boxes for s in train_s if s.boxes.shape[0]] or [np.zeros((0, 5))])
+        anchors = kmeans_anchors(boxes, np.random.default_rng([options.seed, 1]))
+        mcfg = preset(options.preset, anchors=anchors)
+        model = ComplexYOLO(mcfg)
+        feats, speeds = _velocity_training_set(train_s)
+        velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
+        log("anchors (l, w, heading deg): " + ", ".join(f"({a[0]:.2f}, {a[1]:.2f}, {math.degrees(a[2]):.0f})"
+                                                          for a in anchors))
+        log(f"velocity MLP on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
+        start, history = 1, []
+        ck = None
+    model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=options.lr)
+    if ck is not None:
+        opt.load_state_dict(ck["train"]["optimizer"])
+    aug = Augment(options.mirror_p, options.max_rotation_deg)
+    weights = LossWeights()
+    detect = DetectConfig()
+    val_s = _evenly(test_s, options.val_frames)
+    for epoch in range(start, options.epochs + 1):
+        rng = np.random.default_rng([options.seed, epoch])
+        order = rng.permutation(len(train_s))
+        if options.train_frames:
+            order = order[:options.train_frames]
+        model.train()
+        t0 = time.perf_counter()
+        total, n_batches = 0.0, 0
+        bar = tqdm(range(0, len(order), options.batch_size), desc=f"epoch {epoch}/{options.epochs}",
+                   disable=not progress, unit="batch")
+        for k in bar:
+            batch = [augment(train_s[i], rng, aug) for i in order[k:k + options.batch_size]]
+            x, targets = make_batch(batch, bev, options.dilation)
+            loss, _parts = yolo_loss(model(x), targets, mcfg.anchors, bev, weights)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach())
+            n_batches += 1
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
+        elapsed = time.perf_counter() - t0
+        entry = {"epoch": epoch, "train_loss": total / max(n_batches, 1),
+                 "frames_per_s": len(order) / elapsed if elapsed > 0 else float("nan")}
+        if val_s and (epoch % options.val_every == 0 or epoch == options.epochs):
+            entry.update({f"val_{k}": v for k, v in
+                          evaluate_samples(model, velocity, val_s, bev, options.dilation, detect).items()})
+        history.append(entry)
+        log("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in entry.items()))
+        save_checkpoint(out, {
+            "model_config": mcfg.to_dict(), "bev": bev_to_dict(bev), "dilation": options.dilation,
+            "model": model.state_dict(), "velocity": velocity.state_dict(),
+            "detect": dataclasses.asdict(detect),
+            "train": {"epoch": epoch, "history": history, "options": dataclasses.asdict(options),
+                      "optimizer": opt.state_dict()},
+        })
+    return {"epoch": options.epochs, "history": history, "options": dataclasses.asdict(options)}

@@ -1,0 +1,244 @@
+"""ComplexYOLO training, checkpoints, velocity MLP, detector and CLI (small preset, 128 x 128)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from perception.bev import BEVConfig
+from perception.complexyolo import ComplexYOLODetector
+from perception.complexyolo.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from perception.complexyolo.config import preset
+from perception.complexyolo.data import Sample, make_batch
+from perception.complexyolo.detector import DetectConfig, bev_to_dict
+from perception.complexyolo.loss import yolo_loss
+from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.train import TrainOptions, match_metrics, train
+from perception.complexyolo.velocity import (
+    VelocityMLP,
+    fit_velocity_mlp,
+    mean_doppler_in_boxes,
+)
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.sensors import RDL
+from perception.types import ObjectEstimate, Perceiver, PointCloud
+from precrash_cli.main import main
+
+BEV = BEVConfig(size=(128, 128))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    # two cores are shared by several processes: oversubscribed OpenMP threads only spin
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def samples():
+    sim = RadarSimulator(RDL, fidelity="detection", seed=0)
+    rng = np.random.default_rng(0)
+    out = []
+    for k in range(8):
+        x, y, h = rng.uniform(4, 15), rng.uniform(-5, 5), rng.uniform(-math.pi, math.pi)
+        v = VehicleTarget(x=x, y=y, heading=h, speed=20 / 3.6)
+        pc = sim.scan([v], t=0.03 * k)
+        out.append(Sample(pc, np.array([[x, y, v.length, v.width, h]]), np.array([v.speed])))
+    return out
+
+
+def test_loss_falls_when_overfitting_eight_frames(samples):
+    torch.manual_seed(0)
+    cfg = preset("small")
+    model = ComplexYOLO(cfg).to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x, targets = make_batch(samples, BEV, 3)
+    losses = []
+    for _ in range(30):
+        loss, parts = yolo_loss(model(x), targets, cfg.anchors, BEV)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+    assert set(parts) == {"box", "angle", "obj", "noobj"}
+
+
+def _options(**kw):
+    base = dict(epochs=1, image_size=128, batch_size=4, val_frames=0, mirror_p=0.5, max_rotation_deg=3.0)
+    base.update(kw)
+    return TrainOptions(**base)
+
+
+def test_resume_continues_bit_for_bit(samples, tmp_path):
+    quiet = dict(progress=False, log=lambda s: None, samples=(samples, samples[:2]))
+    train("-", tmp_path / "a.pt", _options(epochs=2), **quiet)
+    train("-", tmp_path / "b.pt", _options(epochs=1), **quiet)
+    train("-", tmp_path / "b.pt", _options(epochs=2), resume=tmp_path / "b.pt", **quiet)
+    a, b = load_checkpoint(tmp_path / "a.pt"), load_checkpoint(tmp_path / "b.pt")
+    assert b["train"]["epoch"] == 2 and len(b["train"]["history"]) == 2
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0)
+    assert "val_fn" in a["train"]["history"][-1]  # validation ran on the last epoch
+
+
+def test_checkpoint_round_trip_gives_the_same_detector(samples, tmp_path):
+    torch.manual_seed(1)
+    cfg = preset("small")
+    model = ComplexYOLO(cfg).eval()
+    vel = VelocityMLP()
+    path = save_checkpoint(tmp_path / "ck.pt", {
+        "model_config": cfg.to_dict(), "bev": bev_to_dict(BEV), "dilation": 3, "model": model.state_dict(),
+        "velocity": vel.state_dict(), "detect": {"score_threshold": 0.005, "nms_iou": 0.1, "max_candidates": 8}})
+    det = ComplexYOLODetector.from_checkpoint(path)
+    assert isinstance(det, Perceiver)
+    assert det.bev == BEV and det.dilation == 3 and det.detect == DetectConfig(0.005, 0.1, 8)
+    ref = ComplexYOLODetector(model, vel, BEV, 3, DetectConfig(0.005, 0.1, 8))
+    b1, _s1, v1 = det.boxes(samples[0].pc)
+    b2, _s2, v2 = ref.boxes(samples[0].pc)
+    assert b1.shape[0] > 0
+    np.testing.assert_array_equal(b1, b2)
+    np.testing.assert_array_equal(v1, v2)
+    est = det.update(samples[0].pc, 0.0)
+    assert all(isinstance(e, ObjectEstimate) for e in est) and len(est) == b1.shape[0]
+    assert est[0].vx == pytest.approx(est[0].speed * math.cos(est[0].heading))
+    assert ComplexYOLODetector.from_checkpoint(path, dilation=1).dilation == 1
+
+
+def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path, samples, monkeypatch):
+    train("-", tmp_path / "ok.pt", _options(), progress=False, log=lambda s: None, samples=(samples, []))
+    raw = (tmp_path / "ok.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="cut.pt"):
+        ComplexYOLODetector.from_checkpoint(tmp_path / "cut.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"format": "other"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="format"):
+        load_checkpoint(tmp_path / "other.pt")
+    data = load_checkpoint(tmp_path / "ok.pt")
+    data["format_version"] = 99
+    torch.save(data, tmp_path / "new.pt")
+    with pytest.raises(CheckpointError, match="newer"):
+        load_checkpoint(tmp_path / "new.pt")
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "missing.pt")
+    import perception.complexyolo.detector as detmod
+
+    monkeypatch.setattr(detmod, "WEIGHTS_DIR", tmp_path / "weights")
+    with pytest.raises(FileNotFoundError, match="train-detector"):
+        ComplexYOLODetector.from_pretrained("rdl")
+    with pytest.raises(ValueError, match="rdl"):
+        ComplexYOLODetector.from_pretrained("lidar")
+
+
+def test_variant_hook_is_applied_before_projection(samples):
+    seen = []
+
+    def drop_all(pc):
+        seen.append(len(pc))
+        return PointCloud.empty(pc.t)
+
+    det = ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEV, 3, DetectConfig(0.5), variant=drop_all)
+    det.update(samples[0].pc, 0.0)
+    assert seen == [len(samples[0].pc)]
+    with pytest.raises(ValueError, match="variant"):
+        ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEV, 3, variant="lidar")
+
+
+def test_mean_doppler_in_boxes_matches_brute_force():
+    rng = np.random.default_rng(2)
+    pc = PointCloud.from_fields(x=rng.uniform(0, 10, 400), y=rng.uniform(-5, 5, 400), doppler=rng.normal(0, 3, 400))
+    boxes = np.array([[5.0, 0.0, 4.0, 2.0, 0.5], [2.0, -3.0, 3.0, 1.0, -1.0], [30.0, 0.0, 1.0, 1.0, 0.0]])
+    mean, count = mean_doppler_in_boxes(pc, boxes, margin=0.2)
+    for b, m, c in zip(boxes, mean, count):
+        sel = [i for i in range(len(pc)) if
+               abs((pc.x[i] - b[0]) * math.cos(b[4]) + (pc.y[i] - b[1]) * math.sin(b[4])) <= b[2] / 2 + 0.2
+               and abs(-(pc.x[i] - b[0]) * math.sin(b[4]) + (pc.y[i] - b[1]) * math.cos(b[4])) <= b[3] / 2 + 0.2]
+        assert c == len(sel)
+        assert m == pytest.approx(np.mean(pc.doppler[sel]) if sel else 0.0)
+
+
+def test_velocity_mlp_learns_speed_from_doppler_and_geometry():
+    rng = np.random.default_rng(3)
+    n = 600
+    x, y = rng.uniform(3, 18, n), rng.uniform(-8, 8, n)
+    az = np.arctan2(y, x)
+    h = az + np.pi + rng.uniform(-1.0, 1.0, n)  # approaching, up to 57 deg off the line of sight
+    speed = rng.uniform(2, 8, n)
+    doppler = speed * np.cos(h - az)  # radial component, positive receding
+    feats = np.stack([x / 20, y / 20, np.cos(h), np.sin(h), doppler / 10], 1)
+    model, rmse = fit_velocity_mlp(feats[:500], speed[:500], seed=0, epochs=60, batch_size=50)
+    with torch.no_grad():
+        pred = model(torch.tensor(feats[500:], dtype=torch.float32)).numpy()
+    base = np.sqrt(np.mean((speed[500:] - speed[:500].mean()) ** 2))
+    assert np.sqrt(np.mean((pred - speed[500:]) ** 2)) < 0.35 * base  # 0.24 measured
+    _model2, rmse2 = fit_velocity_mlp(feats[:500], speed[:500], seed=0, epochs=60, batch_size=50)
+    assert rmse2 == rmse
+
+
+def test_match_metrics_simple_rule():
+    t = [np.array([[5.0, 1.0, 4.5, 1.8, 0.0]]), np.array([[10.0, 0.0, 4.5, 1.8, 3.0]]), np.zeros((0, 5))]
+    e = [np.array([[5.1, 0.8, 4.5, 1.8, 0.1], [9.0, 9.0, 4, 2, 0]]), np.array([[13.0, 0.0, 4.5, 1.8, 3.0]]),
+         np.array([[1.0, 1.0, 4, 2, 0]])]
+    m = match_metrics(t, [np.array([5.0]), np.array([5.0]), np.zeros(0)], e,
+                      [np.array([5.5, 1.0]), np.array([5.0]), np.array([1.0])])
+    assert m["fn"] == 1 and m["gt"] == 2 and m["fp"] == 3
+    assert m["rmse_x_m"] == pytest.approx(0.1) and m["rmse_y_m"] == pytest.approx(0.2)
+    assert m["rmse_heading_deg"] == pytest.approx(math.degrees(0.1)) and m["rmse_speed_kmh"] == pytest.approx(1.8)
+
+
+def test_cli_train_detector(tmp_path, samples, capsys):
+    from perception.datasets.h5 import Run, truth_from_states, write_runs
+    from perception.types import VehicleState
+    runs = []
+    for rid, split in ((0, "train"), (1, "test")):
+        chunk = samples[4 * rid: 4 * rid + 4]
+        frames = [PointCloud(s.pc.data, 0.03 * i) for i, s in enumerate(chunk)]
+        states = [VehicleState(*s.boxes[0, :2], s.boxes[0, 4], s.speeds[0], *s.boxes[0, 2:4]) for s in chunk]
+        truth, valid = truth_from_states(states)
+        runs.append(Run(rid, "passing", rid, {}, split, np.array([f.t for f in frames]), frames, truth, valid))
+    write_runs(tmp_path / "d.h5", runs, "rdl", "detection")
+    out = tmp_path / "ck.pt"
+    assert main(["train-detector", "--data", str(tmp_path / "d.h5"), "--epochs", "1", "--out", str(out),
+                 "--batch-size", "4", "--threads", "1", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "validation after epoch 1" in text and "FN" in text
+    det = ComplexYOLODetector.from_checkpoint(out)
+    assert det.bev == BEVConfig() and det.dilation == 3
+    with pytest.raises(SystemExit, match="train-detector"):
+        main(["train-detector", "--data", str(tmp_path / "nope.h5"), "--epochs", "1", "--out", str(out)])
+
+
+def test_batchnorm_folding_keeps_the_outputs():
+    torch.manual_seed(2)
+    model = ComplexYOLO(preset("small"))
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        for _ in range(3):
+            model(x)  # non-trivial running statistics
+    model.eval()
+    with torch.no_grad():
+        ref = model(x)
+        import copy
+
+        got = copy.deepcopy(model).fuse_batchnorm()(x)
+    for a, b in zip(ref, got):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    with pytest.raises(RuntimeError, match="eval"):
+        ComplexYOLO(preset("small")).fuse_batchnorm()
+
+
+def test_cli_bench_detector_prints_ratios(capsys):
+    assert main(["bench", "detector", "--repeats", "1", "--train-steps", "1", "--no-paper"]) == 0
+    text = capsys.readouterr().out
+    assert "baseline: one 3->16 3x3 conv" in text and "small preset, channels_last" in text
+    assert "frames/s" in text and "paper preset" not in text
