@@ -80,3 +80,20 @@ class OraclePerceiver:
 
 register_perceiver("oracle", lambda ctx: OraclePerceiver(ctx.truth), needs_pointcloud=False,
                    doc="ground truth of visible objects, one sensor cycle late")
+
+
+def _tracker_factory(kind: str) -> Callable[[PerceptionContext], Perceiver]:
+    def make(ctx: PerceptionContext) -> Perceiver:
+        from perception.tracking import IMMEOTTracker, StandardTracker
+
+        cls = StandardTracker if kind == "standard" else IMMEOTTracker
+        # a gap of 20 radar cycles without frames restarts the tracks
+        return cls(ctx.sensor, max_dt=20.0 * ctx.sensor.cycle_time_s)
+
+    return make
+
+
+register_perceiver("standard", _tracker_factory("standard"), needs_pointcloud=True,
+                   doc="DBSCAN + centre-of-gravity constant-velocity Kalman tracker (perception.tracking)")
+register_perceiver("imm-eot", _tracker_factory("imm-eot"), needs_pointcloud=True,
+                   doc="IMM (CV/CA/CT) extended-object tracker, random matrices + HTG (perception.tracking)")
