@@ -61,22 +61,45 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# (env id, sensor, perception, share of --episodes): ground truth on both set-ups, then the radar trackers
+# in the loop on the series radar (each frame simulated, clustered and tracked: ~10x the oracle's cost)
+DEMO_ROWS = (
+    *((env, sensor, "oracle", 1.0) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0") for sensor in ("srr", "rdl")),
+    *((env, "srr", perception, 0.15) for perception in ("standard", "imm-eot")
+      for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
+)
+
+
+def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, object, dict]:
+    env_id, sensor, perception, episodes, seed = job
+    config = {"perception": perception, "sensor": sensor}
+    records = run_episodes(env_id, make_policy("ttc"), episodes, seed, config, progress=False)
+    return env_id, sensor, perception, summarise(records), results_payload(env_id, "ttc", config, seed, records)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    """TTC rule with oracle perception on Overlap and Passing, for both sensor set-ups."""
+    """TTC rule on Overlap and Passing: oracle perception on both sensor set-ups, then the radar trackers."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
-    print(f"precrash demo: TTC rule policy, oracle perception, {args.episodes} seeded episodes per row\n")
-    rows, payload = [], {}
-    for env_id in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0"):
-        for sensor in ("srr", "rdl"):
-            config = {"perception": "oracle", "sensor": sensor}
-            records = run_episodes(env_id, make_policy("ttc"), args.episodes, args.seed, config,
-                                   progress=not args.no_progress)
-            rows.append((env_id, sensor, summarise(records)))
-            payload[f"{env_id}/{sensor}"] = results_payload(env_id, "ttc", config, args.seed, records)
-    print(format_table(rows))
-    print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.")
+    jobs = [(env, sensor, perception, max(1, round(share * args.episodes)), args.seed)
+            for env, sensor, perception, share in DEMO_ROWS]
+    print(f"precrash demo: TTC rule policy, seeded episodes (seed {args.seed}), "
+          f"{args.workers} worker processes\n")
+    if args.workers > 1:
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            results = list(tqdm(pool.map(_demo_row, jobs), total=len(jobs), desc="demo rows", disable=args.no_progress))
+    else:
+        results = [_demo_row(j) for j in tqdm(jobs, desc="demo rows", disable=args.no_progress)]
+    print(format_table([(env, sensor, perception, s) for env, sensor, perception, s, _ in results]))
+    print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.\n"
+          "standard / imm-eot track the simulated SRR point clouds (detection fidelity); a tracker needs a few\n"
+          "frames to confirm a track, the oracle reports ground truth one cycle late.")
     if args.out:
-        write_json_atomic(args.out, {"format": "precrash-demo/1", "runs": payload})
+        payload = {f"{env}/{sensor}/{perception}": p for env, sensor, perception, _, p in results}
+        write_json_atomic(args.out, {"format": "precrash-demo/2", "runs": payload})
         print(f"wrote {args.out}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
@@ -89,12 +112,12 @@ def format_table(rows) -> str:
     def pct(v):
         return "-" if v != v else f"{100 * v:.1f}"
 
-    head = (f"{'env':22s} {'sensor':6s} {'episodes':>8s} {'collisions':>10s} {'trigger %':>9s} {'in-window %':>11s} "
+    head = (f"{'env':22s} {'sensor':6s} {'perception':10s} {'episodes':>8s} {'collisions':>10s} {'trigger %':>9s} {'in-window %':>11s} "
             f"{'lead ms p5/med/p95':>19s} {'misses':>6s} {'false fires':>11s}")
     lines = [head, "-" * len(head)]
-    for env_id, sensor, s in rows:
+    for env_id, sensor, perception, s in rows:
         lead = f"{ms(s.lead_time_ms_p5)}/{ms(s.lead_time_ms_median)}/{ms(s.lead_time_ms_p95)}"
-        lines.append(f"{env_id:22s} {sensor:6s} {s.episodes:8d} {s.collisions:10d} {pct(s.trigger_rate):>9s} "
+        lines.append(f"{env_id:22s} {sensor:6s} {perception:10s} {s.episodes:8d} {s.collisions:10d} {pct(s.trigger_rate):>9s} "
                      f"{pct(s.in_window_rate):>11s} {lead:>19s} {s.misses:6d} {s.false_fires:11d}")
     return "\n".join(lines)
 
@@ -164,8 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_evaluate)
 
-    d = sub.add_parser("demo", help="TTC rule vs idle on Overlap and Passing")
-    d.add_argument("--episodes", type=int, default=300)
+    d = sub.add_parser("demo", help="TTC rule on Overlap and Passing: oracle on both sensors, then the radar trackers")
+    d.add_argument("--episodes", type=int, default=300, help="per oracle row (radar-perception rows run 15 %%)")
+    d.add_argument("--workers", type=int, default=2, help="worker processes (rows run in parallel)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="results/demo.json", help="JSON of every episode ('' to skip)")
     d.add_argument("--no-progress", action="store_true")
