@@ -1,0 +1,28 @@
+"""The examples run as documented (subprocesses, as a user would start them)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str) -> str:
+    done = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def test_quickstart_protects_the_occupant():
+    out = _run("examples/quickstart.py")
+    assert out.startswith("outcome protected: contact at ")
+
+
+def test_compare_perception_prints_one_row_per_perceiver():
+    out = _run("examples/compare_perception.py", "--episodes", "2", "--env", "PreCrash-Overlap-v0",
+               "--perception", "oracle", "imm-eot")
+    rows = [line.split() for line in out.splitlines()[1:]]
+    assert [r[1] for r in rows] == ["oracle", "imm-eot"]
+    assert rows[0][2] == "2" and rows[0][3] == "100.0"  # both seeds collide; the oracle fires in the window
