@@ -3,9 +3,10 @@
 Run: `precrash bench tracking` or `python -m benchmarks.bench_tracking`. Frames come from
 the detection-fidelity radar simulator (an oncoming car, seeded; `frames`); every
 tracker update of the sequence is timed after a warm-up of 5 frames. Baselines measured
-in the same process on the same frames: the StandardTracker update and one DBSCAN of the
-frame (perception.clustering, what both trackers call first). Medians; ratios IMM-EOT /
-baseline.
+in the same process on the same frames: the StandardTracker update and one scikit-learn
+DBSCAN of the frame (perception.clustering); "clusters ms" is the trackers' own measurement
+step (`extract_clusters`: exact single linkage on small min_samples-1 frames, DBSCAN on dense
+ones, plus the cluster statistics). Medians; ratios IMM-EOT / baseline and DBSCAN / clusters.
 """
 
 from __future__ import annotations
@@ -20,7 +21,12 @@ from perception.clustering import dbscan
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL, SRR, RadarSensor
 from perception.tracking import IMMEOTTracker, StandardTracker
-from perception.tracking.measurement import ClusterConfig, _one_thread
+from perception.tracking.measurement import (
+    ClusterConfig,
+    SensorGeometry,
+    _one_thread,
+    extract_clusters,
+)
 from perception.types import PointCloud
 
 WARMUP = 5
@@ -66,6 +72,16 @@ def time_dbscan(seq: list[PointCloud], cfg: ClusterConfig) -> list[float]:
     return out
 
 
+def time_extract(seq: list[PointCloud], sensor: RadarSensor) -> list[float]:
+    geometry, cfg = SensorGeometry.from_sensor(sensor), ClusterConfig.for_sensor(sensor)
+    out = []
+    for pc in seq[WARMUP:]:
+        t0 = time.perf_counter()
+        extract_clusters(pc, geometry, cfg)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
 def run(n_frames: int = 40, repeats: int = 3) -> list[dict]:
     rows = []
     for label, sensor, scans in (("srr", SRR, 1), ("rdl", RDL, 1), ("rdl x2", RDL, 2)):
@@ -74,18 +90,21 @@ def run(n_frames: int = 40, repeats: int = 3) -> list[dict]:
         imm = [x for _ in range(repeats) for x in time_updates(lambda s=sensor: IMMEOTTracker(s), seq)]
         std = [x for _ in range(repeats) for x in time_updates(lambda s=sensor: StandardTracker(s), seq)]
         db = [x for _ in range(repeats) for x in time_dbscan(seq, ClusterConfig.for_sensor(sensor))]
+        ex = [x for _ in range(repeats) for x in time_extract(seq, sensor)]
         rows.append({"sensor": label, "detections": dets, "imm_ms": 1e3 * statistics.median(imm),
-                     "standard_ms": 1e3 * statistics.median(std), "dbscan_ms": 1e3 * statistics.median(db)})
+                     "standard_ms": 1e3 * statistics.median(std), "dbscan_ms": 1e3 * statistics.median(db),
+                     "clusters_ms": 1e3 * statistics.median(ex)})
     return rows
 
 
 def format_rows(rows: list[dict]) -> str:
     head = (f"{'frames':7s} {'det/frame':>9s} {'IMM-EOT ms':>10s} {'standard ms':>11s} {'DBSCAN ms':>9s} "
-            f"{'IMM/std':>7s} {'IMM/DBSCAN':>10s}")
+            f"{'clusters ms':>11s} {'IMM/std':>7s} {'IMM/DBSCAN':>10s} {'DBSCAN/clusters':>15s}")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['sensor']:7s} {r['detections']:9.0f} {r['imm_ms']:10.2f} {r['standard_ms']:11.2f} "
-                     f"{r['dbscan_ms']:9.2f} {r['imm_ms'] / r['standard_ms']:7.2f} {r['imm_ms'] / r['dbscan_ms']:10.2f}")
+                     f"{r['dbscan_ms']:9.2f} {r['clusters_ms']:11.2f} {r['imm_ms'] / r['standard_ms']:7.2f} "
+                     f"{r['imm_ms'] / r['dbscan_ms']:10.2f} {r['dbscan_ms'] / r['clusters_ms']:15.2f}")
     lines.append("medians of per-frame update times (one target, detection-fidelity frames); goals: "
                  "<= 2 ms SRR, <= 10 ms RDL")
     return "\n".join(lines)

@@ -9,6 +9,15 @@ import time
 TRACKERS = ("standard", "imm-eot")
 
 
+def ego_motion_of_run(scenario: dict):
+    """The vehicle-bus input of a recorded run: its scenarios keep the ego at the constant
+    `ego_speed_kmh` straight ahead (precrash_env.scenarios), so (speed m/s, 0, 0); None at rest."""
+    v = float(scenario.get("ego_speed_kmh", 0.0)) / 3.6
+    if v == 0.0:
+        return None
+    return lambda: (v, 0.0, 0.0)
+
+
 def cmd_eval_tracker(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -41,7 +50,7 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
     results, timing = {}, {}
     for name in names:
         t0 = time.perf_counter()
-        seqs = [perceive_run(classes[name](sensor), r)
+        seqs = [perceive_run(classes[name](sensor, ego_motion=ego_motion_of_run(r.scenario)), r)
                 for r in tqdm(runs, desc=name, unit="run", disable=args.no_progress)]
         timing[name] = (time.perf_counter() - t0) / sum(r.n_frames for r in runs)
         results[name] = evaluate_sequences(seqs, gate=args.gate, heading_mode=args.heading_mode)

@@ -29,6 +29,9 @@ class PerceptionContext:
     # Every object of the scene in the sensor frame, visible or not (for a radar
     # simulator that does its own occlusion), same layout as `truth`.
     scene: Callable[[], list[tuple[VehicleState, tuple[float, float]]]] | None = None
+    # The vehicle bus (CAN speed, yaw rate) now: the sensor frame's velocity over ground
+    # (vx, vy) in m/s, sensor axes, and its yaw rate in rad/s. None: a standing sensor.
+    ego_motion: Callable[[], tuple[float, float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ def _tracker_factory(kind: str) -> Callable[[PerceptionContext], Perceiver]:
 
         cls = StandardTracker if kind == "standard" else IMMEOTTracker
         # a gap of 20 radar cycles without frames restarts the tracks
-        return cls(ctx.sensor, max_dt=20.0 * ctx.sensor.cycle_time_s)
+        return cls(ctx.sensor, max_dt=20.0 * ctx.sensor.cycle_time_s, ego_motion=ctx.ego_motion)
 
     return make
 
@@ -97,3 +100,4 @@ register_perceiver("standard", _tracker_factory("standard"), needs_pointcloud=Tr
                    doc="DBSCAN + centre-of-gravity constant-velocity Kalman tracker (perception.tracking)")
 register_perceiver("imm-eot", _tracker_factory("imm-eot"), needs_pointcloud=True,
                    doc="IMM (CV/CA/CT) extended-object tracker, random matrices + HTG (perception.tracking)")
+

@@ -5,6 +5,8 @@ Both follow `perception.types.Perceiver`: `reset()`, `update(pointcloud, t) -> l
 and are composed of parts in their own modules: `models` (motion models), `kalman`,
 `rmm` (extent), `htg` (truncation bounds, pseudo-measurements), `imm` (log-domain mixing),
 `measurement` (DBSCAN clusters), `management` (association, initiation, deletion).
+Both take an optional `ego_motion()` callable (the vehicle bus: sensor velocity over ground
+and yaw rate, see `perception.tracking.base`) and then report speed and heading over ground.
 """
 
 from perception.tracking.imm_eot import IMMEOTConfig, IMMEOTTracker

@@ -1,8 +1,21 @@
-"""What both trackers share: the Perceiver loop (cluster, predict, associate, update, manage, report)."""
+"""What both trackers share: the Perceiver loop (cluster, predict, associate, update, manage, report).
+
+Ego motion: track states hold positions relative to the sensor but velocities OVER GROUND,
+both in the current sensor frame axes. An optional `ego_motion()` callable (the vehicle
+bus: CAN speed and yaw rate) gives the sensor frame's velocity over ground (vx, vy) (m/s,
+sensor axes) and yaw rate (rad/s) at the time of the frame being processed. The prediction
+moves relative positions by (v_object - v_sensor) dt and then rotates every track into the
+new sensor axes (by -yaw_rate dt); the Doppler measures los . (v_object - v_sensor).
+Output: `ObjectEstimate.vx, vy` = v_object - v_sensor (relative, the frame's rotation not
+included, as the environment's truth), `speed` = |v_object| and heading from v_object.
+Without `ego_motion` the sensor is taken as standing still.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,19 +29,39 @@ from perception.tracking.measurement import (
 )
 from perception.types import ObjectEstimate, PointCloud
 
-__all__ = ["TrackerBase"]
+__all__ = ["EgoMotion", "EgoStep", "TrackerBase"]
+
+EgoMotion = Callable[[], tuple[float, float, float]]
+
+
+@dataclass(frozen=True)
+class EgoStep:
+    """Sensor motion over one prediction step: displacement `shift` (2,) m in the old sensor axes,
+    rotation `rot` (2, 2) from old into new axes (R(-theta)), `theta` rad, and the sensor's
+    velocity over ground now `velocity` (2,) m/s in the new axes."""
+
+    shift: np.ndarray
+    rot: np.ndarray | None
+    theta: float
+    velocity: np.ndarray
+
+    @property
+    def moving(self) -> bool:
+        return bool(np.any(self.shift != 0.0))
 
 
 class TrackerBase:
     """Multi-target tracker skeleton. Subclasses define the track state and its filter steps.
 
-    Subclass hooks: `_new_track(cluster, t)`, `_predict(track, dt)`, `_gate_params(track)`
+    Subclass hooks: `_new_track(cluster, t)`, `_predict(track, dt, ego: EgoStep)`, `_gate_params(track)`
     -> (centre (2,), S (2, 2)), `_update(track, cluster)`, `_position_sigma(track)`,
-    `_estimate(track)` -> ObjectEstimate.
+    `_estimate(track)` -> ObjectEstimate. `self.ego_velocity` (2,) is the sensor's velocity
+    over ground of the current frame (zeros without `ego_motion`).
     """
 
     def __init__(self, sensor: RadarSensor | None = None, clustering: ClusterConfig | None = None,
-                 management: ManagementConfig | None = None, max_dt: float = 1.0) -> None:
+                 management: ManagementConfig | None = None, max_dt: float = 1.0,
+                 ego_motion: EgoMotion | None = None) -> None:
         if sensor is not None and not isinstance(sensor, RadarSensor):
             raise TypeError(f"sensor must be a perception.sensors.RadarSensor or None, got {type(sensor).__name__}")
         management = ManagementConfig() if management is None else management
@@ -40,13 +73,41 @@ class TrackerBase:
         self.geometry = SensorGeometry.from_sensor(sensor)
         self.clustering = ClusterConfig.for_sensor(sensor) if clustering is None else clustering
         self.management = management
+        if ego_motion is not None and not callable(ego_motion):
+            raise TypeError(f"ego_motion must be a callable returning (vx, vy, yaw_rate) or None, "
+                            f"got {type(ego_motion).__name__}")
         self.max_dt = float(max_dt)  # a longer gap restarts all tracks: predictions are meaningless
+        self.ego_motion = ego_motion
         self.reset()
 
     def reset(self) -> None:
         self.tracks: list = []
         self.t_last: float | None = None
         self._next_id = 1
+        self.ego_velocity = np.zeros(2)
+        self._ego_yaw_rate = 0.0
+
+    def _read_ego(self) -> tuple[np.ndarray, float]:
+        if self.ego_motion is None:
+            return np.zeros(2), 0.0
+        m = self.ego_motion()
+        try:
+            vx, vy, w = (float(v) for v in m)
+        except (TypeError, ValueError):
+            raise ValueError(f"ego_motion() must return (vx, vy, yaw_rate) numbers, got {m!r}") from None
+        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(w)):
+            raise ValueError(f"ego_motion() returned non-finite values {m!r} (m/s, m/s, rad/s)")
+        return np.array([vx, vy]), w
+
+    def _ego_step(self, dt: float, v_now: np.ndarray, w_now: float) -> EgoStep:
+        """Trapezoid over the step: mean velocity and yaw rate of the last and this frame."""
+        theta = 0.5 * (self._ego_yaw_rate + w_now) * dt
+        shift = 0.5 * (self.ego_velocity + v_now) * dt
+        rot = None
+        if theta != 0.0:
+            c, s = math.cos(theta), math.sin(theta)
+            rot = np.array([[c, s], [-s, c]])
+        return EgoStep(shift, rot, theta, v_now)
 
     # --- the Perceiver protocol ----------------------------------------------------------
     def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
@@ -56,12 +117,16 @@ class TrackerBase:
         if self.t_last is not None and t < self.t_last:
             raise ValueError(f"t must not decrease: got {t} after {self.t_last}")
         clusters = extract_clusters(pointcloud, self.geometry, self.clustering)
+        v_ego, w_ego = self._read_ego()
         if self.t_last is not None and t - self.t_last > self.max_dt:
             self.tracks = []
         dt = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
-        for tr in self.tracks:
-            self._predict(tr, dt)
+        if self.tracks:
+            ego = self._ego_step(dt, v_ego, w_ego)
+            for tr in self.tracks:
+                self._predict(tr, dt, ego)
+        self.ego_velocity, self._ego_yaw_rate = v_ego, w_ego
         assigned = self._associate(clusters)
         used = set()
         for ti, cis in assigned.items():
@@ -140,4 +205,5 @@ def _merge(clusters: list[Cluster]) -> Cluster:
     los = np.sum(w[:, None] * np.array([c.los for c in clusters]), axis=0)
     vp = np.sum(w[:, None] * np.array([c.viewpoint for c in clusters]), axis=0)
     R = np.sum(w[:, None, None] * np.array([c.R for c in clusters]), axis=0)
-    return Cluster(pts, zbar, d.T @ d, R, dop, dvar, los, vp)
+    seen = [c.mounts_seen if c.mounts_seen is not None else c.viewpoint[None] for c in clusters]
+    return Cluster(pts, zbar, d.T @ d, R, dop, dvar, los, vp, np.unique(np.concatenate(seen), axis=0))

@@ -5,13 +5,15 @@ Per frame and track: IMM mixing (log weights, extent mixed too) -> per-mode pred
 association of DBSCAN clusters (`perception.tracking.management`) -> HTG augmentation of
 the cluster (`perception.tracking.htg`, bounds from this and the two previous frames in
 object coordinates) -> RMM update of every mode (`perception.tracking.rmm`) -> Doppler
-update of every mode (mean radial velocity = mean line of sight . (vx, vy)) -> posterior
+update of every mode (median Doppler = its line of sight . (v - v_ego)) -> posterior
 log mode weights from the centroid and Doppler likelihoods -> output of the mixture:
 centre, relative velocity, heading from the velocity, length and width 2 sqrt of the
 extent along and across the heading.
 
-State [x, y, vx, vy, ax, ay, omega] in the sensor frame; velocities relative to the
-sensor (a stationary sensor: over ground). Extent in m^2, half-axes sqrt(eig).
+State [x, y, vx, vy, ax, ay, omega] in the sensor frame: position relative to the sensor,
+velocity and acceleration over ground in sensor axes (the sensor's own motion from
+`ego_motion`, see `perception.tracking.base`; without it the sensor stands still).
+Extent in m^2, half-axes sqrt(eig).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.sensors import RadarSensor
-from perception.tracking.base import TrackerBase
+from perception.tracking.base import EgoMotion, EgoStep, TrackerBase
 from perception.tracking.htg import (
     augment_with_pseudo_measurements,
     em_edge_clusters,
@@ -76,6 +78,8 @@ class IMMEOTConfig:
     doppler_model_sigma: float = 0.3  # m/s, wheels and rotation make the mean Doppler deviate from los . v
     min_speed_for_heading: float = 1.0  # m/s
     heading_gain: float = 1.0  # per update, of the gap between the smoothed heading and the velocity's
+    # an axis is truncated only if every mount that saw the object lies beyond the same edge
+    per_mount_truncation: bool = True
 
     @classmethod
     def for_sensor(cls, sensor: RadarSensor | None, **overrides) -> IMMEOTConfig:
@@ -131,13 +135,13 @@ class IMMEOTTracker(TrackerBase):
 
     def __init__(self, sensor: RadarSensor | None = None, config: IMMEOTConfig | None = None,
                  clustering: ClusterConfig | None = None, management: ManagementConfig | None = None,
-                 max_dt: float = 1.0) -> None:
+                 max_dt: float = 1.0, ego_motion: EgoMotion | None = None) -> None:
         config = IMMEOTConfig.for_sensor(sensor) if config is None else config
         if not isinstance(config, IMMEOTConfig):
             raise TypeError("config must be an IMMEOTConfig")
         self.config = config
         self.log_T = np.log(transition_matrix(len(config.models), config.stay_probability))
-        super().__init__(sensor, clustering, management, max_dt)
+        super().__init__(sensor, clustering, management, max_dt, ego_motion)
 
     @property
     def mode_names(self) -> list[str]:
@@ -150,9 +154,10 @@ class IMMEOTTracker(TrackerBase):
         los = cl.los / max(np.linalg.norm(cl.los), 1e-9)
         x = np.zeros(7)
         x[:2] = cl.zbar
+        radial = cl.doppler + float(los @ self.ego_velocity)  # over ground
         if cfg.use_doppler:
-            x[2:4] = cl.doppler * los
-        heading = math.atan2(x[3], x[2]) if abs(cl.doppler) > cfg.min_speed_for_heading else math.atan2(los[1], los[0])
+            x[2:4] = radial * los
+        heading = math.atan2(x[3], x[2]) if abs(radial) > cfg.min_speed_for_heading else math.atan2(los[1], los[0])
         Rv = _rot(math.atan2(los[1], los[0]))
         Pv = Rv @ np.diag([cfg.init_radial_velocity_sigma ** 2, cfg.init_tangential_velocity_sigma ** 2]) @ Rv.T
         if not cfg.use_doppler:
@@ -171,7 +176,7 @@ class IMMEOTTracker(TrackerBase):
         self._remember(tr, cl.points)
         return tr
 
-    def _predict(self, tr: _Track, dt: float) -> None:
+    def _predict(self, tr: _Track, dt: float, ego: EgoStep) -> None:
         cfg = self.config
         log_c, x0, P0, X0, a0 = imm_mix(tr.log_mu, self.log_T, tr.x, tr.P, tr.X, tr.alpha)
         for j, model in enumerate(cfg.models):
@@ -182,6 +187,16 @@ class IMMEOTTracker(TrackerBase):
             c, s = np.cos(w), np.sin(w)
             rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
         X0, a0 = rmm_predict_extent(X0, a0, dt, cfg.tau, rot)
+        if ego.moving:
+            x0[:, :2] -= ego.shift
+        if ego.rot is not None:  # into the new sensor axes
+            G = np.eye(7)
+            for k in (0, 2, 4):
+                G[k:k + 2, k:k + 2] = ego.rot
+            x0 = x0 @ G.T
+            P0 = G @ P0 @ G.T
+            X0 = ego.rot @ X0 @ ego.rot.T
+            tr.heading -= ego.theta
         tr.x, tr.P, tr.X, tr.alpha, tr.log_c = x0, P0, X0, a0, log_c
         tr.log_mu = log_c  # stays the prior if the track gets no measurement
         tr.combine()
@@ -204,7 +219,8 @@ class IMMEOTTracker(TrackerBase):
             H = np.zeros((1, 7))
             H[0, 2:4] = los
             Rd = np.array([[cl.doppler_var + cfg.doppler_model_sigma ** 2]])
-            x, P, ll_d, _ = kalman_update(x, P, np.full((x.shape[0], 1), cl.doppler), H, Rd)
+            z = cl.doppler + float(los @ self.ego_velocity)  # Doppler = los . (v - v_ego)
+            x, P, ll_d, _ = kalman_update(x, P, np.full((x.shape[0], 1), z), H, Rd)
             loglik = loglik + ll_d
         tr.x, tr.P = x, P
         tr.X = clamp_extent(X, cfg.min_half_extent, cfg.max_half_extent)
@@ -227,8 +243,15 @@ class IMMEOTTracker(TrackerBase):
         Rh = _rot(heading)
         X_obj = Rh.T @ Xc @ Rh
         half = np.sqrt(np.maximum(np.diag(X_obj), cfg.min_half_extent ** 2))
-        view = Rh.T @ (cl.viewpoint - centre)
-        sgn = np.where(np.abs(view) > half, np.sign(view), 0.0)
+        if cfg.per_mount_truncation and cl.mounts_seen is not None and len(cl.mounts_seen):
+            # an axis is truncated only if every mount that saw the object lies beyond the same
+            # edge: the mean mount of a car seen by a front and a rear corner radar flips sides
+            views = (cl.mounts_seen - centre) @ Rh
+            side = np.where(np.abs(views) > half, np.sign(views), 0.0)
+            sgn = np.where(np.all(side == side[:1], axis=0), side[0], 0.0)
+        else:
+            view = Rh.T @ (cl.viewpoint - centre)
+            sgn = np.where(np.abs(view) > half, np.sign(view), 0.0)
         # an axis seen edge-on carries no information on its own extent: the model takes the
         # prior half extent there (and the augmented spread pulls X towards it)
         half = np.where(sgn != 0, np.asarray(cfg.initial_half_extent), half)
@@ -299,5 +322,6 @@ class IMMEOTTracker(TrackerBase):
         X_obj = Rh.T @ Xc @ Rh
         half_l, half_w = math.sqrt(max(X_obj[0, 0], 0.0)), math.sqrt(max(X_obj[1, 1], 0.0))
         vx, vy = float(xc[2]), float(xc[3])
-        return ObjectEstimate(float(xc[0]), float(xc[1]), vx, vy, tr.heading, 2 * half_l, 2 * half_w,
-                              math.hypot(vx, vy), 1.0, tr.counters.track_id)
+        ex, ey = self.ego_velocity
+        return ObjectEstimate(float(xc[0]), float(xc[1]), vx - float(ex), vy - float(ey), tr.heading,
+                              2 * half_l, 2 * half_w, math.hypot(vx, vy), 1.0, tr.counters.track_id)

@@ -30,7 +30,10 @@ class ManagementConfig:
     gate_chi2: float = 13.8  # 2 dof, 99.9 %
     merge_chi2: float = 9.0  # extra clusters this close (3 sigma, extent included) to an assigned track merge into it
     min_points_to_initiate: int = 2  # a lone detection (clutter) never starts a track
-    duplicate_chi2: float = 2.0  # two tracks whose centres are this close (both ways) are one object
+    # two tracks whose centres are this close (both ways, extent in S) are one object: a car seen
+    # only at its front and rear corners by the SRR splits into two clusters 4 m apart and, with
+    # 2.0, into two half-car tracks (passing runs: length -30 %)
+    duplicate_chi2: float = 6.0
     confirm_hits: int = 3
     confirm_window: int = 4
     delete_misses: int = 5

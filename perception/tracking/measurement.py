@@ -3,8 +3,8 @@
 A `Cluster` holds the detections of one DBSCAN cluster in the fusion (sensor) frame and
 what the filters need: centroid (m), scatter matrix sum_i (z_i - zbar)(z_i - zbar)' (m^2),
 the Cartesian sensor noise R at the centroid (from range and azimuth accuracy), the median
-Doppler (m/s, positive receding) and the mean line-of-sight unit vector of its detections
-(from each detection's own mount, so a Doppler of a rigid translating body is ~ los . v).
+Doppler (m/s, positive receding) and the line-of-sight unit vector of the median-Doppler
+detection(s) (from its own mount, so for a rigid translating body Doppler = los . v).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from perception.clustering import dbscan
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters"]
+__all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters", "single_linkage_labels"]
 
 _THREADPOOLS: ThreadpoolController | None = None
 
@@ -31,6 +31,32 @@ def _one_thread():
     if _THREADPOOLS is None:
         _THREADPOOLS = ThreadpoolController()
     return _THREADPOOLS.limit(limits=1, user_api="openmp")
+
+
+# frames up to this many detections with min_samples 1 are clustered here (an n x n distance
+# matrix) instead of by scikit-learn, whose input checks alone cost ~0.4 ms a call
+SMALL_FRAME = 256
+
+
+def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, float]) -> np.ndarray:
+    """DBSCAN with min_samples 1, exactly: connected components of the graph linking points whose
+    eps-scaled distance is <= 1. xy (n, 2) finite, m; labels (n,) int64, numbered in the order of
+    their first point (as scikit-learn's). Vectorised label propagation with pointer jumping."""
+    u = xy / np.asarray(eps_xy, dtype=np.float64)
+    n = u.shape[0]
+    d = u[:, None, :] - u[None, :, :]
+    linked = np.einsum("ijk,ijk->ij", d, d) <= 1.0
+    lab = np.arange(n)
+    while True:
+        new = np.where(linked, lab[None, :], n).min(axis=1)
+        new = new[new]
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    roots, first, inv = np.unique(lab, return_index=True, return_inverse=True)
+    rank = np.empty(roots.size, dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(roots.size)
+    return rank[inv.ravel()]
 
 
 @dataclass(frozen=True)
@@ -78,8 +104,9 @@ class Cluster:
     R: np.ndarray  # (2, 2) sensor noise at the centroid
     doppler: float  # median Doppler, m/s
     doppler_var: float  # its variance (MAD-based), (m/s)^2
-    los: np.ndarray  # (2,) mean line-of-sight unit vector (not renormalised)
+    los: np.ndarray  # (2,) line of sight of the median-Doppler detection(s) (mean of two: not renormalised)
     viewpoint: np.ndarray  # (2,) mean mount position of its detections
+    mounts_seen: np.ndarray | None = None  # (m, 2) positions of the mounts that contributed detections
 
     @property
     def n(self) -> int:
@@ -106,8 +133,11 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     xy, doppler, sensor = xy[ok], doppler[ok], sensor[ok]
     if xy.shape[0] == 0:
         return []
-    with _one_thread():
-        labels = dbscan(xy, config.eps_xy, config.min_samples)
+    if config.min_samples == 1 and xy.shape[0] <= SMALL_FRAME:
+        labels = single_linkage_labels(xy, config.eps_xy)
+    else:
+        with _one_thread():
+            labels = dbscan(xy, config.eps_xy, config.min_samples)
     keep = labels >= 0
     if not keep.any():
         return []
@@ -146,9 +176,17 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     dev_sorted = dev[np.lexsort((dev, ls))]
     mad = 1.4826 * 0.5 * (dev_sorted[np.minimum(lo, len(ds) - 1)] + dev_sorted[np.minimum(hi, len(ds) - 1)])
     dvar = np.maximum(mad * mad, geometry.doppler_sigma ** 2) / np.maximum(n, 1)
+    # the line of sight that goes with the median: of the median detection(s) themselves (a car
+    # beside a front and a rear corner radar has Dopplers of both signs; their mean line of sight
+    # is lateral and would turn a median of +-3 m/s into a lateral velocity)
+    los_sorted = los[order]
+    los_mean = 0.5 * (los_sorted[np.minimum(lo, len(ds) - 1)] + los_sorted[np.minimum(hi, len(ds) - 1)])
     out: list[Cluster] = []
+    seen = np.zeros((k, len(geometry.mounts)), dtype=bool)
+    seen[labels, sensor[keep]] = True
     for j in np.flatnonzero(present):
         pts = xy[labels == j]
         scatter = np.array([[sc[j, 0], sc[j, 1]], [sc[j, 1], sc[j, 2]]])
-        out.append(Cluster(pts, zbar[j], scatter, R[j], float(med[j]), float(dvar[j]), los_mean[j], vp[j]))
+        out.append(Cluster(pts, zbar[j], scatter, R[j], float(med[j]), float(dvar[j]), los_mean[j], vp[j],
+                           geometry.mounts[seen[j]]))
     return out

@@ -3,9 +3,10 @@
 The series-radar baseline of the paper: the measurement is the centroid of the cluster
 (its centre of gravity), which lies on the visible edges rather than at the box centre --
 the systematic error the extended-object tracker removes. State [x, y, vx, vy] in the
-sensor frame (velocity relative to the sensor); measurement noise = sensor noise at the
+sensor frame (velocity over ground, in sensor axes); measurement noise = sensor noise at the
 centroid plus the centroid's sampling spread (cluster covariance / n) plus `cog_sigma`^2.
 Heading from the velocity; length and width from the cluster's extent along and across it.
+With `ego_motion` (see `perception.tracking.base`) the velocity is over ground: x' = x + (v - v_ego) dt.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.sensors import RadarSensor
-from perception.tracking.base import TrackerBase
+from perception.tracking.base import EgoMotion, EgoStep, TrackerBase
 from perception.tracking.kalman import kalman_update
 from perception.tracking.management import ManagementConfig, TrackCounters
 from perception.tracking.measurement import Cluster, ClusterConfig
@@ -51,12 +52,12 @@ class StandardTracker(TrackerBase):
 
     def __init__(self, sensor: RadarSensor | None = None, config: StandardTrackerConfig | None = None,
                  clustering: ClusterConfig | None = None, management: ManagementConfig | None = None,
-                 max_dt: float = 1.0) -> None:
+                 max_dt: float = 1.0, ego_motion: EgoMotion | None = None) -> None:
         config = StandardTrackerConfig() if config is None else config
         if not isinstance(config, StandardTrackerConfig):
             raise TypeError("config must be a StandardTrackerConfig")
         self.config = config
-        super().__init__(sensor, clustering, management, max_dt)
+        super().__init__(sensor, clustering, management, max_dt, ego_motion)
 
     def _R(self, cl: Cluster) -> np.ndarray:
         return cl.R + cl.scatter / max(cl.n * cl.n, 1) + self.config.cog_sigma ** 2 * np.eye(2)
@@ -68,7 +69,7 @@ class StandardTracker(TrackerBase):
         self._shape(tr)
         return tr
 
-    def _predict(self, tr: _Track, dt: float) -> None:
+    def _predict(self, tr: _Track, dt: float, ego: EgoStep) -> None:
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
         q = self.config.q_accel
@@ -78,6 +79,12 @@ class StandardTracker(TrackerBase):
         Q[np.ix_([1, 3], [1, 3])] = b
         tr.x = F @ tr.x
         tr.P = F @ tr.P @ F.T + Q
+        if ego.moving:
+            tr.x[:2] -= ego.shift
+        if ego.rot is not None:  # into the new sensor axes
+            G = np.kron(np.eye(2), ego.rot)
+            tr.x, tr.P = G @ tr.x, G @ tr.P @ G.T
+            tr.heading -= ego.theta
 
     def _gate_params(self, tr: _Track) -> tuple[np.ndarray, np.ndarray]:
         S = tr.P[:2, :2] + (self.config.cog_sigma ** 2 + 1.0) * np.eye(2)
@@ -102,5 +109,6 @@ class StandardTracker(TrackerBase):
 
     def _estimate(self, tr: _Track) -> ObjectEstimate:
         x, y, vx, vy = (float(v) for v in tr.x)
-        return ObjectEstimate(x, y, vx, vy, tr.heading, tr.length, tr.width, math.hypot(vx, vy), 1.0,
-                              tr.counters.track_id)
+        ex, ey = self.ego_velocity
+        return ObjectEstimate(x, y, vx - float(ex), vy - float(ey), tr.heading, tr.length, tr.width,
+                              math.hypot(vx, vy), 1.0, tr.counters.track_id)

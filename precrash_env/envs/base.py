@@ -224,8 +224,10 @@ class PreCrashEnv(AbstractEnv):
         self.radar = (RadarSimulator(s.sensor, s.fidelity, seed=self.radar_rng)
                       if spec.needs_pointcloud or s.observation.type == "pointcloud" else None)
         self.pointcloud = PointCloud.empty(0.0)
-        self.perceiver = spec.factory(PerceptionContext(s.sensor, self.perception_rng, self._visible_truth,
-                                                        self._scene_truth))
+        # ego motion as the radar gets it from the vehicle bus: speed along the ego heading and yaw rate
+        self.perceiver = spec.factory(PerceptionContext(
+            s.sensor, self.perception_rng, self._visible_truth, self._scene_truth,
+            ego_motion=lambda: (float(self.world.ego.speed), 0.0, float(self.world.ego.yaw_rate))))
         self.perceiver.reset()
         self.collision_time: float | None = None
         self.collided_with: ScriptedVehicle | None = None

@@ -1,5 +1,6 @@
 """StandardTracker and IMMEOTTracker on simulated radar frames (perception.radar, detection fidelity)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -65,18 +66,18 @@ def test_imm_eot_passing_car_accuracy_and_better_than_standard():
 
 
 def test_extent_of_a_passing_car_after_one_second():
-    """Length and width within +-20 % of the truth: the mean over the frames after 1 s of tracking
-    and over five seeded runs (single runs scatter by about +-30 %, see the README)."""
+    """Length and width within +-20 % of the truth in single runs: per seeded run, the mean over the
+    frames after 1 s of tracking; at least 9 runs in 10 (measured 19 of these 20, 29 of seeds 0-29)."""
     length, width = 4.6, 1.9
     states = passing_states(n=60, x0=-4.0, length=length, width=width)
-    L, W = [], []
-    for seed in range(5):
+    ok = 0
+    for seed in range(20):
         outs = drive(SRR, IMMEOTTracker(SRR), states, seed=seed)
         ests = [nearest(o, s[0].x, s[0].y) for o, s in zip(outs[20:], states[20:])]
-        L += [e.length for e in ests]
-        W += [e.width for e in ests]
-    assert abs(np.mean(L) / length - 1) <= 0.2, np.mean(L)
-    assert abs(np.mean(W) / width - 1) <= 0.2, np.mean(W)
+        assert all(e is not None for e in ests)
+        L, W = np.mean([e.length for e in ests]), np.mean([e.width for e in ests])
+        ok += abs(L / length - 1) <= 0.2 and abs(W / width - 1) <= 0.2
+    assert ok >= 18, ok
 
 
 def test_mode_probability_moves_to_ct_in_a_turn():
@@ -184,3 +185,57 @@ def test_fuzzed_input_never_gives_nan_or_non_spd_extent(kinds):
             assert np.all(np.linalg.eigvalsh(q.X) > 0)
             assert np.exp(q.log_mu).sum() == pytest.approx(1.0)
         t += SRR.cycle_time_s + gap
+
+
+def moving_sensor_run(cls, seed, ego_speed=6.0, ego_yaw_rate=0.3, target_speed=4.0, n=50, use_ego=True):
+    """World: the sensor drives an arc (speed, yaw rate) from the origin; a target drives straight along
+    world x from (10, 4). Frames are simulated in the sensor frame. Per frame after 10: (speed error,
+    heading error of the over-ground velocity, relative vx error, vy error)."""
+    dt = SRR.cycle_time_s
+    sim = RadarSimulator(SRR, "detection", seed=seed)
+    tr = cls(SRR, ego_motion=(lambda: (ego_speed, 0.0, ego_yaw_rate)) if use_ego else None)
+    ex = ey = eh = 0.0
+    tx, ty = 10.0, 4.0
+    out = []
+    for k in range(n):
+        t = k * dt
+        c, s = math.cos(eh), math.sin(eh)
+        xs, ys = c * (tx - ex) + s * (ty - ey), -s * (tx - ex) + c * (ty - ey)
+        pc = sim.scan([VehicleTarget(xs, ys, -eh, target_speed, object_id=1)], t, ego_velocity=(ego_speed, 0.0))
+        est = tr.update(pc, t)
+        e = nearest(est, xs, ys)
+        if k >= 10:
+            assert e is not None
+            rel = (target_speed * math.cos(eh) - ego_speed, -target_speed * math.sin(eh))
+            out.append((e.speed - target_speed, math.remainder(e.heading + eh, 2 * math.pi), e.vx - rel[0], e.vy - rel[1]))
+        tx += target_speed * dt
+        ex += ego_speed / ego_yaw_rate * (math.sin(eh + ego_yaw_rate * dt) - math.sin(eh))
+        ey -= ego_speed / ego_yaw_rate * (math.cos(eh + ego_yaw_rate * dt) - math.cos(eh))
+        eh += ego_yaw_rate * dt
+    return np.array(out)
+
+
+@pytest.mark.parametrize("cls, tol_speed", [(IMMEOTTracker, 1.0), (StandardTracker, 1.5)])
+def test_ego_motion_gives_speed_and_heading_over_ground_from_a_turning_sensor(cls, tol_speed):
+    """A sensor turning at 0.3 rad/s and 6 m/s: with the vehicle-bus input the reported speed and heading
+    are over ground and vx, vy stay relative; without it, the heading follows the relative velocity."""
+    with_ego = np.concatenate([moving_sensor_run(cls, s) for s in range(3)])
+    rms = np.sqrt(np.mean(with_ego ** 2, axis=0))
+    assert rms[0] <= tol_speed and rms[1] <= 0.4, rms
+    assert np.all(rms[2:] <= 1.5), rms
+    without = np.concatenate([moving_sensor_run(cls, s, use_ego=False) for s in range(3)])
+    assert np.sqrt(np.mean(without[:, 1] ** 2)) > 1.0
+
+
+def test_ego_motion_at_rest_changes_nothing_and_bad_ego_input_is_rejected():
+    states = passing_states(n=25)
+    for cls in (IMMEOTTracker, StandardTracker):
+        a = drive(SRR, cls(SRR), states)
+        b = drive(SRR, cls(SRR, ego_motion=lambda: (0.0, 0.0, 0.0)), states)
+        assert [[dataclasses.astuple(e) for e in f] for f in a] == [[dataclasses.astuple(e) for e in f] for f in b]
+        with pytest.raises(TypeError, match="ego_motion"):
+            cls(SRR, ego_motion=(1.0, 0.0, 0.0))
+        with pytest.raises(ValueError, match="ego_motion"):
+            cls(SRR, ego_motion=lambda: (1.0, 0.0)).update(PointCloud.empty(), 0.0)
+        with pytest.raises(ValueError, match="non-finite"):
+            cls(SRR, ego_motion=lambda: (math.nan, 0.0, 0.0)).update(PointCloud.empty(), 0.0)

@@ -38,3 +38,10 @@ def test_bench_tracking_prints_medians(capsys):
     assert main(["bench", "tracking", "--frames", "8", "--repeats", "1"]) == 0
     text = capsys.readouterr().out
     assert "srr" in text and "rdl" in text and "IMM/std" in text
+
+
+def test_recorded_runs_give_the_trackers_their_ego_speed():
+    from precrash_cli.cmd_tracking import ego_motion_of_run
+
+    assert ego_motion_of_run({"ego_speed_kmh": 0.0}) is None and ego_motion_of_run({}) is None
+    assert ego_motion_of_run({"ego_speed_kmh": 36.0})() == pytest.approx((10.0, 0.0, 0.0))

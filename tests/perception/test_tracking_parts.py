@@ -211,3 +211,16 @@ def test_rmm_extent_converges_to_rectangle_and_stays_spd():
     np.testing.assert_allclose(X[0], np.diag([4.0, 1.0]), atol=0.35)
     Xc = clamp_extent(np.array([[1e9, 0.0], [0.0, -5.0]]), 0.1, 4.0)
     np.testing.assert_allclose(np.linalg.eigvalsh(Xc), [0.01, 16.0])
+
+
+def test_single_linkage_equals_dbscan_with_one_sample():
+    """The small-frame clustering of the trackers against perception.clustering.dbscan (scikit-learn)."""
+    from perception.clustering import dbscan
+    from perception.tracking.measurement import single_linkage_labels
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 80))
+        xy = rng.uniform(-20, 20, (n, 2)) * rng.uniform(0.05, 1.0)
+        eps = (float(rng.uniform(0.3, 3.0)), float(rng.uniform(0.3, 3.0)))
+        np.testing.assert_array_equal(single_linkage_labels(xy, eps), dbscan(xy, eps, 1))
