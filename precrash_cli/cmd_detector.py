@@ -1,8 +1,10 @@
-"""`precrash train-detector` and `precrash bench detector` (ComplexYOLO on radar BEV images)."""
+"""`precrash train-detector`, `eval-detector`, `export-detector` and `precrash bench detector`
+(ComplexYOLO on radar BEV images)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 __all__ = ["register"]
 
@@ -21,7 +23,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
     try:
         options = TrainOptions(preset=args.preset, dilation=args.dilation, epochs=args.epochs,
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
-                               val_frames=args.val_frames, train_frames=args.train_frames)
+                               val_frames=args.val_frames, train_frames=args.train_frames,
+                               lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity)
         result = train(args.data, args.out, options, resume=args.resume, progress=not args.no_progress)
     except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
         raise SystemExit(f"precrash train-detector: {err}") from None
@@ -32,6 +35,167 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
               f"speed {last['val_rmse_speed_kmh']:.2f} km/h, FN {last['val_fn']} of {last['val_gt']} "
               f"({100 * last['val_fn_rate']:.1f} %), FP {last['val_fp']}")
     print(f"wrote {args.out}")
+    return 0
+
+
+_VARIANT_DB = {"native": "NativeDB", "chassis": "ChassisDB", "wheelext": "WheelExtDB"}
+
+
+def cmd_eval_detector(args: argparse.Namespace) -> int:
+    from perception.complexyolo.checkpoint import CheckpointError
+    from perception.complexyolo.detector import ComplexYOLODetector
+    from perception.complexyolo.evaluate import (
+        evaluate_detector,
+        format_paper_table_ii,
+        format_paper_table_iii,
+        format_paper_table_iv,
+        format_table_iv,
+        restrict,
+    )
+    from perception.datasets.h5 import DatasetError, open_info, read_runs
+    from perception.evaluation import (
+        format_interval_table,
+        format_run_table,
+        write_json,
+    )
+    from perception.sensors import get_sensor
+
+    name = "precrash eval-detector"
+    if (args.checkpoint is None) == (args.pretrained is None):
+        raise SystemExit(f"{name}: give exactly one of --checkpoint PATH or --pretrained rdl|srr")
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit(f"{name}: --threads must be >= 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if any(d < 1 or d % 2 == 0 for d in args.dilation or []):
+        raise SystemExit(f"{name}: --dilation values must be odd integers >= 1, got {args.dilation}")
+    try:
+        info = open_info(args.data)
+        runs = read_runs(args.data, None if args.split == "all" else args.split)
+    except (FileNotFoundError, DatasetError, ValueError) as err:
+        raise SystemExit(f"{name}: {err}") from None
+    if args.family:
+        runs = [r for r in runs if r.family in args.family]
+    if args.max_runs:
+        runs = runs[:args.max_runs]
+    if not runs:
+        raise SystemExit(f"{name}: {args.data} has no runs in split {args.split!r}")
+    sensor = get_sensor(info["sensor"])
+    detect = None
+    if args.score_threshold is not None or args.no_heading_fix:
+        base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
+        try:
+            ref = (base(args.checkpoint) if base else ComplexYOLODetector.from_pretrained(args.pretrained)).detect
+        except (FileNotFoundError, CheckpointError, ValueError) as err:
+            raise SystemExit(f"{name}: {err}") from None
+        try:
+            detect = dataclasses.replace(
+                ref, **({} if args.score_threshold is None else {"score_threshold": args.score_threshold}),
+                **({"resolve_heading": False} if args.no_heading_fix else {}))
+        except ValueError as err:
+            raise SystemExit(f"{name}: {err}") from None
+
+    def make(variant, dilation):
+        kw = dict(variant=variant, dilation=dilation, sensor=sensor, detect=detect)
+        if args.checkpoint is not None:
+            return ComplexYOLODetector.from_checkpoint(args.checkpoint, **kw)
+        return ComplexYOLODetector.from_pretrained(args.pretrained, **kw)
+
+    try:
+        trained = make("native", None).dilation
+    except (FileNotFoundError, CheckpointError, ValueError) as err:
+        raise SystemExit(f"{name}: {err}") from None
+    dilations = list(dict.fromkeys(args.dilation or [trained]))
+    variants = list(dict.fromkeys(args.variant))
+    n_frames = sum(r.n_frames for r in runs)
+    print(f"{args.data}: {len(runs)} runs ({args.split}), {n_frames} frames, sensor {info['sensor']}, "
+          f"fidelity {info['fidelity']}; model trained with DIL-{trained}")
+    print("rule: a ground-truth frame (target inside the BEV image) without an estimate within "
+          f"{args.gate:g} m (Hungarian matching) is a false negative; RMSE over matched frames; "
+          "heading error wrapped to +-180 deg")
+    results, seqs = {}, {}
+    for d in dilations:
+        for v in variants:
+            label = f"{_VARIANT_DB[v]}-DIL-{d}"
+            det = make(v, d)
+            res, sq = evaluate_detector(det, runs, gate=args.gate)
+            results[(v, d)], seqs[(v, d)] = res, sq
+            t = res.total()
+            print(f"{label}: RMSE x {t.rmse_x:.3f} m, y {t.rmse_y:.3f} m, heading {t.rmse_heading_deg:.2f} deg, "
+                  f"speed {t.rmse_speed_kmh:.2f} km/h, FN {t.fn}/{t.frames} ({100 * t.fn_rate:.2f} %), FP {t.fp}")
+    nodil = None
+    if args.nodil_checkpoint:
+        try:
+            det = ComplexYOLODetector.from_checkpoint(args.nodil_checkpoint, variant="native", sensor=sensor,
+                                                      detect=detect)
+        except (FileNotFoundError, CheckpointError, ValueError) as err:
+            raise SystemExit(f"{name}: --nodil-checkpoint: {err}") from None
+        nodil = evaluate_detector(det, runs, gate=args.gate)
+        t = nodil[0].total()
+        print(f"NativeDB-RGB-model (trained and run with DIL-{det.dilation}): RMSE x {t.rmse_x:.3f} m, "
+              f"y {t.rmse_y:.3f} m, heading {t.rmse_heading_deg:.2f} deg, speed {t.rmse_speed_kmh:.2f} km/h, "
+              f"FN {t.fn}/{t.frames} ({100 * t.fn_rate:.2f} %), FP {t.fp}")
+    main_key = ("native" if "native" in variants else variants[0], trained if trained in dilations else dilations[0])
+    print()
+    print(format_run_table(results[main_key], title=f"Table II (ours: {_VARIANT_DB[main_key[0]]}-DIL-{main_key[1]}, "
+                                                      "per run; scenario = family)"))
+    print()
+    print(format_paper_table_ii())
+    print()
+    t3 = {}
+    for (v, d), res in results.items():
+        t3[f"{_VARIANT_DB[v]}-DIL-{d}"] = res
+    if nodil is not None:
+        t3["NativeDB-RGB-model"] = nodil[0]
+    for (v, d), sq in seqs.items():
+        ol = restrict(sq, "overlap", args.gate)
+        if ol is not None:
+            t3[f"{_VARIANT_DB[v]}-OL-DIL-{d}"] = ol
+    if nodil is not None and (ol := restrict(nodil[1], "overlap", args.gate)) is not None:
+        t3["NativeDB-OL-RGB-model"] = ol
+    print(format_interval_table(t3, title="Table III (ours)"))
+    print()
+    print(format_paper_table_iii())
+    print()
+    t4 = {}
+    if nodil is not None and (ol := restrict(nodil[1], "overlap", args.gate)) is not None:
+        t4["RGB-own-model"] = ol
+    for d in dilations:
+        key = (main_key[0], d)
+        ol = restrict(seqs[key], "overlap", args.gate)
+        if ol is not None:
+            t4[f"RGB-DIL-{d}" + ("-runtime" if d != trained else "")] = ol
+    if t4:
+        print(format_table_iv(t4, f"Table IV (ours: overlap runs, {_VARIANT_DB[main_key[0]]}; RGB-own-model: "
+                                  f"trained without dilation; the others: the DIL-{trained} model, "
+                                  "'-runtime' = dilation changed at run time only)"))
+    else:
+        print("Table IV (ours): no overlap runs in this data")
+    print()
+    print(format_paper_table_iv())
+    if args.json:
+        meta = {"data": str(args.data), "split": args.split, "runs": len(runs), "frames": n_frames,
+                "sensor": info["sensor"], "fidelity": info["fidelity"], "trained_dilation": trained,
+                "checkpoint": args.checkpoint, "pretrained": args.pretrained, "gate_m": args.gate}
+        out = {f"{_VARIANT_DB[v]}-DIL-{d}": r for (v, d), r in results.items()}
+        out.update({f"{k}-overlap": r for k, r in t4.items()})
+        if nodil is not None:
+            out["NativeDB-RGB-model"] = nodil[0]
+        write_json(args.json, out, meta=meta)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_export_detector(args: argparse.Namespace) -> int:
+    from perception.complexyolo.checkpoint import CheckpointError, export_weights
+
+    try:
+        path, size = export_weights(args.checkpoint, args.out)
+    except (FileNotFoundError, CheckpointError, ValueError) as err:
+        raise SystemExit(f"precrash export-detector: {err}") from None
+    print(f"wrote {path} ({size / 1e6:.2f} MB, no optimizer state)")
     return 0
 
 
@@ -53,12 +217,42 @@ def register(groups) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--batch-size", type=int, default=8)
     t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
+                   help="cosine: from --lr at epoch 1 down to 5 %% of it at the last epoch")
+    t.add_argument("--refit-velocity", action="store_true",
+                   help="with --resume: refit the velocity MLP on --data's ground truth (e.g. new data)")
     t.add_argument("--val-every", type=int, default=1, help="validate on the test runs every N epochs")
     t.add_argument("--val-frames", type=int, default=400, help="test frames per validation (0 = all)")
     t.add_argument("--train-frames", type=int, default=0, help="training frames drawn per epoch (0 = all)")
     t.add_argument("--threads", type=int, help="torch threads (default: torch's own; 1 is as fast on a busy 2-core CPU)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train_detector)
+
+    e = groups.top.add_parser("eval-detector", help="the paper's Tables II, III and IV for a detector on recorded runs")
+    e.add_argument("--data", required=True, help="HDF5 runs from `precrash record`, e.g. data/rdl_test.h5")
+    e.add_argument("--checkpoint", help="checkpoint from train-detector (or exported weights)")
+    e.add_argument("--pretrained", choices=["rdl", "srr"], help="the shipped weights instead of --checkpoint")
+    e.add_argument("--variant", nargs="+", default=["native"], choices=list(_VARIANT_DB),
+                   help="input database variant(s), applied at run time (model trained on native)")
+    e.add_argument("--dilation", nargs="+", type=int,
+                   help="radar-image dilation size(s) at run time (default: the trained one); 1 = RGB")
+    e.add_argument("--nodil-checkpoint", help="a model trained without dilation: its rows join Tables III and IV")
+    e.add_argument("--split", default="test", choices=["test", "train", "all"],
+                   help="runs of the file to use (all: a separately recorded test file)")
+    e.add_argument("--family", nargs="+", help="only runs of these scenario families (e.g. overlap)")
+    e.add_argument("--max-runs", type=int, default=0, help="first N runs only (0 = all)")
+    e.add_argument("--gate", type=float, default=2.5, help="matching gate, m")
+    e.add_argument("--score-threshold", type=float, help="detection score threshold (default: the checkpoint's)")
+    e.add_argument("--no-heading-fix", action="store_true",
+                   help="keep the network's heading (no Doppler direction check of 180-degree flips)")
+    e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")
+    e.add_argument("--threads", type=int, help="torch threads")
+    e.set_defaults(func=cmd_eval_detector)
+
+    x = groups.top.add_parser("export-detector", help="strip a training checkpoint to shippable weights")
+    x.add_argument("--checkpoint", required=True)
+    x.add_argument("--out", required=True, help="e.g. perception/weights/rdl.pt")
+    x.set_defaults(func=cmd_export_detector)
 
     b = groups.bench.add_parser("detector", help="ComplexYOLO inference ms per 416x416 frame and training frames/s")
     b.add_argument("--repeats", type=int, default=20)

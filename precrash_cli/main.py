@@ -67,11 +67,17 @@ DEMO_ROWS = (
     *((env, sensor, "oracle", 1.0) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0") for sensor in ("srr", "rdl")),
     *((env, "srr", perception, 0.15) for perception in ("standard", "imm-eot")
       for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
+    # the single-frame detector on the research radar (its shipped weights): ~25 ms a frame
+    *((env, "rdl", "complexyolo", 0.05) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
 )
 
 
 def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, object, dict]:
     env_id, sensor, perception, episodes, seed = job
+    if perception.startswith("complexyolo"):
+        import torch
+
+        torch.set_num_threads(1)  # rows run in parallel processes: one thread each
     config = {"perception": perception, "sensor": sensor}
     records = run_episodes(env_id, make_policy("ttc"), episodes, seed, config, progress=False)
     return env_id, sensor, perception, summarise(records), results_payload(env_id, "ttc", config, seed, records)
@@ -96,7 +102,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(format_table([(env, sensor, perception, s) for env, sensor, perception, s, _ in results]))
     print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.\n"
           "standard / imm-eot track the simulated SRR point clouds (detection fidelity); a tracker needs a few\n"
-          "frames to confirm a track, the oracle reports ground truth one cycle late.")
+          "frames to confirm a track, the oracle reports ground truth one cycle late; complexyolo detects the\n"
+          "car in every single RDL frame (shipped small-preset weights).")
     if args.out:
         payload = {f"{env}/{sensor}/{perception}": p for env, sensor, perception, _, p in results}
         write_json_atomic(args.out, {"format": "precrash-demo/2", "runs": payload})

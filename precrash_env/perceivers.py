@@ -101,3 +101,29 @@ register_perceiver("standard", _tracker_factory("standard"), needs_pointcloud=Tr
 register_perceiver("imm-eot", _tracker_factory("imm-eot"), needs_pointcloud=True,
                    doc="IMM (CV/CA/CT) extended-object tracker, random matrices + HTG (perception.tracking)")
 
+
+# --- ComplexYOLO single-frame detector (perception.complexyolo), loaded lazily ---------------
+# The sensor of the context picks the shipped weights (perception/weights/<sensor>.pt);
+# the variants transform the input at run time (perception.microdoppler.make_variant), the
+# model being the one trained on native data, as in the paper.
+
+def _complexyolo_factory(variant: str, weights_suffix: str = "") -> Callable[[PerceptionContext], Perceiver]:
+    def make(ctx: PerceptionContext) -> Perceiver:
+        from perception.complexyolo.detector import ComplexYOLODetector, pretrained_path
+
+        # FileNotFoundError naming the missing file, what exists and the training command
+        path = pretrained_path(ctx.sensor.name + weights_suffix)
+        return ComplexYOLODetector.from_checkpoint(
+            path, variant=variant, seed=int(ctx.rng.integers(2**31)), sensor=ctx.sensor, ego_motion=ctx.ego_motion)
+
+    return make
+
+
+register_perceiver("complexyolo", _complexyolo_factory("native"), needs_pointcloud=True,
+                   doc="ComplexYOLO radar detector, BEV with 3x3 dilation (perception.complexyolo)")
+register_perceiver("complexyolo-chassis", _complexyolo_factory("chassis"), needs_pointcloud=True,
+                   doc="ComplexYOLO on the Chassis variant (micro-Doppler replaced at run time)")
+register_perceiver("complexyolo-wheelext", _complexyolo_factory("wheelext"), needs_pointcloud=True,
+                   doc="ComplexYOLO on the WheelExt variant (wheel detections removed at run time)")
+register_perceiver("complexyolo-nodil", _complexyolo_factory("native", "-nodil"), needs_pointcloud=True,
+                   doc="ComplexYOLO trained and run without radar-image dilation (weights <sensor>-nodil.pt)")

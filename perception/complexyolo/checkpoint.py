@@ -22,10 +22,12 @@ from typing import Any
 
 import torch
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "load_checkpoint", "save_checkpoint"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "MAX_SHIPPED_BYTES", "CheckpointError", "export_weights", "load_checkpoint",
+           "save_checkpoint"]
 
 FORMAT = "precrash-complexyolo"
 FORMAT_VERSION = 1
+MAX_SHIPPED_BYTES = 20_000_000  # shipped weights must stay small (package data)
 _REQUIRED = ("model_config", "bev", "dilation", "model", "velocity", "detect")
 
 
@@ -75,3 +77,21 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     if missing:
         raise CheckpointError(f"{spath}: checkpoint lacks {missing}")
     return data
+
+
+def export_weights(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[Path, int]:
+    """Write `checkpoint` without its optimizer state (shippable weights, atomically).
+
+    Keeps the training history, epoch and options for provenance. Returns (path, bytes);
+    ValueError when the result exceeds `MAX_SHIPPED_BYTES`.
+    """
+    ck = load_checkpoint(checkpoint)
+    payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
+    if "train" in payload:
+        payload["train"] = {k: v for k, v in payload["train"].items() if k != "optimizer"}
+    path = save_checkpoint(out, payload)
+    size = path.stat().st_size
+    if size > MAX_SHIPPED_BYTES:
+        path.unlink()
+        raise ValueError(f"exported weights are {size} bytes, more than {MAX_SHIPPED_BYTES}: use the small preset")
+    return path, size

@@ -3,11 +3,18 @@
 Pipeline per frame: optional input variant (a callable PointCloud -> PointCloud, e.g.
 the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.project` ->
 `bev.dilate` -> network (channels_last) -> E-RPN decode -> score threshold -> rotated NMS
--> velocity MLP -> `ObjectEstimate` (sensor frame, m, rad, m/s).
+-> heading direction from the Doppler of the box's detections (`heading.resolve_heading`,
+fixes 180-degree flips) -> velocity MLP -> `ObjectEstimate` (sensor frame, m, rad, m/s).
 
-`vx, vy` of an estimate are speed * (cos heading, sin heading): the object's velocity for
-a stationary sensor (the paper's RDL set-up). A moving sensor would have to subtract its
-own velocity; the detector does not know it.
+Sensor motion. The network, the heading fix and the velocity MLP were trained with a
+standing sensor (the paper's RDL set-up): Doppler = radial velocity over ground. Without
+`ego_motion` the detector assumes exactly that; `speed` is then the speed over ground and
+`vx, vy` = speed * (cos heading, sin heading) the velocity relative to the sensor only
+because the sensor stands still. With `ego_motion` (a callable returning the sensor's
+(vx, vy, yaw rate) over ground, sensor frame, as `PerceptionContext.ego_motion`), each
+frame's Doppler is first turned into Doppler over ground (`heading.ego_compensated`), and
+`vx, vy` are reported relative to the sensor (the sensor's velocity subtracted), as
+`ObjectEstimate` defines them. The sensor's rotation is neglected.
 """
 
 from __future__ import annotations
@@ -27,15 +34,31 @@ from perception.bev import BEVConfig, dilate, project
 from perception.complexyolo.checkpoint import load_checkpoint
 from perception.complexyolo.config import ModelConfig
 from perception.complexyolo.encoding import decode
+from perception.complexyolo.heading import (
+    HeadingConfig,
+    ego_compensated,
+    resolve_heading,
+)
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.rotated import rotated_nms
 from perception.complexyolo.velocity import VelocityMLP
+from perception.sensors import RadarSensor
 from perception.types import ObjectEstimate, PointCloud
 
-__all__ = ["WEIGHTS_DIR", "ComplexYOLODetector", "DetectConfig", "detect_boxes"]
+__all__ = ["PRETRAINED", "WEIGHTS_DIR", "ComplexYOLODetector", "DetectConfig", "detect_boxes", "detect_frames",
+           "estimates_from_boxes", "pretrained_path"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-PRETRAINED = {"rdl": "complexyolo_rdl.pt", "srr": "complexyolo_srr.pt"}
+# shipped weights: name -> file in WEIGHTS_DIR; "<sensor>-nodil" were trained without dilation
+PRETRAINED = {"rdl": "rdl.pt", "srr": "srr.pt", "rdl-nodil": "rdl-nodil.pt", "srr-nodil": "srr-nodil.pt"}
+
+
+def _train_command(name: str) -> str:
+    sensor, _, suffix = name.partition("-")
+    return (f"precrash record --catalog paper-{sensor} --runs 60 --fidelity signal --sensor {sensor} "
+            f"--out data/{sensor}.h5 && precrash train-detector --data data/{sensor}.h5 --preset small "
+            f"--dilation {1 if suffix == 'nodil' else 3} --epochs 40 --lr-schedule cosine --train-frames 1000 "
+            f"--out {name}_ckpt.pt")
 
 
 @dataclass(frozen=True)
@@ -43,6 +66,7 @@ class DetectConfig:
     score_threshold: float = 0.3
     nms_iou: float = 0.1  # vehicles do not overlap: any real overlap is a duplicate
     max_candidates: int = 64  # best-scored boxes entering NMS
+    resolve_heading: bool = True  # turn headings by pi that point against the Doppler motion
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -70,12 +94,49 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
     return out
 
 
+def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointCloud], bev: BEVConfig, dilation: int,
+                  detect: DetectConfig = DetectConfig(), sensor: RadarSensor | None = None,
+                  heading: HeadingConfig | None = None, batch_size: int = 8
+                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The whole per-frame pipeline after any input variant, batched: (boxes (K, 5),
+    scores (K,), speeds (K,) m/s) per point cloud. `sensor`: the set-up, for the mount yaws
+    of multi-sensor clouds in the heading fix (None: one radar)."""
+    out = []
+    for k in range(0, len(pcs), batch_size):
+        chunk = pcs[k:k + batch_size]
+        x = torch.from_numpy(np.stack([dilate(project(pc, config=bev), dilation) for pc in chunk]))
+        x = x.contiguous(memory_format=torch.channels_last)
+        for pc, (boxes, scores) in zip(chunk, detect_boxes(model, x, bev, detect)):
+            if detect.resolve_heading and boxes.shape[0]:
+                boxes, _flipped = resolve_heading(pc, boxes, sensor, heading)
+            speeds = velocity.predict(pc, boxes) if boxes.shape[0] else np.zeros(0)
+            out.append((boxes, scores, speeds))
+    return out
+
+
+def pretrained_path(name: str) -> Path:
+    """Path of the shipped weights `name` ("rdl" or "srr"); FileNotFoundError, listing what
+    exists and how to train them, when absent."""
+    if name not in PRETRAINED:
+        raise ValueError(f"name must be one of {sorted(PRETRAINED)}, got {name!r}")
+    path = WEIGHTS_DIR / PRETRAINED[name]
+    if not path.is_file():
+        present = sorted(p.name for p in WEIGHTS_DIR.glob("*.pt")) if WEIGHTS_DIR.is_dir() else []
+        raise FileNotFoundError(
+            f"no shipped ComplexYOLO weights for {name!r}: {path} is missing (present in {WEIGHTS_DIR}: "
+            f"{', '.join(present) or 'none'}); train them with `{_train_command(name)}` and copy the "
+            f"stripped checkpoint there with `precrash export-detector --checkpoint <ckpt> --out {path}`")
+    return path
+
+
 class ComplexYOLODetector:
     """Single-frame radar object detector (Perceiver protocol: `reset`, `update`)."""
 
     def __init__(self, model: ComplexYOLO, velocity: VelocityMLP, bev: BEVConfig, dilation: int,
                  detect: DetectConfig = DetectConfig(),
-                 variant: str | Callable[[PointCloud], PointCloud] | None = None, seed: int = 0) -> None:
+                 variant: str | Callable[[PointCloud], PointCloud] | None = None, seed: int = 0,
+                 sensor: RadarSensor | None = None, heading: HeadingConfig | None = None,
+                 ego_motion: Callable[[], tuple[float, float, float]] | None = None) -> None:
         if not isinstance(model, ComplexYOLO):
             raise TypeError(f"model must be a ComplexYOLO, got {type(model).__name__}")
         if not isinstance(velocity, VelocityMLP):
@@ -88,6 +149,13 @@ class ComplexYOLODetector:
         self.dilation = int(dilation)
         self.detect = detect
         self.seed = int(seed)
+        if sensor is not None and not isinstance(sensor, RadarSensor):
+            raise TypeError(f"sensor must be a RadarSensor or None, got {type(sensor).__name__}")
+        self.sensor = sensor
+        self.heading = heading
+        if ego_motion is not None and not callable(ego_motion):
+            raise TypeError("ego_motion must be None or a callable returning (vx, vy, yaw_rate)")
+        self.ego_motion = ego_motion
         self.variant_name, self._variant = self._make_variant(variant)
         self.reset()
 
@@ -121,25 +189,37 @@ class ComplexYOLODetector:
         if not isinstance(pointcloud, PointCloud):
             raise TypeError(f"pointcloud must be a PointCloud, got {type(pointcloud).__name__}")
         pc = self._variant(pointcloud) if self._variant is not None else pointcloud
-        img = dilate(project(pc, config=self.bev), self.dilation)
-        x = torch.from_numpy(img[None]).contiguous(memory_format=torch.channels_last)
-        ((boxes, scores),) = detect_boxes(self.model, x, self.bev, self.detect)
-        speeds = self.velocity.predict(pc, boxes) if boxes.shape[0] else np.zeros(0)
+        ego = self._ego_velocity()
+        if ego is not None:
+            pc = ego_compensated(pc, ego, self.sensor)
+        ((boxes, scores, speeds),) = detect_frames(self.model, self.velocity, [pc], self.bev, self.dilation,
+                                                   self.detect, self.sensor, self.heading)
         return boxes, scores, speeds
+
+    def _ego_velocity(self) -> tuple[float, float] | None:
+        if self.ego_motion is None:
+            return None
+        vx, vy, _yaw_rate = self.ego_motion()
+        return float(vx), float(vy)
+
+    def frames(self, pointclouds: list[PointCloud]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """`boxes` of many frames, batched (evaluation). The variant's generator runs through
+        the frames in order, as with `update`. `ego_motion` is not applied: recorded runs of
+        the paper catalogues have a standing sensor."""
+        pcs = [self._variant(pc) if self._variant is not None else pc for pc in pointclouds]
+        return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,
+                             self.heading)
 
     def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
         boxes, scores, speeds = self.boxes(pointcloud)
-        return [
-            ObjectEstimate(x=float(b[0]), y=float(b[1]), vx=float(v * math.cos(b[4])), vy=float(v * math.sin(b[4])),
-                           heading=float(b[4]), length=float(b[2]), width=float(b[3]), speed=float(v),
-                           score=float(s))
-            for b, s, v in zip(boxes, scores, speeds)
-        ]
+        return estimates_from_boxes(boxes, scores, speeds, self._ego_velocity())
 
     # --- construction from files ---
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike[str], variant=None, dilation: int | None = None,
-                        detect: DetectConfig | None = None, seed: int = 0) -> ComplexYOLODetector:
+                        detect: DetectConfig | None = None, seed: int = 0, sensor: RadarSensor | None = None,
+                        heading: HeadingConfig | None = None,
+                        ego_motion: Callable[[], tuple[float, float, float]] | None = None) -> ComplexYOLODetector:
         """Load a checkpoint written by training (`perception.complexyolo.train`).
 
         `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant)."""
@@ -150,19 +230,27 @@ class ComplexYOLODetector:
         vel.load_state_dict(ck["velocity"])
         bev = BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["bev"].items()})
         det = detect or DetectConfig(**ck["detect"])
-        return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed)
+        return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed,
+                   sensor, heading, ego_motion)
 
     @classmethod
     def from_pretrained(cls, name: str, variant=None, **kwargs) -> ComplexYOLODetector:
-        """Shipped small-preset weights: "rdl" or "srr" (perception/weights/complexyolo_<name>.pt)."""
-        if name not in PRETRAINED:
-            raise ValueError(f"name must be one of {sorted(PRETRAINED)}, got {name!r}")
-        path = WEIGHTS_DIR / PRETRAINED[name]
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"no shipped ComplexYOLO weights for {name!r} at {path}; train them with "
-                f"`precrash train-detector --data data/{name}.h5 --preset small --dilation 3 --epochs N --out {path}`")
-        return cls.from_checkpoint(path, variant=variant, **kwargs)
+        """Shipped small-preset weights (perception/weights/<name>.pt): "rdl", "srr" (DIL-3) or
+        "rdl-nodil", "srr-nodil" (trained without dilation)."""
+        return cls.from_checkpoint(pretrained_path(name), variant=variant, **kwargs)
+
+
+def estimates_from_boxes(boxes: np.ndarray, scores: np.ndarray, speeds: np.ndarray,
+                         sensor_velocity: tuple[float, float] | None = None) -> list[ObjectEstimate]:
+    """`ObjectEstimate`s of detector boxes (K, 5), scores and speeds over ground (m/s):
+    vx, vy = speed (cos heading, sin heading) minus the sensor's velocity (None: standing)."""
+    ex, ey = sensor_velocity if sensor_velocity is not None else (0.0, 0.0)
+    return [
+        ObjectEstimate(x=float(b[0]), y=float(b[1]), vx=float(v * math.cos(b[4]) - ex),
+                       vy=float(v * math.sin(b[4]) - ey), heading=float(b[4]), length=float(b[2]),
+                       width=float(b[3]), speed=float(v), score=float(s))
+        for b, s, v in zip(boxes, scores, speeds)
+    ]
 
 
 def bev_to_dict(bev: BEVConfig) -> dict:

@@ -6,8 +6,14 @@
   rotations; `data.augment`), shuffled per epoch by ``default_rng([seed, epoch])``;
 - validation every `val_every` epochs on the test runs: loss and the simple matching rule
   of `match_metrics` (nearest estimate within 2 m of the ground truth);
+- learning rate: constant, or cosine from `lr` at epoch 1 to `lr_min_ratio * lr` at epoch
+  `epochs` (a function of the epoch number only, so a resumed run follows the same curve);
 - a checkpoint (model, velocity MLP, configs, optimizer, epoch, history) is written
-  atomically after every epoch; `resume=` continues from one.
+  atomically after every epoch; `resume=` continues from one (optionally on other data);
+- `<out stem>.best.pt`: a copy of the checkpoint of the validated epoch with the lowest
+  `selection_score` (RMSE x + RMSE y in m + FN rate), written atomically too; scores are
+  compared only between epochs validated on the same data (a resume on another recording
+  starts a new selection).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -38,7 +45,7 @@ from perception.complexyolo.data import (
     load_samples,
     make_batch,
 )
-from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_boxes
+from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_frames
 from perception.complexyolo.loss import LossWeights, yolo_loss
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.velocity import (
@@ -48,7 +55,7 @@ from perception.complexyolo.velocity import (
     velocity_features,
 )
 
-__all__ = ["TrainOptions", "evaluate_samples", "match_metrics", "train"]
+__all__ = ["TrainOptions", "best_path", "evaluate_samples", "match_metrics", "selection_score", "train"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,9 @@ class TrainOptions:
     train_frames: int = 0  # frames drawn per epoch (0 = all training frames)
     mirror_p: float = 0.5
     max_rotation_deg: float = 5.0
+    lr_schedule: str = "constant"  # "constant" | "cosine"
+    lr_min_ratio: float = 0.05
+    refit_velocity: bool = False  # on resume: refit the velocity MLP on this data's ground truth
     image_size: int = 416
     roi_m: float = 40.0
 
@@ -78,6 +88,30 @@ class TrainOptions:
             raise ValueError(f"image_size must be a multiple of 32, got {self.image_size!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if not 0.0 < self.lr_min_ratio <= 1.0:
+            raise ValueError(f"lr_min_ratio must be in (0, 1], got {self.lr_min_ratio!r}")
+
+    def lr_at(self, epoch: int) -> float:
+        """Learning rate of epoch `epoch` (1-based)."""
+        if self.lr_schedule == "constant" or self.epochs == 1:
+            return self.lr
+        f = min(max((epoch - 1) / (self.epochs - 1), 0.0), 1.0)
+        return self.lr * (self.lr_min_ratio + (1.0 - self.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * f)))
+
+
+def selection_score(entry: dict) -> float:
+    """Model-selection score of a validated history entry: RMSE x + RMSE y (m) + FN rate;
+    lower is better; inf when nothing was matched."""
+    v = entry.get("val_rmse_x_m", float("nan")) + entry.get("val_rmse_y_m", float("nan")) + entry.get("val_fn_rate", float("nan"))
+    return v if math.isfinite(v) else float("inf")
+
+
+def best_path(out: str | os.PathLike[str]) -> Path:
+    """Where training keeps the best validated checkpoint next to `out`."""
+    p = Path(out)
+    return p.with_name(p.stem + ".best" + p.suffix)
 
 
 def _wrap(a):
@@ -122,14 +156,9 @@ def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sa
                      dilation: int, detect: DetectConfig = DetectConfig(), batch_size: int = 8) -> dict[str, float]:
     """`match_metrics` of the detector (and velocity MLP) on `samples` (no augmentation)."""
     model.eval()
-    est, est_v = [], []
-    for k in range(0, len(samples), batch_size):
-        chunk = samples[k:k + batch_size]
-        x, _ = make_batch(chunk, bev, dilation)
-        for s, (boxes, _scores) in zip(chunk, detect_boxes(model, x, bev, detect)):
-            est.append(boxes)
-            est_v.append(velocity.predict(s.pc, boxes) if boxes.shape[0] else np.zeros(0))
-    return match_metrics([s.boxes for s in samples], [s.speeds for s in samples], est, est_v)
+    res = detect_frames(model, velocity, [s.pc for s in samples], bev, dilation, detect, batch_size=batch_size)
+    return match_metrics([s.boxes for s in samples], [s.speeds for s in samples], [r[0] for r in res],
+                         [r[2] for r in res])
 
 
 def _velocity_training_set(samples: list[Sample]) -> tuple[np.ndarray, np.ndarray]:
@@ -167,10 +196,11 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
         raise ValueError(f"{data}: no training frames")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
-        return _train(train_s, test_s, bev, out, options, resume, progress, log)
+        return _train(train_s, test_s, bev, out, options, resume, progress, log,
+                      os.fspath(data) if samples is None else "<samples>")
 
 
-def _train(train_s, test_s, bev, out, options, resume, progress, log):
+def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id):
     if resume is not None:
         ck = load_checkpoint(resume)
         if "train" not in ck or "optimizer" not in ck["train"]:
@@ -182,7 +212,14 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log):
         velocity.load_state_dict(ck["velocity"])
         start = int(ck["train"]["epoch"]) + 1
         history = list(ck["train"]["history"])
+        best = dict(ck["train"].get("best", {}))
+        if best.get("data") != data_id:
+            best = {}
         log(f"resumed from {resume} after epoch {start - 1}")
+        if options.refit_velocity:
+            feats, speeds = _velocity_training_set(train_s)
+            velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
+            log(f"velocity MLP refitted on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
     else:
         boxes = np.concatenate([s.boxes for s in train_s if s.boxes.shape[0]] or [np.zeros((0, 5))])
         anchors = kmeans_anchors(boxes, np.random.default_rng([options.seed, 1]))
@@ -193,7 +230,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log):
         log("anchors (l, w, heading deg): " + ", ".join(f"({a[0]:.2f}, {a[1]:.2f}, {math.degrees(a[2]):.0f})"
                                                           for a in anchors))
         log(f"velocity MLP on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
-        start, history = 1, []
+        start, history, best = 1, [], {}
         ck = None
     model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)
@@ -208,6 +245,8 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log):
         order = rng.permutation(len(train_s))
         if options.train_frames:
             order = order[:options.train_frames]
+        for group in opt.param_groups:
+            group["lr"] = options.lr_at(epoch)
         model.train()
         t0 = time.perf_counter()
         total, n_batches = 0.0, 0
@@ -224,18 +263,24 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log):
             n_batches += 1
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
         elapsed = time.perf_counter() - t0
-        entry = {"epoch": epoch, "train_loss": total / max(n_batches, 1),
+        entry = {"epoch": epoch, "lr": options.lr_at(epoch), "train_loss": total / max(n_batches, 1),
                  "frames_per_s": len(order) / elapsed if elapsed > 0 else float("nan")}
         if val_s and (epoch % options.val_every == 0 or epoch == options.epochs):
             entry.update({f"val_{k}": v for k, v in
                           evaluate_samples(model, velocity, val_s, bev, options.dilation, detect).items()})
         history.append(entry)
         log("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in entry.items()))
-        save_checkpoint(out, {
+        payload = {
             "model_config": mcfg.to_dict(), "bev": bev_to_dict(bev), "dilation": options.dilation,
             "model": model.state_dict(), "velocity": velocity.state_dict(),
             "detect": dataclasses.asdict(detect),
             "train": {"epoch": epoch, "history": history, "options": dataclasses.asdict(options),
-                      "optimizer": opt.state_dict()},
-        })
+                      "optimizer": opt.state_dict(), "best": best},
+        }
+        score = selection_score(entry)
+        if "val_fn" in entry and score < best.get("score", float("inf")):
+            best.update(score=score, epoch=epoch, data=data_id)
+            save_checkpoint(best_path(out), payload)
+            log(f"best so far (epoch {epoch}, score {score:.4f}): {best_path(out)}")
+        save_checkpoint(out, payload)
     return {"epoch": options.epochs, "history": history, "options": dataclasses.asdict(options)}

@@ -9,9 +9,20 @@ from torch import nn
 
 from perception.types import PointCloud
 
-__all__ = ["BOX_MARGIN_M", "VelocityMLP", "fit_velocity_mlp", "mean_doppler_in_boxes", "velocity_features"]
+__all__ = ["BOX_MARGIN_M", "VelocityMLP", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "velocity_features"]
 
 BOX_MARGIN_M = 0.3  # m added to each side: radar returns scatter ~0.3 m around the contour
+
+
+def points_in_boxes(pc: PointCloud, boxes: np.ndarray, margin: float = BOX_MARGIN_M) -> np.ndarray:
+    """(K, N) bool: detection n lies inside box k (K, 5) grown by `margin` m on each side."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    dx = pc.x[None, :] - b[:, 0:1]
+    dy = pc.y[None, :] - b[:, 1:2]
+    c, s = np.cos(b[:, 4:5]), np.sin(b[:, 4:5])
+    u = dx * c + dy * s
+    v = -dx * s + dy * c
+    return (np.abs(u) <= 0.5 * b[:, 2:3] + margin) & (np.abs(v) <= 0.5 * b[:, 3:4] + margin)
 
 
 def mean_doppler_in_boxes(pc: PointCloud, boxes: np.ndarray, margin: float = BOX_MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
@@ -22,12 +33,7 @@ def mean_doppler_in_boxes(pc: PointCloud, boxes: np.ndarray, margin: float = BOX
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     if len(pc) == 0 or b.shape[0] == 0:
         return np.zeros(b.shape[0]), np.zeros(b.shape[0], dtype=np.int64)
-    dx = pc.x[None, :] - b[:, 0:1]
-    dy = pc.y[None, :] - b[:, 1:2]
-    c, s = np.cos(b[:, 4:5]), np.sin(b[:, 4:5])
-    u = dx * c + dy * s
-    v = -dx * s + dy * c
-    inside = (np.abs(u) <= 0.5 * b[:, 2:3] + margin) & (np.abs(v) <= 0.5 * b[:, 3:4] + margin)
+    inside = points_in_boxes(pc, b, margin)
     count = inside.sum(1)
     total = (inside * pc.doppler[None, :]).sum(1)
     return np.where(count > 0, total / np.maximum(count, 1), 0.0), count

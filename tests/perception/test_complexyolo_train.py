@@ -242,3 +242,66 @@ def test_cli_bench_detector_prints_ratios(capsys):
     text = capsys.readouterr().out
     assert "baseline: one 3->16 3x3 conv" in text and "small preset, channels_last" in text
     assert "frames/s" in text and "paper preset" not in text
+
+
+def test_cosine_learning_rate_schedule():
+    o = TrainOptions(epochs=5, lr=1e-3, lr_schedule="cosine", lr_min_ratio=0.1)
+    assert o.lr_at(1) == pytest.approx(1e-3) and o.lr_at(5) == pytest.approx(1e-4)
+    assert o.lr_at(3) == pytest.approx(1e-4 + 0.9e-3 * 0.5)  # half way: cos(pi/2) = 0
+    lrs = [o.lr_at(e) for e in range(1, 6)]
+    assert all(a > b for a, b in zip(lrs, lrs[1:]))
+    assert TrainOptions(epochs=5).lr_at(4) == 1e-3
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TrainOptions(lr_schedule="step")
+    with pytest.raises(ValueError, match="lr_min_ratio"):
+        TrainOptions(lr_min_ratio=0.0)
+
+
+def test_best_checkpoint_and_exported_weights(samples, tmp_path, monkeypatch):
+    import perception.complexyolo.train as trainmod
+    from perception.complexyolo.checkpoint import MAX_SHIPPED_BYTES, export_weights
+    from perception.complexyolo.train import best_path
+
+    # scripted validation results (the selection rule is under test, not the model)
+    scripted = iter([(0.5, 0.3, 0.1), (0.2, 0.2, 0.1), (0.3, 0.3, 0.0), (0.25, 0.25, 0.0)])
+
+    def scripted_eval(*_a, **_k):
+        x, y, fn = next(scripted)
+        return {"rmse_x_m": x, "rmse_y_m": y, "rmse_heading_deg": 1.0, "rmse_speed_kmh": 1.0,
+                "fn": 0, "fp": 0, "gt": 10, "fn_rate": fn}
+
+    monkeypatch.setattr(trainmod, "evaluate_samples", scripted_eval)
+    out = tmp_path / "run.pt"
+    quiet = dict(progress=False, log=lambda s: None, samples=(samples, samples[:2]))
+    train("-", out, _options(epochs=3, lr_schedule="cosine"), **quiet)
+    ck = load_checkpoint(out)
+    assert [h["lr"] for h in ck["train"]["history"]] == pytest.approx([1e-3, 1e-3 * (0.05 + 0.95 * 0.5), 5e-5])
+    assert load_checkpoint(best_path(out))["train"]["epoch"] == 2  # score 0.5 < 0.6 < 0.9
+    assert ck["train"]["best"]["epoch"] == 2 and ck["train"]["best"]["score"] == pytest.approx(0.5)
+    train("-", out, _options(epochs=4, lr_schedule="cosine"), resume=out, **quiet)  # epoch 4 scores 0.5: no gain
+    assert load_checkpoint(best_path(out))["train"]["epoch"] == 2
+    path, size = export_weights(out, tmp_path / "w" / "rdl.pt")
+    assert size == path.stat().st_size < out.stat().st_size and size < MAX_SHIPPED_BYTES
+    shipped, ck = load_checkpoint(path), load_checkpoint(out)
+    assert "optimizer" not in shipped["train"] and shipped["train"]["epoch"] == 4
+    for k in ck["model"]:
+        torch.testing.assert_close(shipped["model"][k], ck["model"][k], rtol=0, atol=0)
+    ComplexYOLODetector.from_checkpoint(path)  # loads as a detector
+    with pytest.raises(CheckpointError, match="shipped"):
+        train("-", tmp_path / "again.pt", _options(epochs=5), resume=path, **quiet)
+
+
+def test_selection_score_and_refit_on_resume(samples, tmp_path):
+    from perception.complexyolo.train import selection_score
+
+    assert selection_score({"val_rmse_x_m": 0.1, "val_rmse_y_m": 0.2, "val_fn_rate": 0.05}) == pytest.approx(0.35)
+    assert selection_score({"train_loss": 1.0}) == float("inf")
+    quiet = dict(progress=False, log=lambda s: None)
+    train("-", tmp_path / "a.pt", _options(), samples=(samples, []), **quiet)
+    slow = [Sample(s.pc, s.boxes, s.speeds * 0.25) for s in samples]  # other data: other speeds
+    train("-", tmp_path / "a.pt", _options(epochs=2, refit_velocity=True), resume=tmp_path / "a.pt",
+          samples=(slow, []), **quiet)
+    vel = VelocityMLP()
+    vel.load_state_dict(load_checkpoint(tmp_path / "a.pt")["velocity"])
+    pred = vel.predict(samples[0].pc, samples[0].boxes)
+    assert abs(pred[0] - slow[0].speeds[0]) < abs(pred[0] - samples[0].speeds[0])

@@ -1,0 +1,122 @@
+"""`precrash eval-detector`: the paper's Tables II-IV on a tiny dataset with a tiny checkpoint."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from perception.bev import BEVConfig
+from perception.complexyolo import ComplexYOLODetector
+from perception.complexyolo.checkpoint import save_checkpoint
+from perception.complexyolo.config import preset
+from perception.complexyolo.detector import DetectConfig, bev_to_dict
+from perception.complexyolo.evaluate import evaluate_detector
+from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.velocity import VelocityMLP
+from perception.datasets.h5 import Run, read_runs, truth_from_states, write_runs
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.sensors import RDL
+from perception.types import VehicleState
+from precrash_cli.main import main
+
+BEV = BEVConfig(size=(128, 128))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """Two test runs (overlap, passing) of 4 frames; one overlap frame's target lies at x = 30 m,
+    outside the 40 m x 40 m image, one passing frame has no valid truth."""
+    sim = RadarSimulator(RDL, fidelity="detection", seed=0)
+    runs = []
+    for rid, family, xs in ((0, "overlap", (30.0, 12.0, 8.0, 4.0)), (1, "passing", (10.0, 8.0, 6.0, 5.0))):
+        frames, states = [], []
+        for i, x in enumerate(xs):
+            y = 0.5 if family == "overlap" else 3.0
+            target = VehicleTarget(x=x, y=y, heading=math.pi, speed=5.0)
+            frames.append(sim.scan([target], t=0.05 * i))
+            states.append(VehicleState(x, y, math.pi, 5.0, target.length, target.width)
+                          if not (family == "passing" and i == 3) else None)
+        truth, valid = truth_from_states(states)
+        runs.append(Run(rid, family, rid, {"approach": "front"}, "test", np.array([f.t for f in frames]),
+                        frames, truth, valid))
+    path = tmp_path_factory.mktemp("eval") / "d.h5"
+    write_runs(path, runs, "rdl", "detection")
+    return path
+
+
+def _checkpoint(path, threshold, dilation=3):
+    torch.manual_seed(0)
+    cfg = preset("small")
+    model = ComplexYOLO(cfg).eval()
+    return save_checkpoint(path, {
+        "model_config": cfg.to_dict(), "bev": bev_to_dict(BEV), "dilation": dilation, "model": model.state_dict(),
+        "velocity": VelocityMLP().state_dict(),
+        "detect": {"score_threshold": threshold, "nms_iou": 0.1, "max_candidates": 8}})
+
+
+def test_fn_rule_counts_visible_truth_frames_only(dataset, tmp_path):
+    # a threshold no untrained score reaches: every visible truth frame is a false negative
+    det = ComplexYOLODetector.from_checkpoint(_checkpoint(tmp_path / "none.pt", 0.999999))
+    res, seqs = evaluate_detector(det, read_runs(dataset, "test"))
+    assert sum(len(e) for s in seqs for e in s.estimates) == 0
+    t = res.total()
+    assert t.frames == 6 and t.fn == 6 and t.fp == 0  # 8 frames - 1 off the image - 1 invalid
+    by = res.by_interval()
+    assert (by["I1"].frames, by["I2"].frames, by["I3"].frames) == (1, 4, 1)  # 12 | 8, 10, 8, 6 | 4 (5 m: I2)
+    assert math.isnan(t.rmse_x)
+
+
+def test_cli_prints_tables_ii_iii_iv_with_the_paper(dataset, tmp_path, capsys):
+    ck = _checkpoint(tmp_path / "low.pt", 0.01)  # untrained: many low-score boxes, some near the truth
+    nodil = _checkpoint(tmp_path / "nodil.pt", 0.01, dilation=1)
+    out_json = tmp_path / "m.json"
+    assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--variant", "native", "wheelext",
+                 "--dilation", "3", "1", "--threads", "1", "--json", str(out_json),
+                 "--nodil-checkpoint", str(nodil)]) == 0
+    text = capsys.readouterr().out
+    for needle in ("Table II (ours", "Paper Table II", "Table III (ours)", "Paper Table III", "Table IV (ours",
+                   "Paper Table IV", "NativeDB-DIL-3", "WheelExtDB-DIL-1", "NativeDB-OL-DIL-3", "RGB-DIL-3",
+                   "RGB-own-model", "NativeDB-OL-RGB-model", "trained and run with DIL-1",
+                   "13.94", "false negative"):
+        assert needle in text, needle
+    data = json.loads(out_json.read_text())
+    assert set(data["results"]) >= {"NativeDB-DIL-3", "NativeDB-DIL-1", "WheelExtDB-DIL-3", "RGB-DIL-1-runtime-overlap",
+                                    "RGB-DIL-3-overlap", "RGB-own-model-overlap", "NativeDB-RGB-model"}
+    tot = data["results"]["NativeDB-DIL-3"]["total"]["Total"]
+    assert tot["frames"] == 6 and tot["matched"] + tot["fn"] == 6
+    assert data["results"]["RGB-DIL-1-runtime-overlap"]["total"]["Total"]["frames"] == 3
+    assert data["results"]["RGB-own-model-overlap"]["total"]["Total"]["frames"] == 3
+    # the same numbers as the library call
+    det = ComplexYOLODetector.from_checkpoint(ck, detect=DetectConfig(0.01, 0.1, 8))
+    res, _ = evaluate_detector(det, read_runs(dataset, "test"))
+    assert res.total().fn == tot["fn"]
+
+
+def test_cli_errors(dataset, tmp_path):
+    with pytest.raises(SystemExit, match="exactly one"):
+        main(["eval-detector", "--data", str(dataset)])
+    with pytest.raises(SystemExit, match="checkpoint"):
+        main(["eval-detector", "--data", str(dataset), "--checkpoint", str(tmp_path / "missing.pt")])
+    with pytest.raises(SystemExit, match="dilation"):
+        main(["eval-detector", "--data", str(dataset), "--checkpoint", "x.pt", "--dilation", "2"])
+    with pytest.raises(SystemExit, match="nope.h5"):
+        main(["eval-detector", "--data", str(tmp_path / "nope.h5"), "--checkpoint", "x.pt"])
+
+
+def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
+    ck = _checkpoint(tmp_path / "low.pt", 0.01)
+    assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--score-threshold", "0.999999",
+                 "--no-heading-fix", "--threads", "1"]) == 0
+    assert "FN 6/6 (100.00 %)" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="score_threshold"):
+        main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--score-threshold", "1.5"])
