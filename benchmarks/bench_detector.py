@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import copy
 import math
-import statistics
-import time
 
 import numpy as np
 import torch
 
+from benchmarks.timing import median_ms
 from perception.bev import BEVConfig
 from perception.complexyolo.config import preset
 from perception.complexyolo.data import Sample, make_batch
@@ -29,14 +28,7 @@ from perception.sensors import RDL
 
 
 def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return median_ms(fn, repeats, warmup)
 
 
 def run(repeats: int = 20, paper: bool = True, train_steps: int = 5, threads: int = 1) -> dict[str, float]:

@@ -8,12 +8,11 @@ Run: `precrash bench microdoppler` or `python -m benchmarks.bench_microdoppler`.
 from __future__ import annotations
 
 import math
-import statistics
-import time
 
 import numpy as np
 from sklearn.cluster import DBSCAN
 
+from benchmarks.timing import median_ms
 from perception.microdoppler import extract_wheels, ransac_velocity_profile
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
@@ -25,13 +24,7 @@ CARS = [VehicleTarget(5.0, 2.4, math.pi, 20 / 3.6), VehicleTarget(10.0, -3.0, 0.
 TARGET_DETECTIONS = 700
 
 
-def _median_ms(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+_median_ms = median_ms
 
 
 def frame(n_target: int = TARGET_DETECTIONS, seed: int = 0) -> PointCloud:

@@ -7,12 +7,11 @@ Run: `precrash bench radar` or `python -m benchmarks.bench_radar`. Medians of re
 from __future__ import annotations
 
 import math
-import statistics
-import time
 
 import numpy as np
 import scipy.fft
 
+from benchmarks.timing import median_ms
 from perception.radar import LinkBudget, RadarSimulator, VehicleTarget
 from perception.radar.cube import chirp_times, synthesize_cube, synthesize_range_doppler
 from perception.sensors import RDL, SPEED_OF_LIGHT, SRR
@@ -21,12 +20,7 @@ CAR = [VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)]
 
 
 def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return 1e-3 * median_ms(fn, repeats)
 
 
 def naive_cube(sensor, sc, link, sensor_z: float) -> np.ndarray:
