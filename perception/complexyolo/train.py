@@ -31,6 +31,8 @@ import torch
 from tqdm import tqdm
 
 from perception.bev import BEVConfig
+from perception.datasets.h5 import open_info
+from perception.sensors import RadarSensor, get_sensor
 from perception.complexyolo.anchors import kmeans_anchors
 from perception.complexyolo.checkpoint import (
     CheckpointError,
@@ -153,10 +155,13 @@ def match_metrics(truth: list[np.ndarray], truth_speed: list[np.ndarray], est: l
 
 
 def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sample], bev: BEVConfig,
-                     dilation: int, detect: DetectConfig = DetectConfig(), batch_size: int = 8) -> dict[str, float]:
-    """`match_metrics` of the detector (and velocity MLP) on `samples` (no augmentation)."""
+                     dilation: int, detect: DetectConfig = DetectConfig(), batch_size: int = 8,
+                     sensor: RadarSensor | None = None) -> dict[str, float]:
+    """`match_metrics` of the detector (and velocity MLP) on `samples` (no augmentation); `sensor`: the
+    set-up of the data (its mount yaws for the heading check of multi-sensor clouds; None: one radar)."""
     model.eval()
-    res = detect_frames(model, velocity, [s.pc for s in samples], bev, dilation, detect, batch_size=batch_size)
+    res = detect_frames(model, velocity, [s.pc for s in samples], bev, dilation, detect, sensor=sensor,
+                        batch_size=batch_size)
     return match_metrics([s.boxes for s in samples], [s.speeds for s in samples], [r[0] for r in res],
                          [r[2] for r in res])
 
@@ -188,8 +193,10 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
     `samples` = (train, test) replaces reading `data` (used by tests).
     """
     bev = BEVConfig(roi=(options.roi_m, options.roi_m), size=(options.image_size, options.image_size))
+    sensor = None
     if samples is None:
         train_s, test_s = load_samples(data, "train", bev), load_samples(data, "test", bev)
+        sensor = get_sensor(str(open_info(data)["sensor"]))
     else:
         train_s, test_s = samples
     if not train_s:
@@ -197,10 +204,10 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
         return _train(train_s, test_s, bev, out, options, resume, progress, log,
-                      os.fspath(data) if samples is None else "<samples>")
+                      os.fspath(data) if samples is None else "<samples>", sensor)
 
 
-def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id):
+def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None):
     if resume is not None:
         ck = load_checkpoint(resume)
         if "train" not in ck or "optimizer" not in ck["train"]:
@@ -267,7 +274,8 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id):
                  "frames_per_s": len(order) / elapsed if elapsed > 0 else float("nan")}
         if val_s and (epoch % options.val_every == 0 or epoch == options.epochs):
             entry.update({f"val_{k}": v for k, v in
-                          evaluate_samples(model, velocity, val_s, bev, options.dilation, detect).items()})
+                          evaluate_samples(model, velocity, val_s, bev, options.dilation, detect,
+                                           sensor=sensor).items()})
         history.append(entry)
         log("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in entry.items()))
         payload = {

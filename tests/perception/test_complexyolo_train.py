@@ -305,3 +305,33 @@ def test_selection_score_and_refit_on_resume(samples, tmp_path):
     vel.load_state_dict(load_checkpoint(tmp_path / "a.pt")["velocity"])
     pred = vel.predict(samples[0].pc, samples[0].boxes)
     assert abs(pred[0] - slow[0].speeds[0]) < abs(pred[0] - samples[0].speeds[0])
+
+
+def test_validation_on_multi_sensor_srr_frames_uses_the_data_sensor(tmp_path):
+    """Training on an SRR recording validates with the set-up's mount yaws (the heading check needs them
+    for a cloud of four sensors); without the sensor that check refuses the cloud."""
+    from perception.complexyolo.detector import detect_frames
+    from perception.datasets.h5 import Run, truth_from_states, write_runs
+    from perception.sensors import SRR
+    from perception.types import VehicleState
+
+    sim = RadarSimulator(SRR, fidelity="detection", seed=1)
+    frames, states = [], []
+    for k in range(6):
+        v = VehicleTarget(x=9.0 - 0.3 * k, y=-2.5, heading=math.pi, speed=5.0, object_id=1)
+        frames.append(sim.scan([v], t=0.05 * k))
+        states.append(VehicleState(v.x, v.y, v.heading, v.speed, v.length, v.width, object_id=1))
+    truth, valid = truth_from_states(states)
+    times = np.array([f.t for f in frames])
+    runs = [Run(i, "passing", i, {}, split, times, frames, truth, valid) for i, split in ((0, "train"), (1, "test"))]
+    path = tmp_path / "srr.h5"
+    assert write_runs(path, runs, sensor="srr", fidelity="detection") == 2
+    val = train(path, tmp_path / "srr.pt", _options(val_frames=0), progress=False, log=lambda s: None)
+    assert math.isfinite(val["history"][-1]["val_fn_rate"])
+    model = load_checkpoint(tmp_path / "srr.pt")
+    assert model["dilation"] == 3
+    # the same frames without the sensor: the heading check cannot place the four mounts
+    assert len({int(s) for f in frames for s in f.sensor}) > 1
+    with pytest.raises(ValueError, match="sensor"):
+        det = ComplexYOLODetector.from_checkpoint(tmp_path / "srr.pt", detect=DetectConfig(score_threshold=1e-3))
+        detect_frames(det.model, det.velocity, frames, det.bev, 3, det.detect)
