@@ -71,3 +71,25 @@ def test_missing_weights_error_names_file_command_and_what_exists(tmp_path, monk
         env.reset(seed=0)
     msg = str(exc.value)
     assert "srr.pt" in msg and "train-detector" in msg and "present" in msg and "rdl.pt" in msg
+
+
+def test_overlap_episode_with_the_detector_srr():
+    """The four-corner set-up loads the shipped SRR weights and finds the target in its fused frames."""
+    config = {"sensor": "srr", "perception": "complexyolo", "max_duration_s": 1.0,
+              "scenario": {"approach": "front", "time_to_contact_s": 1.5, "target_speed_kmh": 20.0}}
+    env = gym.make("PreCrash-Overlap-v0", config=config)
+    obs, _info = env.reset(seed=0)
+    base = env.unwrapped
+    assert type(base.perceiver).__name__ == "ComplexYOLODetector"
+    done, steps, near = False, 0, 0
+    while not done:
+        obs, reward, terminated, truncated, _info = env.step(0)
+        assert env.observation_space.contains(obs) and math.isfinite(reward)
+        truth = [s for s, _ in base._visible_truth()]
+        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.estimates):
+            near += 1
+        done = terminated or truncated
+        steps += 1
+    env.close()
+    assert steps >= 5
+    assert near >= steps // 2
