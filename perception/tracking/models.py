@@ -15,11 +15,12 @@ components a model does not use are carried unchanged, without process noise.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["IAX", "IAY", "IVX", "IVY", "IW", "IX", "IY", "STATE_DIM", "CAModel", "CTModel", "CVModel", "MotionModel"]
+__all__ = ["IAX", "IAY", "IVX", "IVY", "IW", "IX", "IY", "STATE_DIM", "CAModel", "CTModel", "CVModel", "LinearModel", "MotionModel"]
 
 STATE_DIM = 7
 IX, IY, IVX, IVY, IAX, IAY, IW = range(7)
@@ -37,7 +38,9 @@ def _wna_block(dt: float, q: float) -> np.ndarray:
     return q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
 
 
-class MotionModel:
+class MotionModel(ABC):
+    """A motion model on the shared state [x, y, vx, vy, ax, ay, omega]."""
+
     name = "base"
 
     def cached_matrix(self, dt: float) -> np.ndarray:
@@ -56,12 +59,13 @@ class MotionModel:
             object.__setattr__(self, "_noise_cache", cache)
         return cache[1]
 
+    @abstractmethod
     def transition(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(f(x), Jacobian F) for states (..., 7): F has shape (..., 7, 7)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def noise(self, dt: float) -> np.ndarray:
-        raise NotImplementedError
+        """(7, 7) process noise covariance over a step dt."""
 
     def predict(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         dt = _check_dt(dt)
@@ -70,8 +74,20 @@ class MotionModel:
         return fx, 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
+class LinearModel(MotionModel):
+    """A model with a constant transition matrix per dt: f(x) = F x."""
+
+    @abstractmethod
+    def matrix(self, dt: float) -> np.ndarray:
+        """(7, 7) transition matrix over a step dt."""
+
+    def transition(self, x, dt):
+        F = np.broadcast_to(self.cached_matrix(dt), x.shape[:-1] + (STATE_DIM, STATE_DIM))
+        return (F @ x[..., None])[..., 0], F
+
+
 @dataclass(frozen=True)
-class CVModel(MotionModel):
+class CVModel(LinearModel):
     q_accel: float = 1.0  # (m/s^2)^2 / Hz
     name: str = "CV"
 
@@ -79,10 +95,6 @@ class CVModel(MotionModel):
         F = np.eye(STATE_DIM)
         F[IX, IVX] = F[IY, IVY] = dt
         return F
-
-    def transition(self, x, dt):
-        F = np.broadcast_to(self.cached_matrix(dt), x.shape[:-1] + (STATE_DIM, STATE_DIM))
-        return (F @ x[..., None])[..., 0], F
 
     def noise(self, dt):
         Q = np.zeros((STATE_DIM, STATE_DIM))
@@ -93,7 +105,7 @@ class CVModel(MotionModel):
 
 
 @dataclass(frozen=True)
-class CAModel(MotionModel):
+class CAModel(LinearModel):
     q_jerk: float = 10.0  # (m/s^3)^2 / Hz
     name: str = "CA"
 
@@ -103,10 +115,6 @@ class CAModel(MotionModel):
         F[IX, IAX] = F[IY, IAY] = 0.5 * dt * dt
         F[IVX, IAX] = F[IVY, IAY] = dt
         return F
-
-    def transition(self, x, dt):
-        F = np.broadcast_to(self.cached_matrix(dt), x.shape[:-1] + (STATE_DIM, STATE_DIM))
-        return (F @ x[..., None])[..., 0], F
 
     def noise(self, dt):
         q = self.q_jerk
