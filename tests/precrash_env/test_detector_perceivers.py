@@ -36,6 +36,22 @@ def test_env_import_does_not_load_the_detector():
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
+def _steps_and_frames_near_the_target(env) -> tuple[int, int]:
+    """Run the episode idle; count steps and frames with an estimate within 2.5 m of the visible target."""
+    base = env.unwrapped
+    done, steps, near = False, 0, 0
+    while not done:
+        obs, reward, terminated, truncated, _info = env.step(0)
+        assert env.observation_space.contains(obs) and math.isfinite(reward)
+        truth = [s for s, _ in base._visible_truth()]
+        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.estimates):
+            near += 1
+        done = terminated or truncated
+        steps += 1
+    env.close()
+    return steps, near
+
+
 @pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-wheelext", "complexyolo-nodil"])
 def test_overlap_episode_with_the_detector_rdl(perception):
     # a target 20 km/h, 1.5 s from contact: inside the 20 m BEV image from the first frame
@@ -48,16 +64,7 @@ def test_overlap_episode_with_the_detector_rdl(perception):
     assert type(base.perceiver).__name__ == "ComplexYOLODetector"
     assert base.perceiver.variant_name == ("wheelext" if perception.endswith("wheelext") else "native")
     assert base.perceiver.dilation == (1 if perception.endswith("nodil") else 3)
-    done, steps, near = False, 0, 0
-    while not done:
-        obs, reward, terminated, truncated, _info = env.step(0)
-        assert env.observation_space.contains(obs) and math.isfinite(reward)
-        truth = [s for s, _ in base._visible_truth()]
-        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.estimates):
-            near += 1
-        done = terminated or truncated
-        steps += 1
-    env.close()
+    steps, near = _steps_and_frames_near_the_target(env)
     assert steps >= 5
     assert near >= steps // 2  # the shipped weights find the target in the env's own radar frames
 
@@ -81,15 +88,6 @@ def test_overlap_episode_with_the_detector_srr():
     obs, _info = env.reset(seed=0)
     base = env.unwrapped
     assert type(base.perceiver).__name__ == "ComplexYOLODetector"
-    done, steps, near = False, 0, 0
-    while not done:
-        obs, reward, terminated, truncated, _info = env.step(0)
-        assert env.observation_space.contains(obs) and math.isfinite(reward)
-        truth = [s for s, _ in base._visible_truth()]
-        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.estimates):
-            near += 1
-        done = terminated or truncated
-        steps += 1
-    env.close()
+    steps, near = _steps_and_frames_near_the_target(env)
     assert steps >= 5
     assert near >= steps // 2
