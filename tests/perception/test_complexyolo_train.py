@@ -32,13 +32,7 @@ from precrash_cli.main import main
 BEV = BEVConfig(size=(128, 128))
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # two cores are shared by several processes: oversubscribed OpenMP threads only spin
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ import sys
 
 import gymnasium as gym
 import pytest
-import torch
 
 import perception.complexyolo.detector as detmod
 import precrash_env  # noqa: F401
@@ -16,12 +15,7 @@ from precrash_env.perceivers import perceiver_names, perceiver_spec
 NAMES = ("complexyolo", "complexyolo-chassis", "complexyolo-wheelext", "complexyolo-nodil")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def test_detectors_are_registered_and_need_the_radar():
