@@ -26,6 +26,7 @@ import threading
 
 import numpy as np
 
+from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget
 from perception.scene import Scatterers
 from perception.sensors import RadarSensor
@@ -35,6 +36,8 @@ from perception.types import Part
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
 _OFF3 = np.arange(-1, 2)
 _OFF5 = np.arange(-2, 3)
+# CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
+_GUARD, _OUTER = 2, 8
 
 
 _scratch = threading.local()
@@ -114,6 +117,39 @@ def _chain_gains(sensor: RadarSensor, link: LinkBudget, window_loss_db: float) -
         return _gains(sensor, link, window_loss_db)
 
 
+def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, sensor: RadarSensor,
+                 link: LinkBudget) -> np.ndarray:
+    """RCS (dBsm) from the radar equation inverted at the measured range and azimuth and the reported SNR.
+
+    One home for both fidelities. The SNR is the CFAR's (cell power over its noise estimate), so a cell
+    whose training ring holds the target's own returns reports a lower SNR and RCS, as the sensor does."""
+    snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
+    unit = link.amplitude(sensor, np.ones_like(range_m, dtype=np.float64), np.maximum(range_m, 0.1), azimuth)
+    gain = sensor.n_samples * sensor.n_chirps
+    return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
+
+
+def _reported_snr(smeared: np.ndarray, ring_mean: np.ndarray, n_virtual: int) -> np.ndarray:
+    """The SNR the signal chain reports: antenna-mean cell power (signal + unit noise) over the CA-CFAR
+    noise estimate (unit noise + the ring's signal power), both per antenna. `smeared` and `ring_mean`
+    are in the integrated units of this model (per-antenna power times sqrt(n_virtual))."""
+    g = math.sqrt(n_virtual)
+    return (smeared / g + 1.0) / (ring_mean / g + 1.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _false_alarm_floor(pfa: float, n_virtual: int) -> float:
+    """CA-CFAR threshold factor of the default window: the least SNR a false alarm reports."""
+    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
+    return pfa_threshold_factor(big * big - small * small, pfa, n_virtual)
+
+
+def _false_alarm_snr(rng: np.random.Generator, n: int, pfa: float, n_virtual: int) -> np.ndarray:
+    """Reported SNR of noise cells that crossed the threshold: the threshold factor plus the exceedance
+    of a mean of n_virtual exponentials (scale 1 / n_virtual)."""
+    return _false_alarm_floor(pfa, n_virtual) + rng.exponential(1.0 / n_virtual, n)
+
+
 def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
     """Alias radial velocities into [-v_max, v_max)."""
     return (v + v_max) % (2 * v_max) - v_max
@@ -122,7 +158,9 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
            t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76,
            peaks: str = "local-max") -> dict[str, np.ndarray]:
-    """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB), object_id, part, wheel_index.
+    """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB, the CFAR's: over its noise
+    estimate), power_db (cell power over the thermal noise, dB: what ranks a sensor's output list),
+    object_id, part, wheel_index.
 
     peaks="local-max" models the 3x3 peak search of the signal chain; peaks="all" models its
     dense mode, where every cell above the CFAR threshold is a detection at its cell centre."""
@@ -172,34 +210,32 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     dop_meas = wrap_velocity(v[hit] + rng.normal(0, 1, len(hit)) * dv * s / 1.8, vmax)
     az_sigma = np.hypot(sensor.beamwidth_rad * s / 1.6, math.radians(sensor.azimuth_accuracy_deg))
     az_meas = az[hit] + rng.normal(0, 1, len(hit)) * az_sigma
-    # false alarms: exponential noise above the CFAR threshold, anywhere in the map
+    # the reported SNR is the CFAR's: over the training ring's mean of the smeared map (the smear keeps
+    # the ring's total power times (1 + 2 side lobes)^2, the mean over 264 cells barely changes)
+    ring = _ring_mean(occupied, power, n_r, n_d)[is_peak][hit_sel] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
+    snr_rep = _reported_snr(snr, ring, sensor.n_virtual)
+    # false alarms: noise above the CFAR threshold, anywhere in the map
     n_fa = int(rng.poisson(pfa * n_r * n_d))
     fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
     fa_v = (rng.integers(0, n_d, n_fa) + rng.random(n_fa)) * dv - vmax
     fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
-    fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)  # exceedance of an exponential over the threshold
-    # RCS estimate from the radar equation inverted at the measured range
-    gain = _chain_gains(sensor, link, window_loss_db)[1]
+    fa_snr = _false_alarm_snr(rng, n_fa, pfa, sensor.n_virtual)
     all_r = np.concatenate([rng_meas, fa_r])
-    all_snr = np.concatenate([snr, fa_snr])
     all_az = np.concatenate([az_meas, fa_az])
-    pattern = np.clip(np.cos(all_az), 1e-3, None)
-    rcs = 10 * np.log10(np.maximum(all_snr, 1e-12) * np.maximum(all_r, 0.1) ** 4 / (gain * pattern) ** 2)
+    snr_db = 10 * np.log10(np.maximum(np.concatenate([snr_rep, fa_snr]), 1e-12))
+    power_db = 10 * np.log10(np.maximum(np.concatenate([snr, fa_snr]), 1e-12))
     oid, part, wheel, _ = labels
     return {
+        "power_db": power_db,
         "range": all_r,
         "azimuth": all_az,
         "doppler": np.concatenate([dop_meas, fa_v]),
-        "rcs": rcs,
-        "snr": 10 * np.log10(np.maximum(all_snr, 1e-12)),
+        "rcs": rcs_estimate(snr_db, all_r, all_az, sensor, link),
+        "snr": snr_db,
         "object_id": np.concatenate([oid[hit], np.full(n_fa, -1, np.int32)]),
         "part": np.concatenate([part[hit], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
         "wheel_index": np.concatenate([wheel[hit], np.full(n_fa, -1, np.int8)]),
     }
-
-
-# CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
-_GUARD, _OUTER = 2, 8
 
 
 def _circular_span(cols: np.ndarray, n: int) -> tuple[int, int]:
@@ -257,6 +293,7 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
     tm = t0 + 0.5 * sensor.cpi_s
     hits = {"range": np.zeros(0), "azimuth": np.zeros(0), "doppler": np.zeros(0), "snr_lin": np.zeros(0),
+            "power_lin": np.zeros(0),
             "object_id": np.zeros(0, np.int32), "part": np.zeros(0, np.int8), "wheel_index": np.zeros(0, np.int8)}
     if len(sc):
         r = sc.ranges(tm, sensor_z)
@@ -314,21 +351,23 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         az_sigma = np.hypot(sensor.beamwidth_rad / (1.6 * np.sqrt(2.0 * np.maximum(snr, 1.0))),
                             math.radians(sensor.azimuth_accuracy_deg))
         hits = {"range": (cells // n_d) * dr, "azimuth": az[src] + rng.normal(0, 1, len(src)) * az_sigma,
-                "doppler": (cells % n_d) * dv - vmax, "snr_lin": snr, "object_id": sc.object_id[src],
+                "doppler": (cells % n_d) * dv - vmax,
+                "snr_lin": _reported_snr(snr, m[hit] * math.sqrt(sensor.n_virtual), sensor.n_virtual),
+                "power_lin": snr,
+                "object_id": sc.object_id[src],
                 "part": sc.part[src], "wheel_index": sc.wheel_index[src]}
     n_fa = int(rng.poisson(pfa * n_r * n_d))
-    fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)
+    fa_snr = _false_alarm_snr(rng, n_fa, pfa, sensor.n_virtual)
     all_r = np.concatenate([hits["range"], rng.integers(0, n_r, n_fa) * dr])
     all_az = np.concatenate([hits["azimuth"], rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)])
-    all_snr = np.concatenate([hits["snr_lin"], fa_snr])
-    gain = _chain_gains(sensor, link, window_loss_db)[1]
-    pattern = np.clip(np.cos(all_az), 1e-3, None)
+    snr_db = 10 * np.log10(np.maximum(np.concatenate([hits["snr_lin"], fa_snr]), 1e-12))
     return {
+        "power_db": 10 * np.log10(np.maximum(np.concatenate([hits["power_lin"], fa_snr]), 1e-12)),
         "range": all_r,
         "azimuth": all_az,
         "doppler": np.concatenate([hits["doppler"], rng.integers(0, n_d, n_fa) * dv - vmax]),
-        "rcs": 10 * np.log10(np.maximum(all_snr, 1e-12) * np.maximum(all_r, 0.1) ** 4 / (gain * pattern) ** 2),
-        "snr": 10 * np.log10(np.maximum(all_snr, 1e-12)),
+        "rcs": rcs_estimate(snr_db, all_r, all_az, sensor, link),
+        "snr": snr_db,
         "object_id": np.concatenate([hits["object_id"], np.full(n_fa, -1, np.int32)]),
         "part": np.concatenate([hits["part"], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
         "wheel_index": np.concatenate([hits["wheel_index"], np.full(n_fa, -1, np.int8)]),

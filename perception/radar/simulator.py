@@ -11,7 +11,7 @@ import numpy as np
 from perception.radar import dsp
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
 from perception.radar.cube import LinkBudget, synthesize_range_doppler
-from perception.radar.detection import detect
+from perception.radar.detection import detect, rcs_estimate
 from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
 from perception.sensors import Mount, RadarSensor
 from perception.types import POINT_DTYPE, Part, PointCloud
@@ -118,15 +118,16 @@ class RadarSimulator:
                                         n_fft=p.azimuth_fft, order=p.burg_order, peaks=p.peaks)
         inside = np.abs(det["azimuth"]) <= self.sensor.fov_half_rad
         det = {"range": det["range"][inside], "azimuth": det["azimuth"][inside],
-               "doppler": det["doppler"][inside], "snr": det["snr_db"][inside]}
+               "doppler": det["doppler"][inside], "snr": det["snr_db"][inside], "power_db": det["power_db"][inside]}
         det.update(_labels(det, sc, self.sensor, self.link, mount.z))
         return det
 
 
 def _strongest(det: dict[str, np.ndarray], n: int | None) -> dict[str, np.ndarray]:
-    if n is None or len(det["snr"]) <= n:
+    """The n most powerful detections (a series radar's output list), in their original order."""
+    if n is None or len(det["power_db"]) <= n:
         return det
-    keep = np.sort(np.argsort(-det["snr"], kind="stable")[:n])
+    keep = np.sort(np.argsort(-det["power_db"], kind="stable")[:n])
     return {k: v[keep] for k, v in det.items()}
 
 
@@ -137,7 +138,7 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     out = {"object_id": np.full(n, -1, np.int32), "part": np.full(n, int(Part.CLUTTER), np.int8),
            "wheel_index": np.full(n, -1, np.int8)}
     if n == 0 or len(sc) == 0:
-        out["rcs"] = _rcs(det, sensor, link)
+        out["rcs"] = rcs_estimate(det["snr"], det["range"], det["azimuth"], sensor, link)
         return out
     # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame
     tk = np.linspace(0.0, sensor.cpi_s, 9)
@@ -171,16 +172,8 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     out["object_id"] = np.where(explained, sc.object_id[best], -1).astype(np.int32)
     out["part"] = np.where(explained, sc.part[best], int(Part.CLUTTER)).astype(np.int8)
     out["wheel_index"] = np.where(explained, sc.wheel_index[best], -1).astype(np.int8)
-    out["rcs"] = _rcs(det, sensor, link)
+    out["rcs"] = rcs_estimate(det["snr"], det["range"], det["azimuth"], sensor, link)
     return out
-
-
-def _rcs(det: dict[str, np.ndarray], sensor: RadarSensor, link: LinkBudget) -> np.ndarray:
-    """RCS (dBsm) from the radar equation inverted at the measured range, azimuth and SNR."""
-    snr = 10 ** (det["snr"] / 10)
-    unit = link.amplitude(sensor, np.ones_like(det["range"]), np.maximum(det["range"], 0.1), det["azimuth"])
-    gain = sensor.n_samples * sensor.n_chirps
-    return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
 
 
 def _fuse(det: dict[str, np.ndarray], m: Mount, index: int) -> np.ndarray:

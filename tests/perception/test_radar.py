@@ -99,22 +99,58 @@ def test_noise_only_false_alarms_match_the_design_rate():
 
 def test_detection_fidelity_is_calibrated_against_the_signal_chain():
     """Same scenes, both fidelities, each set-up's default processing (RDL: every CFAR cell):
-    per-frame counts within 45 % (detection fidelity runs 20-40 % low), wheel share within 0.12, Doppler spread within 1 m/s."""
+    per-frame counts within 45 % (detection fidelity runs 20-40 % low), wheel share within 0.12, Doppler spread
+    within 1 m/s; the car's median reported SNR and RCS within 2 dB (the CFAR's SNR: a near car's own returns
+    raise its noise estimate by ~25 dB, which a thermal-noise SNR would miss)."""
     def stats(fidelity, d, frames):
         sim = RadarSimulator(RDL, fidelity, seed=3)
         out = []
         for _ in range(frames):
             pc = sim.scan([VehicleTarget(d, 2.5, math.pi, V)])
             car = pc.object_id == 0
-            out.append((len(pc), np.mean(pc.part[car] == Part.WHEEL), np.ptp(pc.doppler[car])))
+            out.append((len(pc), np.mean(pc.part[car] == Part.WHEEL), np.ptp(pc.doppler[car]),
+                        np.median(pc.snr[car]), np.median(pc.rcs[car])))
         return np.mean(out, axis=0)
 
     for d in (4.0, 9.0, 13.0):
-        n_s, w_s, s_s = stats("signal", d, 2)
-        n_d, w_d, s_d = stats("detection", d, 6)
+        n_s, w_s, s_s, snr_s, rcs_s = stats("signal", d, 2)
+        n_d, w_d, s_d, snr_d, rcs_d = stats("detection", d, 6)
         assert n_d == pytest.approx(n_s, rel=0.45), d
         assert abs(w_d - w_s) < 0.12, d
         assert abs(s_d - s_s) < 1.0, d
+        assert abs(snr_d - snr_s) < 2.0, (d, snr_d, snr_s)
+        assert abs(rcs_d - rcs_s) < 2.0, (d, rcs_d, rcs_s)
+
+
+def test_srr_detection_fidelity_reports_the_signal_chains_snr():
+    """The series radar's short peak list: the car's median SNR and RCS within 3 dB of the signal chain's."""
+    def medians(fidelity, frames):
+        sim = RadarSimulator(SRR, fidelity, seed=5)
+        snr, rcs = [], []
+        for k in range(frames):
+            pc = sim.scan([VehicleTarget(8.0, 3.0, math.pi, V)], t=0.05 * k)
+            car = pc.object_id == 0
+            snr += list(pc.snr[car])
+            rcs += list(pc.rcs[car])
+        return np.median(snr), np.median(rcs)
+
+    snr_s, rcs_s = medians("signal", 2)
+    snr_d, rcs_d = medians("detection", 8)
+    assert abs(snr_d - snr_s) < 3.0, (snr_d, snr_s)
+    assert abs(rcs_d - rcs_s) < 3.0, (rcs_d, rcs_s)
+
+
+def test_false_alarms_report_the_snr_of_the_signal_chains():
+    """Noise only: the signal chain's false alarms report alpha x (noise estimate) or a little more; the
+    detection fidelity's reported SNRs match theirs (median within 0.5 dB, minimum within 0.5 dB)."""
+    def snrs(fidelity, frames):
+        sim = RadarSimulator(RDL, fidelity, seed=0, scene=QUIET)
+        return np.concatenate([sim.scan([]).snr for _ in range(frames)])
+
+    sig, det = snrs("signal", 24), snrs("detection", 60)
+    assert len(sig) >= 10 and len(det) >= 30
+    assert abs(np.median(det) - np.median(sig)) < 0.5, (np.median(det), np.median(sig))
+    assert abs(det.min() - sig.min()) < 0.5, (det.min(), sig.min())
 
 
 def test_bad_arguments():

@@ -15,9 +15,10 @@ import math
 
 import numpy as np
 import pytest
-from scipy.ndimage import convolve1d, maximum_filter
+from scipy.ndimage import convolve1d, maximum_filter, uniform_filter
 
 from perception.radar import cube as cube_mod
+from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget, circular_gaussian_noise, synthesize_cube
 from perception.radar.detection import _smeared_peaks, coherent_gain_db, detect, wrap_velocity
 from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
@@ -30,7 +31,8 @@ V = 20 / 3.6
 
 # --------------------------------------------------------------------------- detection fidelity
 def _dense_detect(sensor, sc, link, rng, pfa, t0=0.0, sensor_z=0.0, window_loss_db=1.76):
-    """The dense-map detect() this project shipped before the sparse one (REFERENCE, frozen)."""
+    """The dense-map detect() this project shipped before the sparse one (REFERENCE, frozen), with the
+    CFAR-relative SNR report written densely (uniform filters on the whole map)."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
     tm = t0 + 0.5 * sensor.cpi_s
@@ -74,16 +76,26 @@ def _dense_detect(sensor, sc, link, rng, pfa, t0=0.0, sensor_z=0.0, window_loss_
     fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
     fa_v = (rng.integers(0, n_d, n_fa) + rng.random(n_fa)) * dv - vmax
     fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
-    fa_snr = -math.log(pfa) + rng.exponential(1.0, n_fa)
-    gain = (link.amplitude(sensor, np.ones(1), np.ones(1), np.zeros(1))[0]
-            * 10 ** (coherent_gain_db(sensor, window_loss_db) / 20))
+    # reported SNR: the CA-CFAR's, over the 17 x 17 ring minus the 5 x 5 guard of the (unsmeared) map
+    # times the smear's power gain 1.5^2; per antenna (the map carries sqrt(n_virtual) of gain)
+    pm = np.zeros(n_r * n_d)
+    pm[cell[strongest]] = np.abs(field[cell[strongest]]) ** 2
+    pm = pm.reshape(n_r, n_d)
+    box = [uniform_filter(pm, size=k, mode=("constant", "wrap")) * k * k for k in (17, 5)]
+    ring = ((box[0] - box[1]) / (17 * 17 - 5 * 5) * 2.25).reshape(-1)[cell[hit]]
+    g = math.sqrt(sensor.n_virtual)
+    power = snr
+    snr = (snr / g + 1.0) / (ring / g + 1.0)
+    fa_snr = pfa_threshold_factor(17 * 17 - 5 * 5, pfa, sensor.n_virtual) + rng.exponential(1.0 / sensor.n_virtual,
+                                                                                          n_fa)
     all_r = np.concatenate([rng_meas, fa_r])
     all_snr = np.concatenate([snr, fa_snr])
     all_az = np.concatenate([az_meas, fa_az])
-    pattern = np.clip(np.cos(all_az), 1e-3, None)
-    rcs = 10 * np.log10(np.maximum(all_snr, 1e-12) * np.maximum(all_r, 0.1) ** 4 / (gain * pattern) ** 2)
+    unit = link.amplitude(sensor, np.ones_like(all_r), np.maximum(all_r, 0.1), all_az)
+    rcs = 10 * np.log10(np.maximum(all_snr, 1e-12) / np.maximum(unit ** 2 * n_r * n_d, 1e-30))
     oid, part, wheel, _ = labels
     return {
+        "power_db": 10 * np.log10(np.maximum(np.concatenate([power, fa_snr]), 1e-12)),
         "range": all_r, "azimuth": all_az, "doppler": np.concatenate([dop_meas, fa_v]), "rcs": rcs,
         "snr": 10 * np.log10(np.maximum(all_snr, 1e-12)),
         "object_id": np.concatenate([oid[hit], np.full(n_fa, -1, np.int32)]),
@@ -103,10 +115,14 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
 
 
 def _assert_same(a: dict, b: dict) -> None:
+    """Bit for bit, except the CFAR ring mean (integral image vs uniform filters: rounding only)."""
     assert a.keys() == b.keys()
     for k in a:
         assert a[k].dtype == b[k].dtype, k
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        if k in ("snr", "rcs"):
+            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 @pytest.mark.parametrize("seed", range(40))
