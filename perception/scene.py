@@ -75,7 +75,8 @@ class SceneConfig:
     wheelbase_fraction: float = 0.6  # wheelbase / length
     wheel_inset_m: float = 0.1  # wheel plane inside the body side
     wheel_points: int = 60  # scatterers per visible wheel
-    wheel_rcs_dbsm: float = -8.0  # total RCS of one fully visible wheel (calibrated: micro-Doppler fades by ~14 m)
+    wheel_rcs_dbsm: float = -12.0  # total RCS of one fully visible wheel (calibrated: wheels under 10 % of a car's
+    # detections beyond ~15 m, the paper's ~14 m; 5-12 m wheel share ~65 %, the paper's 67 %)
     wheel_arch_attenuation: float = 0.5  # amplitude factor for points in the upper half (inside the arch)
     end_on_wheel_visibility: float = 0.2  # wheel visibility seen from the front or rear
     mirror_line_y: float | None = None  # reflecting line y = const (guard rail / wall); None: no mirror ghosts

@@ -4,12 +4,17 @@ Per frame: every scatterer's path range, radial velocity (aliased into the
 unambiguous interval, as the sensor measures it) and azimuth; coherent sum of
 the scatterers that share a range-Doppler cell (random phases interfere);
 cells that are local maxima of the range-Doppler power map (the signal chain's
-3x3 peak search) become candidates; a candidate is detected with the
-Swerling-1 probability Pd = Pfa^(1 / (1 + SNR)) of a CFAR detector at the
-design Pfa; range, Doppler and azimuth get interpolation noise that shrinks
-with SNR (Cramér-Rao form) and the sensor's accuracy floor; false alarms are
-Poisson with Pfa times the number of cells. Labels come from the cell's
-strongest scatterer.
+3x3 peak search), or every cell of the smeared map in the dense mode, become
+candidates. A candidate is decided as the signal chain's CA-CFAR on the
+non-coherent power map decides it (`_cfar_decision`): its antenna-mean power
+is drawn from the non-central chi-square of L antennas' signal plus unit
+noise and compared with alpha (the design threshold factor) times the noise
+estimate, unit noise plus the mean signal power of the training ring (so a
+car's own returns mask its weaker cells); the reported SNR is the ratio of
+the two, as the sensor reports it. Range, Doppler and azimuth get
+interpolation noise that shrinks with SNR (Cramér-Rao form) and the sensor's
+accuracy floor; false alarms are Poisson with Pfa times the number of cells.
+Labels come from the cell's strongest scatterer.
 
 The power map, its main-lobe smear and the peak test are evaluated on the
 occupied cells and their neighbours only (`_smeared_peaks`), with the same
@@ -94,9 +99,10 @@ def _smeared_peaks(occupied: np.ndarray, power: np.ndarray, n_r: int, n_d: int) 
 
 
 def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float:
-    """Effective SNR gain of the signal chain: coherent over samples and chirps (minus the Hann
-    processing loss of both FFTs), non-coherent over the antennas. The non-coherent gain is taken
-    as sqrt(n_virtual), calibrated against the signal fidelity (tests/perception/test_radar.py)."""
+    """SNR gain of the model's power map: coherent over samples and chirps (minus the Hann processing
+    loss of both FFTs) for one antenna, plus sqrt(n_virtual) for the antennas, the effective gain the
+    interpolation noise is calibrated with. The CFAR decision divides that antenna term out again
+    (`_cfar_decision` works on the per-antenna power, as the signal chain's antenna-mean map)."""
     return (10 * math.log10(sensor.n_samples * sensor.n_chirps) - 2 * window_loss_db
             + 5 * math.log10(sensor.n_virtual))
 
@@ -129,12 +135,20 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
     return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
 
 
-def _reported_snr(smeared: np.ndarray, ring_mean: np.ndarray, n_virtual: int) -> np.ndarray:
-    """The SNR the signal chain reports: antenna-mean cell power (signal + unit noise) over the CA-CFAR
-    noise estimate (unit noise + the ring's signal power), both per antenna. `smeared` and `ring_mean`
-    are in the integrated units of this model (per-antenna power times sqrt(n_virtual))."""
+def _cfar_decision(rng: np.random.Generator, power: np.ndarray, ring_mean: np.ndarray, pfa: float,
+                   n_virtual: int) -> tuple[np.ndarray, np.ndarray]:
+    """(detected, reported SNR) of cells with the model's signal power `power` and training-ring mean
+    `ring_mean` (both in the map's units: per-antenna SNR times sqrt(n_virtual)).
+
+    The signal chain averages |X|^2 over L = n_virtual antennas: signal power S plus unit noise per
+    antenna gives 1/(2L) times a non-central chi-square with 2L degrees of freedom and non-centrality
+    2 L S (mean 1 + S). CA-CFAR detects it above alpha times its noise estimate, 1 plus the ring's mean
+    signal power per antenna (264 cells: its own noise barely fluctuates); the SNR it reports is the
+    ratio. A Swerling law is not applied again: the scatterer amplitudes already fluctuate."""
     g = math.sqrt(n_virtual)
-    return (smeared / g + 1.0) / (ring_mean / g + 1.0)
+    measured = rng.noncentral_chisquare(2 * n_virtual, 2 * n_virtual * power / g) / (2 * n_virtual)
+    noise = 1.0 + ring_mean / g
+    return measured > _false_alarm_floor(pfa, n_virtual) * noise, measured / noise
 
 
 @functools.lru_cache(maxsize=16)
@@ -201,19 +215,17 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     peak_power, is_peak = _smeared_peaks(occupied, power, n_r, n_d)
     cand = strongest[is_peak]
     snr = peak_power[is_peak]
-    pd = pfa ** (1.0 / (1.0 + snr))
-    hit_sel = rng.random(len(cand)) < pd
-    hit, snr = cand[hit_sel], snr[hit_sel]
+    # the CFAR ring over the smeared map: the smear keeps the ring's total power times
+    # (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits
+    ring = _ring_mean(occupied, power, n_r, n_d)[is_peak] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
+    hit_sel, snr_rep = _cfar_decision(rng, snr, ring, pfa, sensor.n_virtual)
+    hit, snr, snr_rep = cand[hit_sel], snr[hit_sel], snr_rep[hit_sel]
     # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor
     s = 1.0 / np.sqrt(2.0 * np.maximum(snr, 1.0))
     rng_meas = r[hit] + rng.normal(0, 1, len(hit)) * dr * s / 1.8
     dop_meas = wrap_velocity(v[hit] + rng.normal(0, 1, len(hit)) * dv * s / 1.8, vmax)
     az_sigma = np.hypot(sensor.beamwidth_rad * s / 1.6, math.radians(sensor.azimuth_accuracy_deg))
     az_meas = az[hit] + rng.normal(0, 1, len(hit)) * az_sigma
-    # the reported SNR is the CFAR's: over the training ring's mean of the smeared map (the smear keeps
-    # the ring's total power times (1 + 2 side lobes)^2, the mean over 264 cells barely changes)
-    ring = _ring_mean(occupied, power, n_r, n_d)[is_peak][hit_sel] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
-    snr_rep = _reported_snr(snr, ring, sensor.n_virtual)
     # false alarms: noise above the CFAR threshold, anywhere in the map
     n_fa = int(rng.poisson(pfa * n_r * n_d))
     fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
@@ -342,17 +354,14 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         first[1:] = inv[order][1:] != inv[order][:-1]
         label_src = np.empty(len(cells), np.int64)
         label_src[inv[order][first]] = source[order][first]
-        # CA-CFAR masking: strong returns in the training ring raise the noise estimate. With the mean
-        # signal power m of the ring, Pd = Pfa^((1 + m) / (1 + S)) (Swerling 1, many training cells).
-        m = _ring_mean(cells, smeared, n_r, n_d)
-        m = m / math.sqrt(sensor.n_virtual)  # in the per-antenna units of the integrated map
-        hit = rng.random(len(cells)) < pfa ** ((1.0 + m) / (1.0 + smeared))
-        cells, snr, src = cells[hit], smeared[hit], label_src[hit]
+        # CA-CFAR on every cell: strong returns in the training ring raise the noise estimate
+        hit, snr_rep = _cfar_decision(rng, smeared, _ring_mean(cells, smeared, n_r, n_d), pfa, sensor.n_virtual)
+        cells, snr, src, snr_rep = cells[hit], smeared[hit], label_src[hit], snr_rep[hit]
         az_sigma = np.hypot(sensor.beamwidth_rad / (1.6 * np.sqrt(2.0 * np.maximum(snr, 1.0))),
                             math.radians(sensor.azimuth_accuracy_deg))
         hits = {"range": (cells // n_d) * dr, "azimuth": az[src] + rng.normal(0, 1, len(src)) * az_sigma,
                 "doppler": (cells % n_d) * dv - vmax,
-                "snr_lin": _reported_snr(snr, m[hit] * math.sqrt(sensor.n_virtual), sensor.n_virtual),
+                "snr_lin": snr_rep,
                 "power_lin": snr,
                 "object_id": sc.object_id[src],
                 "part": sc.part[src], "wheel_index": sc.wheel_index[src]}

@@ -46,8 +46,9 @@ def passing_frames(sensor: RadarSensor, lateral_m: float = 2.5, speed_kmh: float
 
 def sensor_statistics(sensor: RadarSensor, fidelity: str = "detection", seed: int = 0,
                       passes: int = 3) -> tuple[list[IntervalStats], float]:
-    """Per-interval statistics over `passes` passes, and the largest distance with wheel detections
-    making up at least 10 % of the car's (micro-Doppler visibility)."""
+    """Per-interval statistics over `passes` passes, and the micro-Doppler visibility: the far edge of the
+    farthest 1 m distance bin whose wheel detections make up at least 10 % of the car's (pooled over the
+    bin's frames, so one lucky frame does not count)."""
     sim = RadarSimulator(sensor, fidelity, seed=seed)
     m = sensor.mounts[0]
     rows: list[tuple[float, int, int, int, int, int, float]] = []
@@ -67,8 +68,11 @@ def sensor_statistics(sensor: RadarSensor, fidelity: str = "detection", seed: in
         out.append(IntervalStats(name, len(sel), sel[:, 1].sum() / n, sel[:, 2].sum() / n,
                                  sel[:, 3].sum() / max(sel[:, 2].sum(), 1), sel[:, 4].sum() / n, sel[:, 5].sum() / n,
                                  float(np.median(sel[:, 6])) if len(sel) else 0.0))
-    wheel_visible = a[(a[:, 2] > 0) & (a[:, 3] >= 0.1 * np.maximum(a[:, 2], 1))]
-    md_range = float(wheel_visible[:, 0].max()) if len(wheel_visible) else 0.0
+    bins = np.floor(a[:, 0]).astype(np.int64)
+    car_n = np.bincount(bins, a[:, 2])
+    wheel_n = np.bincount(bins, a[:, 3])
+    visible = np.nonzero((car_n > 0) & (wheel_n >= 0.1 * car_n))[0]
+    md_range = float(visible.max() + 1) if len(visible) else 0.0
     return out, md_range
 
 

@@ -64,9 +64,21 @@ def _dense_detect(sensor, sc, link, rng, pfa, t0=0.0, sensor_z=0.0, window_loss_
     peaks = (pmap == maximum_filter(pmap, size=3, mode=("nearest", "wrap"))) & (pmap > 0)
     cand = strongest[peaks.reshape(-1)[cell[strongest]]]
     snr = power[cell[cand]]
-    pd = pfa ** (1.0 / (1.0 + snr))
-    hit = cand[rng.random(len(cand)) < pd]
-    snr = power[cell[hit]]
+    # CA-CFAR on the antenna-mean map: the 17 x 17 ring minus the 5 x 5 guard of the (unsmeared) map times
+    # the smear's power gain 1.5^2; per antenna (the map carries sqrt(n_virtual) of gain); the measured
+    # power is 1/(2L) non-central chi-square(2L, 2L S) (L antennas of signal plus unit noise)
+    pm = np.zeros(n_r * n_d)
+    pm[cell[strongest]] = np.abs(field[cell[strongest]]) ** 2
+    pm = pm.reshape(n_r, n_d)
+    box = [uniform_filter(pm, size=k, mode=("constant", "wrap")) * k * k for k in (17, 5)]
+    ring = ((box[0] - box[1]) / (17 * 17 - 5 * 5) * 2.25).reshape(-1)[cell[cand]]
+    big_l, g = sensor.n_virtual, math.sqrt(sensor.n_virtual)
+    alpha = pfa_threshold_factor(17 * 17 - 5 * 5, pfa, big_l)
+    measured = rng.noncentral_chisquare(2 * big_l, 2 * big_l * snr / g) / (2 * big_l)
+    noise = 1.0 + ring / g
+    sel = measured > alpha * noise
+    hit = cand[sel]
+    snr, reported = power[cell[hit]], (measured / noise)[sel]
     s = 1.0 / np.sqrt(2.0 * np.maximum(snr, 1.0))
     rng_meas = r[hit] + rng.normal(0, 1, len(hit)) * dr * s / 1.8
     dop_meas = wrap_velocity(v[hit] + rng.normal(0, 1, len(hit)) * dv * s / 1.8, vmax)
@@ -76,18 +88,9 @@ def _dense_detect(sensor, sc, link, rng, pfa, t0=0.0, sensor_z=0.0, window_loss_
     fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
     fa_v = (rng.integers(0, n_d, n_fa) + rng.random(n_fa)) * dv - vmax
     fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
-    # reported SNR: the CA-CFAR's, over the 17 x 17 ring minus the 5 x 5 guard of the (unsmeared) map
-    # times the smear's power gain 1.5^2; per antenna (the map carries sqrt(n_virtual) of gain)
-    pm = np.zeros(n_r * n_d)
-    pm[cell[strongest]] = np.abs(field[cell[strongest]]) ** 2
-    pm = pm.reshape(n_r, n_d)
-    box = [uniform_filter(pm, size=k, mode=("constant", "wrap")) * k * k for k in (17, 5)]
-    ring = ((box[0] - box[1]) / (17 * 17 - 5 * 5) * 2.25).reshape(-1)[cell[hit]]
-    g = math.sqrt(sensor.n_virtual)
     power = snr
-    snr = (snr / g + 1.0) / (ring / g + 1.0)
-    fa_snr = pfa_threshold_factor(17 * 17 - 5 * 5, pfa, sensor.n_virtual) + rng.exponential(1.0 / sensor.n_virtual,
-                                                                                          n_fa)
+    snr = reported
+    fa_snr = alpha + rng.exponential(1.0 / big_l, n_fa)
     all_r = np.concatenate([rng_meas, fa_r])
     all_snr = np.concatenate([snr, fa_snr])
     all_az = np.concatenate([az_meas, fa_az])
