@@ -18,9 +18,9 @@ from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
 from perception.types import Part, PointCloud
 
-# a car passing 2.4 m beside the radar ~5 m ahead (the dense side view of the paper's RDL runs)
+# a car passing 2.4 m beside the radar ~7 m ahead (the dense side view of the paper's RDL runs)
 # and a second one driving away on the right: ~700 detections, the paper's mean frame size
-CARS = [VehicleTarget(5.0, 2.4, math.pi, 20 / 3.6), VehicleTarget(10.0, -3.0, 0.0, 20 / 3.6, object_id=1)]
+CARS = [VehicleTarget(7.0, 2.4, math.pi, 20 / 3.6), VehicleTarget(10.0, -3.0, 0.0, 20 / 3.6, object_id=1)]
 TARGET_DETECTIONS = 700
 
 

@@ -116,8 +116,8 @@ class TrackerBase:
             raise ValueError(f"t must be finite (s), got {t}")
         if self.t_last is not None and t < self.t_last:
             raise ValueError(f"t must not decrease: got {t} after {self.t_last}")
-        clusters = extract_clusters(pointcloud, self.geometry, self.clustering)
         v_ego, w_ego = self._read_ego()
+        clusters = extract_clusters(pointcloud, self.geometry, self.clustering, ego_velocity=v_ego)
         if self.t_last is not None and t - self.t_last > self.max_dt:
             self.tracks = []
         dt = 0.0 if self.t_last is None else t - self.t_last
@@ -166,6 +166,27 @@ class TrackerBase:
                 keep[j if (hits[j], -j) < (hits[i], -i) else i] = False
         self.tracks = [tr for tr, k in zip(self.tracks, keep) if k]
 
+    def _velocity(self, tr) -> tuple[np.ndarray, np.ndarray] | None:
+        """Track velocity over ground (2,) m/s and its covariance (2, 2) for the Doppler gate, or None
+        (the default) for a tracker whose filter does not use the Doppler: no gate."""
+        return None
+
+    def _doppler_compatible(self, clusters: list[Cluster]) -> np.ndarray | None:
+        """(T, C) bool: each cluster's median radial velocity over ground within the Doppler gate of
+        each track's predicted one, los . v; None without a gate."""
+        if self._velocity(self.tracks[0]) is None:
+            return None
+        m = self.management
+        los = np.array([c.los for c in clusters])  # (C, 2)
+        ground = np.array([c.doppler for c in clusters]) + los @ self.ego_velocity
+        var_c = np.array([c.doppler_var for c in clusters]) + m.doppler_gate_sigma ** 2
+        vs = [self._velocity(tr) for tr in self.tracks]
+        v = np.array([a for a, _ in vs])  # (T, 2)
+        P = np.array([b for _, b in vs])  # (T, 2, 2)
+        pred = v @ los.T  # (T, C)
+        var = var_c[None, :] + np.einsum("ci,tij,cj->tc", los, P, los)
+        return (ground[None, :] - pred) ** 2 <= m.doppler_gate_chi2 * var
+
     def _associate(self, clusters: list[Cluster]) -> dict[int, list[int]]:
         if not self.tracks or not clusters:
             return {}
@@ -173,7 +194,8 @@ class TrackerBase:
         centres = np.array([p[0] for p in params])
         S = np.array([p[1] for p in params])
         centroids = np.array([c.zbar for c in clusters])
-        pairs, gated = associate(centres, S, centroids, self.management.gate_chi2)
+        allowed = self._doppler_compatible(clusters)
+        pairs, gated = associate(centres, S, centroids, self.management.gate_chi2, allowed)
         merge = gated & (_mahalanobis2(centres, S, centroids) <= self.management.merge_chi2)
         out: dict[int, list[int]] = {ti: [ci] for ti, ci in pairs}
         taken = {ci for _, ci in pairs}
@@ -206,4 +228,7 @@ def _merge(clusters: list[Cluster]) -> Cluster:
     vp = np.sum(w[:, None] * np.array([c.viewpoint for c in clusters]), axis=0)
     R = np.sum(w[:, None, None] * np.array([c.R for c in clusters]), axis=0)
     seen = [c.mounts_seen if c.mounts_seen is not None else c.viewpoint[None] for c in clusters]
-    return Cluster(pts, zbar, d.T @ d, R, dop, dvar, los, vp, np.unique(np.concatenate(seen), axis=0))
+    per_point = all(c.point_doppler is not None and c.point_sensor is not None for c in clusters)
+    return Cluster(pts, zbar, d.T @ d, R, dop, dvar, los, vp, np.unique(np.concatenate(seen), axis=0),
+                   np.concatenate([c.point_doppler for c in clusters]) if per_point else None,
+                   np.concatenate([c.point_sensor for c in clusters]) if per_point else None)

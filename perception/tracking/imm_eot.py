@@ -40,7 +40,7 @@ from perception.tracking.imm import (
 )
 from perception.tracking.kalman import kalman_update
 from perception.tracking.management import ManagementConfig, TrackCounters
-from perception.tracking.measurement import Cluster, ClusterConfig
+from perception.tracking.measurement import Cluster, ClusterConfig, ground_radial_velocity, summarise
 from perception.tracking.models import IW, CAModel, CTModel, CVModel, MotionModel
 from perception.tracking.rmm import clamp_extent, rmm_predict_extent, rmm_update
 from perception.types import ObjectEstimate
@@ -80,13 +80,22 @@ class IMMEOTConfig:
     heading_gain: float = 1.0  # per update, of the gap between the smoothed heading and the velocity's
     # an axis is truncated only if every mount that saw the object lies beyond the same edge
     per_mount_truncation: bool = True
+    # sparse sensors: a moving track's measurement drops static-looking detections whose radial velocity
+    # over ground misses its predicted one (clutter next to a car seen from a moving ego); dense ones keep
+    # them all, their wheels spread 0..2v like clutter at the contact point (`for_sensor`)
+    point_doppler_gate: bool = False
+    point_gate_chi2: float = 10.8  # 1 dof, 99.9 %
+    point_gate_sigma: float = 0.5  # m/s, wheels and rotation
+    point_gate_min_speed: float = 1.0  # m/s over ground: slower tracks cannot be told from clutter
 
     @classmethod
     def for_sensor(cls, sensor: RadarSensor | None, **overrides) -> IMMEOTConfig:
-        """Defaults for a sensor set-up: the sparse corner SRR gets z_spread 0.5 (see above)."""
+        """Defaults for a sensor set-up: the sparse corner SRR gets z_spread 0.5 (see above) and the
+        per-detection Doppler gate."""
         if sensor is not None and not isinstance(sensor, RadarSensor):
             raise TypeError(f"sensor must be a perception.sensors.RadarSensor or None, got {type(sensor).__name__}")
-        base = {"z_spread": 0.5} if sensor is not None and sensor.range_resolution_m >= 0.3 else {}
+        sparse = sensor is not None and sensor.range_resolution_m >= 0.3
+        base = {"z_spread": 0.5, "point_doppler_gate": True} if sparse else {}
         return cls(**{**base, **overrides})
 
     def __post_init__(self) -> None:
@@ -201,13 +210,41 @@ class IMMEOTTracker(TrackerBase):
         tr.log_mu = log_c  # stays the prior if the track gets no measurement
         tr.combine()
 
+    def _velocity(self, tr: _Track) -> tuple[np.ndarray, np.ndarray] | None:
+        if not self.config.use_doppler:
+            return None
+        xc, Pc, _ = tr.combined
+        return xc[2:4], Pc[2:4, 2:4]
+
     def _gate_params(self, tr: _Track) -> tuple[np.ndarray, np.ndarray]:
         xc, Pc, Xc = tr.combined
         # the centroid of a partial view sits off the centre by up to the half extent
         return xc[:2], Pc[:2, :2] + self.config.gate_extent_fraction * Xc + 0.25 * np.eye(2)
 
+    def _gate_points(self, tr: _Track, cl: Cluster) -> Cluster:
+        """`cl` without the static-looking detections (radial velocity over ground ~0) whose radial velocity
+        misses the track's prediction los . v (a moving track only; unchanged when none or all would go)."""
+        cfg = self.config
+        xc, Pc, _ = tr.combined
+        v = xc[2:4]
+        if not cfg.point_doppler_gate or cl.point_doppler is None or math.hypot(*v) < cfg.point_gate_min_speed:
+            return cl
+        g, los = ground_radial_velocity(cl.points, cl.point_doppler, cl.point_sensor, self.geometry,
+                                        self.ego_velocity)
+        var = (self.geometry.doppler_sigma ** 2 + cfg.point_gate_sigma ** 2
+               + np.einsum("ni,ij,nj->n", los, Pc[2:4, 2:4], los))
+        # only static-looking detections go: a manoeuvre shifts the Doppler of the car's own detections
+        # away from the prediction, and that is the evidence the IMM needs
+        static = g ** 2 <= cfg.point_gate_chi2 * (self.geometry.doppler_sigma ** 2 + cfg.point_gate_sigma ** 2)
+        keep = ~static | ((g - los @ v) ** 2 <= cfg.point_gate_chi2 * var)
+        if keep.all() or not keep.any():
+            return cl
+        return summarise(cl.points[keep], cl.point_doppler[keep], cl.point_sensor[keep],
+                         np.zeros(int(keep.sum()), dtype=np.int64), self.geometry)[0]
+
     def _update(self, tr: _Track, cl: Cluster) -> None:
         cfg = self.config
+        cl = self._gate_points(tr, cl)
         xc, _, Xc = tr.combined
         heading = self._heading(tr, xc)
         zbar, Z, n, proj = cl.zbar, cl.scatter, float(cl.n), None

@@ -30,6 +30,10 @@ class ManagementConfig:
     gate_chi2: float = 13.8  # 2 dof, 99.9 %
     merge_chi2: float = 9.0  # extra clusters this close (3 sigma, extent included) to an assigned track merge into it
     min_points_to_initiate: int = 2  # a lone detection (clutter) never starts a track
+    # Doppler gate (1 dof, 99.9 %) of a cluster's radial velocity over ground against a track's predicted
+    # one; model sigma for wheels and rotation (m/s). A moving car beside a parked one stays its own track.
+    doppler_gate_chi2: float = 10.8
+    doppler_gate_sigma: float = 0.5
     # two tracks whose centres are this close (both ways, extent in S) are one object: a car seen
     # only at its front and rear corners by the SRR splits into two clusters 4 m apart and, with
     # 2.0, into two half-car tracks (passing runs: length -30 %)
@@ -82,11 +86,12 @@ class TrackCounters:
         return self.confirmed and self.misses <= cfg.max_coast_frames
 
 
-def associate(centres: np.ndarray, S: np.ndarray, centroids: np.ndarray, gate_chi2: float
-              ) -> tuple[list[tuple[int, int]], np.ndarray]:
+def associate(centres: np.ndarray, S: np.ndarray, centroids: np.ndarray, gate_chi2: float,
+              allowed: np.ndarray | None = None) -> tuple[list[tuple[int, int]], np.ndarray]:
     """Hungarian assignment of clusters (C, 2) to tracks (T, 2) with innovation covariances S (T, 2, 2).
 
-    Returns (pairs [(track, cluster)], gated (T, C) bool: squared Mahalanobis distance <= gate_chi2).
+    Returns (pairs [(track, cluster)], gated (T, C) bool: squared Mahalanobis distance <= gate_chi2, and
+    `allowed` (T, C) where given, e.g. the Doppler gate).
     """
     T, C = centres.shape[0], centroids.shape[0]
     if T == 0 or C == 0:
@@ -95,6 +100,8 @@ def associate(centres: np.ndarray, S: np.ndarray, centroids: np.ndarray, gate_ch
     Sinv = np.linalg.inv(S)
     m2 = np.einsum("tci,tij,tcj->tc", d, Sinv, d)
     gated = m2 <= gate_chi2
+    if allowed is not None:
+        gated &= allowed
     cost = m2 + np.linalg.slogdet(S)[1][:, None]
     big = 1e6 + np.abs(cost).max()
     rows, cols = linear_sum_assignment(np.where(gated, cost, big))

@@ -19,7 +19,8 @@ from perception.clustering import dbscan
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters", "single_linkage_labels"]
+__all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters", "ground_radial_velocity",
+           "single_linkage_labels", "summarise"]
 
 _THREADPOOLS: ThreadpoolController | None = None
 
@@ -38,10 +39,11 @@ def _one_thread():
 SMALL_FRAME = 256
 
 
-def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, float]) -> np.ndarray:
+def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, ...]) -> np.ndarray:
     """DBSCAN with min_samples 1, exactly: connected components of the graph linking points whose
-    eps-scaled distance is <= 1. xy (n, 2) finite, m; labels (n,) int64, numbered in the order of
-    their first point (as scikit-learn's). Vectorised label propagation with pointer jumping."""
+    eps-scaled distance is <= 1. xy (n, d) finite (m, and m/s for a Doppler column), one epsilon per
+    column; labels (n,) int64, numbered in the order of their first point (as scikit-learn's).
+    Vectorised label propagation with pointer jumping."""
     u = xy / np.asarray(eps_xy, dtype=np.float64)
     n = u.shape[0]
     d = u[:, None, :] - u[None, :, :]
@@ -61,10 +63,17 @@ def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, float]) -> np.nda
 
 @dataclass(frozen=True)
 class ClusterConfig:
-    """DBSCAN parameters in the x-y plane: semi-axes `eps_xy` (m) and `min_samples`."""
+    """DBSCAN parameters: semi-axes `eps_xy` (m) in the x-y plane, `eps_doppler` (m/s) on the radial
+    velocity over ground (the Doppler plus the line of sight times the ego velocity) or None for x-y
+    only, and `min_samples`."""
 
     eps_xy: tuple[float, float] = (2.5, 2.5)  # about half a car length: its sparse detections stay one cluster
+    eps_doppler: float | None = None
     min_samples: int = 1
+
+    def __post_init__(self) -> None:
+        if self.eps_doppler is not None and not self.eps_doppler > 0:
+            raise ValueError(f"eps_doppler must be None or > 0 m/s, got {self.eps_doppler!r}")
 
     @classmethod
     def for_sensor(cls, sensor: RadarSensor | None) -> ClusterConfig:
@@ -107,6 +116,8 @@ class Cluster:
     los: np.ndarray  # (2,) line of sight of the median-Doppler detection(s) (mean of two: not renormalised)
     viewpoint: np.ndarray  # (2,) mean mount position of its detections
     mounts_seen: np.ndarray | None = None  # (m, 2) positions of the mounts that contributed detections
+    point_doppler: np.ndarray | None = None  # (n,) Doppler of each detection, m/s
+    point_sensor: np.ndarray | None = None  # (n,) mount index of each detection
 
     @property
     def n(self) -> int:
@@ -121,8 +132,10 @@ def _points(pc: PointCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterConfig,
-                     max_abs_coordinate: float = 1e4) -> list[Cluster]:
-    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m) detections are dropped."""
+                     max_abs_coordinate: float = 1e4, ego_velocity: np.ndarray | None = None) -> list[Cluster]:
+    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m) detections are
+    dropped. `ego_velocity` (m/s, fusion frame) turns the Doppler into radial velocity over ground for
+    `config.eps_doppler`."""
     if not isinstance(pc, PointCloud):
         raise TypeError(f"pointcloud must be a perception.types.PointCloud, got {type(pc).__name__}")
     xy, doppler, sensor = _points(pc)
@@ -133,16 +146,32 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     xy, doppler, sensor = xy[ok], doppler[ok], sensor[ok]
     if xy.shape[0] == 0:
         return []
+    labels = _labels(xy, doppler, sensor, geometry, config, ego_velocity)
+    return summarise(xy, doppler, sensor, labels, geometry)
+
+
+def _labels(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, geometry: SensorGeometry,
+            config: ClusterConfig, ego_velocity: np.ndarray | None) -> np.ndarray:
+    feats, eps = xy, tuple(config.eps_xy)
+    if config.eps_doppler is not None:
+        ground, _ = ground_radial_velocity(xy, doppler, sensor, geometry,
+                                           np.zeros(2) if ego_velocity is None else ego_velocity)
+        feats, eps = np.column_stack([xy, ground]), eps + (config.eps_doppler,)
     if config.min_samples == 1 and xy.shape[0] <= SMALL_FRAME:
-        labels = single_linkage_labels(xy, config.eps_xy)
-    else:
-        with _one_thread():
-            labels = dbscan(xy, config.eps_xy, config.min_samples)
+        return single_linkage_labels(feats, eps)
+    with _one_thread():
+        return dbscan(feats, eps, config.min_samples)
+
+
+def summarise(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, labels: np.ndarray,
+              geometry: SensorGeometry) -> list[Cluster]:
+    """The Cluster of each label >= 0 (noise -1 dropped): detections xy (n, 2) m, Doppler (n,) m/s and
+    mount index (n,), all clusters in one pass over the detections (no loop per detection)."""
     keep = labels >= 0
     if not keep.any():
         return []
-    xy, doppler, labels = xy[keep], doppler[keep], labels[keep]
-    mount_xy = geometry.mounts[sensor[keep]]
+    xy, doppler, labels, sensor = xy[keep], doppler[keep], labels[keep], sensor[keep]
+    mount_xy = geometry.mounts[sensor]
     rel = xy - mount_xy
     los = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-3)[:, None]
     # per-cluster statistics in one pass over the detections (no loop per detection)
@@ -183,10 +212,18 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     los_mean = 0.5 * (los_sorted[np.minimum(lo, len(ds) - 1)] + los_sorted[np.minimum(hi, len(ds) - 1)])
     out: list[Cluster] = []
     seen = np.zeros((k, len(geometry.mounts)), dtype=bool)
-    seen[labels, sensor[keep]] = True
+    seen[labels, sensor] = True
     for j in np.flatnonzero(present):
-        pts = xy[labels == j]
+        member = labels == j
         scatter = np.array([[sc[j, 0], sc[j, 1]], [sc[j, 1], sc[j, 2]]])
-        out.append(Cluster(pts, zbar[j], scatter, R[j], float(med[j]), float(dvar[j]), los_mean[j], vp[j],
-                           geometry.mounts[seen[j]]))
+        out.append(Cluster(xy[member], zbar[j], scatter, R[j], float(med[j]), float(dvar[j]), los_mean[j], vp[j],
+                           geometry.mounts[seen[j]], doppler[member], sensor[member]))
     return out
+
+
+def ground_radial_velocity(points: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, geometry: SensorGeometry,
+                           ego_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(radial velocity over ground (n,) m/s, line of sight (n, 2)) of detections: Doppler = los . (v - v_ego)."""
+    rel = points - geometry.mounts[sensor]
+    los = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-3)[:, None]
+    return doppler + los @ np.asarray(ego_velocity, dtype=np.float64), los
