@@ -107,20 +107,10 @@ def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float
             + 5 * math.log10(sensor.n_virtual))
 
 
-def _gains(sensor: RadarSensor, link: LinkBudget, window_loss_db: float) -> tuple[float, float]:
-    """The signal chain's amplitude gain, and the amplitude of a unit scatterer at 1 m on boresight times it."""
-    g = 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
-    return g, link.amplitude(sensor, np.ones(1), np.ones(1), np.zeros(1))[0] * g
-
-
-_cached_gains = functools.lru_cache(maxsize=64)(_gains)
-
-
-def _chain_gains(sensor: RadarSensor, link: LinkBudget, window_loss_db: float) -> tuple[float, float]:
-    try:
-        return _cached_gains(sensor, link, window_loss_db)
-    except TypeError:  # an unhashable link budget
-        return _gains(sensor, link, window_loss_db)
+@functools.lru_cache(maxsize=64)
+def _amplitude_gain(sensor: RadarSensor, window_loss_db: float) -> float:
+    """The model's amplitude gain, 10^(coherent_gain_db / 20)."""
+    return 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)
 
 
 def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, sensor: RadarSensor,
@@ -187,7 +177,7 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         r = sc.ranges(tm, sensor_z)
         v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
         az = sc.azimuth(tm)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * _chain_gains(sensor, link, window_loss_db)[0]
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
         r, v, az, amp = r[inside], v[inside], az[inside], amp[inside]
         phase = sc.phase[inside]
@@ -299,7 +289,7 @@ _OFFSET_WEIGHT = np.array([(1.0 if a == 0 else _SIDE_LOBE) * (1.0 if b == 0 else
 
 def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
                   t0: float, sensor_z: float, window_loss_db: float) -> dict[str, np.ndarray]:
-    """Every cell whose main-lobe-smeared power passes the Swerling-1 CFAR draw becomes a detection at the
+    """Every cell whose main-lobe-smeared power passes the CA-CFAR decision becomes a detection at the
     cell centre (FFT bin i sits at i cells); labels and azimuth come from its strongest contribution."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
@@ -311,7 +301,7 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         r = sc.ranges(tm, sensor_z)
         v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
         az = sc.azimuth(tm)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * _chain_gains(sensor, link, window_loss_db)[0]
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
         idx = np.nonzero(inside)[0]
         # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the

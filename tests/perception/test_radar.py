@@ -99,9 +99,9 @@ def test_noise_only_false_alarms_match_the_design_rate():
 
 def test_detection_fidelity_is_calibrated_against_the_signal_chain():
     """Same scenes, both fidelities, each set-up's default processing (RDL: every CFAR cell):
-    per-frame counts within 45 % (detection fidelity runs 20-40 % low), wheel share within 0.12, Doppler spread
-    within 1 m/s; the car's median reported SNR and RCS within 2 dB (the CFAR's SNR: a near car's own returns
-    raise its noise estimate by ~25 dB, which a thermal-noise SNR would miss)."""
+    per-frame counts within 15 % (measured 1-8 %), wheel share within 0.05, Doppler spread within 0.5 m/s; the
+    car's median reported SNR and RCS within 1.5 dB (the CFAR's SNR: a near car's own returns raise its noise
+    estimate by ~25 dB, which a thermal-noise SNR would miss)."""
     def stats(fidelity, d, frames):
         sim = RadarSimulator(RDL, fidelity, seed=3)
         out = []
@@ -115,11 +115,11 @@ def test_detection_fidelity_is_calibrated_against_the_signal_chain():
     for d in (4.0, 9.0, 13.0):
         n_s, w_s, s_s, snr_s, rcs_s = stats("signal", d, 2)
         n_d, w_d, s_d, snr_d, rcs_d = stats("detection", d, 6)
-        assert n_d == pytest.approx(n_s, rel=0.45), d
-        assert abs(w_d - w_s) < 0.12, d
-        assert abs(s_d - s_s) < 1.0, d
-        assert abs(snr_d - snr_s) < 2.0, (d, snr_d, snr_s)
-        assert abs(rcs_d - rcs_s) < 2.0, (d, rcs_d, rcs_s)
+        assert n_d == pytest.approx(n_s, rel=0.15), (d, n_d, n_s)
+        assert abs(w_d - w_s) < 0.05, d
+        assert abs(s_d - s_s) < 0.5, d
+        assert abs(snr_d - snr_s) < 1.5, (d, snr_d, snr_s)
+        assert abs(rcs_d - rcs_s) < 1.5, (d, rcs_d, rcs_s)
 
 
 def test_srr_detection_fidelity_reports_the_signal_chains_snr():
