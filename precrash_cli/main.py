@@ -67,8 +67,11 @@ DEMO_ROWS = (
     *((env, sensor, "oracle", 1.0) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0") for sensor in ("srr", "rdl")),
     *((env, "srr", perception, 0.15) for perception in ("standard", "imm-eot")
       for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
-    # the single-frame detector on the research radar (its shipped weights): ~25 ms a frame
-    *((env, "rdl", "complexyolo", 0.05) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
+    # the single-frame detector (its shipped weights, ~25 ms a frame) on both set-ups, and on the research
+    # radar its variants: no dilation, wheel Doppler replaced (chassis), wheels removed (wheelext)
+    *((env, sensor, "complexyolo", 0.05) for sensor in ("rdl", "srr")
+      for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
+    *(("PreCrash-Overlap-v0", "rdl", f"complexyolo-{v}", 0.03) for v in ("nodil", "chassis", "wheelext")),
 )
 
 
@@ -103,7 +106,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.\n"
           "standard / imm-eot track the simulated SRR point clouds (detection fidelity); a tracker needs a few\n"
           "frames to confirm a track, the oracle reports ground truth one cycle late; complexyolo detects the\n"
-          "car in every single RDL frame (shipped small-preset weights).")
+          "car in every single frame (shipped small-preset weights; its variants change the RDL input at run time).")
     if args.out:
         payload = {f"{env}/{sensor}/{perception}": p for env, sensor, perception, _, p in results}
         write_json_atomic(args.out, {"format": "precrash-demo/2", "runs": payload})
@@ -119,12 +122,12 @@ def format_table(rows) -> str:
     def pct(v):
         return "-" if v != v else f"{100 * v:.1f}"
 
-    head = (f"{'env':22s} {'sensor':6s} {'perception':10s} {'episodes':>8s} {'collisions':>10s} {'trigger %':>9s} {'in-window %':>11s} "
+    head = (f"{'env':22s} {'sensor':6s} {'perception':20s} {'episodes':>8s} {'collisions':>10s} {'trigger %':>9s} {'in-window %':>11s} "
             f"{'lead ms p5/med/p95':>19s} {'misses':>6s} {'false fires':>11s}")
     lines = [head, "-" * len(head)]
     for env_id, sensor, perception, s in rows:
         lead = f"{ms(s.lead_time_ms_p5)}/{ms(s.lead_time_ms_median)}/{ms(s.lead_time_ms_p95)}"
-        lines.append(f"{env_id:22s} {sensor:6s} {perception:10s} {s.episodes:8d} {s.collisions:10d} {pct(s.trigger_rate):>9s} "
+        lines.append(f"{env_id:22s} {sensor:6s} {perception:20s} {s.episodes:8d} {s.collisions:10d} {pct(s.trigger_rate):>9s} "
                      f"{pct(s.in_window_rate):>11s} {lead:>19s} {s.misses:6d} {s.false_fires:11d}")
     return "\n".join(lines)
 
