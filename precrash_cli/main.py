@@ -65,14 +65,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 # in the loop on the series radar (each frame simulated, clustered and tracked: ~10x the oracle's cost)
 DEMO_ROWS = (
     *((env, sensor, "oracle", 1.0) for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0") for sensor in ("srr", "rdl")),
-    *((env, "srr", perception, 0.15) for perception in ("standard", "imm-eot")
+    *((env, "srr", perception, 0.1) for perception in ("standard", "imm-eot")
       for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
     # the single-frame detector (its shipped weights, ~25 ms a frame) on both set-ups, and on the research
     # radar its variants: no dilation, wheel Doppler replaced (chassis), wheels removed (wheelext)
-    *((env, sensor, "complexyolo", 0.05) for sensor in ("rdl", "srr")
+    *((env, sensor, "complexyolo", 0.03) for sensor in ("rdl", "srr")
       for env in ("PreCrash-Overlap-v0", "PreCrash-Passing-v0")),
-    *(("PreCrash-Overlap-v0", "rdl", f"complexyolo-{v}", 0.03) for v in ("nodil", "chassis", "wheelext")),
+    *(("PreCrash-Overlap-v0", "rdl", f"complexyolo-{v}", 0.017) for v in ("nodil", "chassis", "wheelext")),
 )
+# relative cost of one episode (the detector's rows first, so that two workers finish together)
+_EPISODE_COST = {"oracle": 1.0, "standard": 25.0, "imm-eot": 35.0}  # measured: 0.02, 0.5, 0.7 s
+_DETECTOR_EPISODE_COST = 180.0  # 2.5-4.8 s
 
 
 def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, object, dict]:
@@ -98,8 +101,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"precrash demo: TTC rule policy, seeded episodes (seed {args.seed}), "
           f"{args.workers} worker processes\n")
     if args.workers > 1:
+        cost = [j[3] * _EPISODE_COST.get(j[2], _DETECTOR_EPISODE_COST) for j in jobs]
+        order = sorted(range(len(jobs)), key=lambda i: -cost[i])
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            results = list(tqdm(pool.map(_demo_row, jobs), total=len(jobs), desc="demo rows", disable=args.no_progress))
+            done = list(tqdm(pool.map(_demo_row, [jobs[i] for i in order]), total=len(jobs), desc="demo rows",
+                             disable=args.no_progress))
+        results = [None] * len(jobs)
+        for i, r in zip(order, done):
+            results[i] = r
     else:
         results = [_demo_row(j) for j in tqdm(jobs, desc="demo rows", disable=args.no_progress)]
     print(format_table([(env, sensor, perception, s) for env, sensor, perception, s, _ in results]))
@@ -198,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate)
 
     d = sub.add_parser("demo", help="TTC rule on Overlap and Passing: oracle on both sensors, then the radar trackers")
-    d.add_argument("--episodes", type=int, default=300, help="per oracle row (radar-perception rows run 15 %%)")
+    d.add_argument("--episodes", type=int, default=300,
+                   help="per oracle row (trackers run 10 %%, the detector 3 %%, its variants 1.7 %%)")
     d.add_argument("--workers", type=int, default=2, help="worker processes (rows run in parallel)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="results/demo.json", help="JSON of every episode ('' to skip)")
