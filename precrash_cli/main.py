@@ -11,6 +11,7 @@ import argparse
 import importlib
 import json
 import pkgutil
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -269,9 +270,19 @@ def command_modules() -> list:
     return [importlib.import_module(f"precrash_cli.{name}") for name in names]
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    # SIGTERM (a job killed by its scheduler) unwinds like Ctrl-C, so the atomic writers remove their
+    # temporary files instead of leaving them behind
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return args.func(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

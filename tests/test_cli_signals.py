@@ -1,0 +1,21 @@
+"""A `precrash record` killed with SIGTERM mid-write leaves neither the output nor a temporary file."""
+
+import signal
+import subprocess
+import sys
+import time
+
+
+def test_sigterm_during_record_leaves_no_file_behind(tmp_path):
+    out = tmp_path / "runs.h5"
+    cmd = [sys.executable, "-c", "import sys; from precrash_cli.main import main; sys.exit(main(sys.argv[1:]))",
+           "record", "--catalog", "paper-rdl", "--runs", "400", "--fidelity", "detection", "--workers", "1",
+           "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not any(tmp_path.iterdir()):  # the temporary file appears once the first runs are in
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    assert list(tmp_path.iterdir()) == []
