@@ -74,14 +74,17 @@ def test_missing_weights_error_names_file_command_and_what_exists(tmp_path, monk
     assert "srr.pt" in msg and "train-detector" in msg and "present" in msg and "rdl.pt" in msg
 
 
-def test_overlap_episode_with_the_detector_srr():
-    """The four-corner set-up loads the shipped SRR weights and finds the target in its fused frames."""
-    config = {"sensor": "srr", "perception": "complexyolo", "max_duration_s": 1.0,
+@pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-nodil"])
+def test_overlap_episode_with_the_detector_srr(perception):
+    """The four-corner set-up loads the shipped SRR weights (with and without dilation) and finds the
+    target in its fused frames."""
+    config = {"sensor": "srr", "perception": perception, "max_duration_s": 1.0,
               "scenario": {"approach": "front", "time_to_contact_s": 1.5, "target_speed_kmh": 20.0}}
     env = gym.make("PreCrash-Overlap-v0", config=config)
     obs, _info = env.reset(seed=0)
     base = env.unwrapped
     assert type(base.perceiver).__name__ == "ComplexYOLODetector"
+    assert base.perceiver.dilation == (1 if perception.endswith("nodil") else 3)
     steps, near = _steps_and_frames_near_the_target(env)
     assert steps >= 5
     assert near >= steps // 2
