@@ -116,8 +116,8 @@ class TrackerBase:
             raise ValueError(f"t must be finite (s), got {t}")
         if self.t_last is not None and t < self.t_last:
             raise ValueError(f"t must not decrease: got {t} after {self.t_last}")
+        clusters = extract_clusters(pointcloud, self.geometry, self.clustering)
         v_ego, w_ego = self._read_ego()
-        clusters = extract_clusters(pointcloud, self.geometry, self.clustering, ego_velocity=v_ego)
         if self.t_last is not None and t - self.t_last > self.max_dt:
             self.tracks = []
         dt = 0.0 if self.t_last is None else t - self.t_last

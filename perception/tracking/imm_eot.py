@@ -231,11 +231,11 @@ class IMMEOTTracker(TrackerBase):
             return cl
         g, los = ground_radial_velocity(cl.points, cl.point_doppler, cl.point_sensor, self.geometry,
                                         self.ego_velocity)
-        var = (self.geometry.doppler_sigma ** 2 + cfg.point_gate_sigma ** 2
-               + np.einsum("ni,ij,nj->n", los, Pc[2:4, 2:4], los))
+        var0 = self.geometry.doppler_sigma ** 2 + cfg.point_gate_sigma ** 2
+        var = var0 + np.einsum("ni,ij,nj->n", los, Pc[2:4, 2:4], los)
         # only static-looking detections go: a manoeuvre shifts the Doppler of the car's own detections
         # away from the prediction, and that is the evidence the IMM needs
-        static = g ** 2 <= cfg.point_gate_chi2 * (self.geometry.doppler_sigma ** 2 + cfg.point_gate_sigma ** 2)
+        static = g ** 2 <= cfg.point_gate_chi2 * var0
         keep = ~static | ((g - los @ v) ** 2 <= cfg.point_gate_chi2 * var)
         if keep.all() or not keep.any():
             return cl

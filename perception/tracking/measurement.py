@@ -39,11 +39,10 @@ def _one_thread():
 SMALL_FRAME = 256
 
 
-def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, ...]) -> np.ndarray:
+def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, float]) -> np.ndarray:
     """DBSCAN with min_samples 1, exactly: connected components of the graph linking points whose
-    eps-scaled distance is <= 1. xy (n, d) finite (m, and m/s for a Doppler column), one epsilon per
-    column; labels (n,) int64, numbered in the order of their first point (as scikit-learn's).
-    Vectorised label propagation with pointer jumping."""
+    eps-scaled distance is <= 1. xy (n, 2) finite, m; labels (n,) int64, numbered in the order of
+    their first point (as scikit-learn's). Vectorised label propagation with pointer jumping."""
     u = xy / np.asarray(eps_xy, dtype=np.float64)
     n = u.shape[0]
     d = u[:, None, :] - u[None, :, :]
@@ -63,17 +62,10 @@ def single_linkage_labels(xy: np.ndarray, eps_xy: tuple[float, ...]) -> np.ndarr
 
 @dataclass(frozen=True)
 class ClusterConfig:
-    """DBSCAN parameters: semi-axes `eps_xy` (m) in the x-y plane, `eps_doppler` (m/s) on the radial
-    velocity over ground (the Doppler plus the line of sight times the ego velocity) or None for x-y
-    only, and `min_samples`."""
+    """DBSCAN parameters in the x-y plane: semi-axes `eps_xy` (m) and `min_samples`."""
 
     eps_xy: tuple[float, float] = (2.5, 2.5)  # about half a car length: its sparse detections stay one cluster
-    eps_doppler: float | None = None
     min_samples: int = 1
-
-    def __post_init__(self) -> None:
-        if self.eps_doppler is not None and not self.eps_doppler > 0:
-            raise ValueError(f"eps_doppler must be None or > 0 m/s, got {self.eps_doppler!r}")
 
     @classmethod
     def for_sensor(cls, sensor: RadarSensor | None) -> ClusterConfig:
@@ -132,10 +124,8 @@ def _points(pc: PointCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterConfig,
-                     max_abs_coordinate: float = 1e4, ego_velocity: np.ndarray | None = None) -> list[Cluster]:
-    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m) detections are
-    dropped. `ego_velocity` (m/s, fusion frame) turns the Doppler into radial velocity over ground for
-    `config.eps_doppler`."""
+                     max_abs_coordinate: float = 1e4) -> list[Cluster]:
+    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m) detections are dropped."""
     if not isinstance(pc, PointCloud):
         raise TypeError(f"pointcloud must be a perception.types.PointCloud, got {type(pc).__name__}")
     xy, doppler, sensor = _points(pc)
@@ -146,21 +136,18 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     xy, doppler, sensor = xy[ok], doppler[ok], sensor[ok]
     if xy.shape[0] == 0:
         return []
-    labels = _labels(xy, doppler, sensor, geometry, config, ego_velocity)
+    if config.min_samples == 1 and xy.shape[0] <= SMALL_FRAME:
+        labels = single_linkage_labels(xy, config.eps_xy)
+    else:
+        with _one_thread():
+            labels = dbscan(xy, config.eps_xy, config.min_samples)
     return summarise(xy, doppler, sensor, labels, geometry)
 
 
-def _labels(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, geometry: SensorGeometry,
-            config: ClusterConfig, ego_velocity: np.ndarray | None) -> np.ndarray:
-    feats, eps = xy, tuple(config.eps_xy)
-    if config.eps_doppler is not None:
-        ground, _ = ground_radial_velocity(xy, doppler, sensor, geometry,
-                                           np.zeros(2) if ego_velocity is None else ego_velocity)
-        feats, eps = np.column_stack([xy, ground]), eps + (config.eps_doppler,)
-    if config.min_samples == 1 and xy.shape[0] <= SMALL_FRAME:
-        return single_linkage_labels(feats, eps)
-    with _one_thread():
-        return dbscan(feats, eps, config.min_samples)
+def _line_of_sight(xy: np.ndarray, sensor: np.ndarray, geometry: SensorGeometry) -> np.ndarray:
+    """(n, 2) unit vectors from each detection's mount to it."""
+    rel = xy - geometry.mounts[sensor]
+    return rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-3)[:, None]
 
 
 def summarise(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, labels: np.ndarray,
@@ -172,8 +159,7 @@ def summarise(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, labels: n
         return []
     xy, doppler, labels, sensor = xy[keep], doppler[keep], labels[keep], sensor[keep]
     mount_xy = geometry.mounts[sensor]
-    rel = xy - mount_xy
-    los = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-3)[:, None]
+    los = _line_of_sight(xy, sensor, geometry)
     # per-cluster statistics in one pass over the detections (no loop per detection)
     k = int(labels.max()) + 1
     n = np.bincount(labels, minlength=k).astype(np.float64)
@@ -224,6 +210,5 @@ def summarise(xy: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, labels: n
 def ground_radial_velocity(points: np.ndarray, doppler: np.ndarray, sensor: np.ndarray, geometry: SensorGeometry,
                            ego_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(radial velocity over ground (n,) m/s, line of sight (n, 2)) of detections: Doppler = los . (v - v_ego)."""
-    rel = points - geometry.mounts[sensor]
-    los = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-3)[:, None]
+    los = _line_of_sight(points, sensor, geometry)
     return doppler + los @ np.asarray(ego_velocity, dtype=np.float64), los

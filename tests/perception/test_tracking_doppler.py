@@ -1,5 +1,5 @@
 """Doppler in the trackers' data association: the track-level gate, the per-detection gate of IMM-EOT on
-sparse sensors, and clustering on radial velocity over ground. Hand-made frames with exact geometry."""
+sparse sensors, and the radial velocity over ground they use. Hand-made frames with exact geometry."""
 
 import math
 
@@ -52,20 +52,6 @@ def test_ground_radial_velocity_turns_a_static_point_seen_from_a_moving_ego_into
     g, los = ground_radial_velocity(xy, raw, np.zeros(3, np.int64), geo, v_ego)
     np.testing.assert_allclose(g, 0.0, atol=1e-12)
     np.testing.assert_allclose(np.hypot(los[:, 0], los[:, 1]), 1.0)
-
-
-def test_clustering_on_doppler_separates_a_moving_group_from_a_static_one_at_the_same_place():
-    geo = SensorGeometry.from_sensor(SRR)
-    rng = np.random.default_rng(1)
-    a = rng.normal([10.0, 3.0], 0.3, (6, 2))
-    b = rng.normal([10.5, 3.5], 0.3, (6, 2))
-    dop = np.concatenate([radial(a, [0.0, 0.0]), radial(b, [4.0, 0.0])])
-    pc = cloud(np.concatenate([a, b]), dop, 0.0)
-    assert len(extract_clusters(pc, geo, ClusterConfig())) == 1
-    cl = extract_clusters(pc, geo, ClusterConfig(eps_doppler=1.0))
-    assert sorted(c.n for c in cl) == [6, 6]
-    with pytest.raises(ValueError, match="eps_doppler"):
-        ClusterConfig(eps_doppler=0.0)
 
 
 def test_doppler_gate_of_a_parked_track_admits_static_clusters_only():
