@@ -56,6 +56,8 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
         out["small_ms"] = _median_ms(lambda: small(x), repeats)
         fused = copy.deepcopy(small).fuse_batchnorm()
         out["small_fused_ms"] = _median_ms(lambda: fused(x), repeats)
+        with torch.autocast("cpu", dtype=torch.bfloat16):  # DetectConfig(bf16=True)
+            out["small_fused_bf16_ms"] = _median_ms(lambda: fused(x), repeats)
         if paper:
             big = ComplexYOLO(preset("paper")).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
             out["paper_ms"] = _median_ms(lambda: big(x), max(1, repeats // 5))
@@ -66,6 +68,8 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
     pc = sim.scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
     det = ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEVConfig(), 3, DetectConfig(0.3))
     out["detector_frame_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
+    det.detect = DetectConfig(0.3, bf16=True)
+    out["detector_frame_bf16_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
     out["detections"] = float(len(pc))
     # training throughput
     bev = BEVConfig()
@@ -73,14 +77,17 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
     model = ComplexYOLO(preset("small")).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
 
-    def step():
+    def step(bf16: bool):
         xb, tb = make_batch(batch, bev, 3)
-        loss, _ = yolo_loss(model(xb), tb, model.config.anchors, bev)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):  # TrainOptions(bf16=...)
+            heads = model(xb)
+        loss, _ = yolo_loss([h.float() for h in heads], tb, model.config.anchors, bev)
         opt.zero_grad()
         loss.backward()
         opt.step()
 
-    out["train_frames_per_s"] = 8 / (_median_ms(step, train_steps) / 1e3)
+    out["train_frames_per_s"] = 8 / (_median_ms(lambda: step(False), train_steps) / 1e3)
+    out["train_bf16_frames_per_s"] = 8 / (_median_ms(lambda: step(True), train_steps) / 1e3)
     return out
 
 
@@ -98,9 +105,14 @@ def format_results(r: dict[str, float]) -> str:
                      f"{r['paper_ms'] / base:11.1f}")
     lines.append(f"{'small preset, channels_last + BatchNorm folded':48s} {r['small_fused_ms']:9.2f} "
                  f"{r['small_fused_ms'] / base:11.1f}")
+    lines.append(f"{'  the same under bfloat16 autocast':48s} {r['small_fused_bf16_ms']:9.2f} "
+                 f"{r['small_fused_bf16_ms'] / base:11.1f}")
     lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
                  f"{r['detector_frame_ms'] / base:11.1f}")
-    lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s")
+    lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "
+                 f"{r['detector_frame_bf16_ms'] / base:11.1f}")
+    lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s, "
+                 f"bfloat16 autocast {r['train_bf16_frames_per_s']:.1f} frames/s")
     return "\n".join(lines)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 
 __all__ = ["register"]
 
@@ -24,8 +25,16 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         options = TrainOptions(preset=args.preset, dilation=args.dilation, epochs=args.epochs,
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
                                val_frames=args.val_frames, train_frames=args.train_frames,
-                               lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity)
-        result = train(args.data, args.out, options, resume=args.resume, progress=not args.no_progress)
+                               lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16)
+        init = args.init
+        if init is not None and not os.path.exists(init):
+            from perception.complexyolo.detector import PRETRAINED, pretrained_path
+
+            if init not in PRETRAINED:
+                raise FileNotFoundError(f"--init: {init} is neither a file nor shipped weights "
+                                        f"({', '.join(sorted(PRETRAINED))})")
+            init = pretrained_path(init)
+        result = train(args.data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
     except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
         raise SystemExit(f"precrash train-detector: {err}") from None
     last = result["history"][-1] if result["history"] else {}
@@ -214,6 +223,8 @@ def register(groups) -> None:
     t.add_argument("--epochs", type=int, default=10)
     t.add_argument("--out", default="ckpt.pt", help="checkpoint written (atomically) after every epoch")
     t.add_argument("--resume", help="checkpoint to continue from")
+    t.add_argument("--init", help="start a new run from these weights: a checkpoint, exported weights or a "
+                                  "shipped name (rdl, srr, rdl-nodil, srr-nodil); fresh optimizer, epoch 1")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--batch-size", type=int, default=8)
     t.add_argument("--lr", type=float, default=1e-3)
@@ -225,6 +236,9 @@ def register(groups) -> None:
     t.add_argument("--val-frames", type=int, default=400, help="test frames per validation (0 = all)")
     t.add_argument("--train-frames", type=int, default=0, help="training frames drawn per epoch (0 = all)")
     t.add_argument("--threads", type=int, help="torch threads (default: torch's own; 1 is as fast on a busy 2-core CPU)")
+    t.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast for the forward pass (about 1.6x the frames/s on CPUs with AMX or "
+                        "AVX512-BF16; slower elsewhere)")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train_detector)
 

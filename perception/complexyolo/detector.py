@@ -67,6 +67,7 @@ class DetectConfig:
     nms_iou: float = 0.1  # vehicles do not overlap: any real overlap is a duplicate
     max_candidates: int = 64  # best-scored boxes entering NMS
     resolve_heading: bool = True  # turn headings by pi that point against the Doppler motion
+    bf16: bool = False  # network under bfloat16 autocast: faster on CPUs with AMX / AVX512-BF16 (README)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -81,7 +82,9 @@ class DetectConfig:
 def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
                  detect: DetectConfig = DetectConfig()) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS."""
-    boxes, scores = decode(model(images), model.config.anchors, bev)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
+        heads = model(images)
+    boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
     out = []
     for b, s in zip(boxes, scores):
         keep = s >= detect.score_threshold

@@ -76,6 +76,7 @@ class TrainOptions:
     lr_schedule: str = "constant"  # "constant" | "cosine"
     lr_min_ratio: float = 0.05
     refit_velocity: bool = False  # on resume: refit the velocity MLP on this data's ground truth
+    bf16: bool = False  # forward pass under bfloat16 autocast (loss and weights stay float32)
     image_size: int = 416
     roi_m: float = 40.0
 
@@ -186,11 +187,14 @@ def _evenly(samples: list, n: int) -> list:
 
 def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: TrainOptions = TrainOptions(),
           resume: str | os.PathLike[str] | None = None, progress: bool = True,
-          log: Callable[[str], None] = print, samples: tuple[list[Sample], list[Sample]] | None = None) -> dict:
+          log: Callable[[str], None] = print, samples: tuple[list[Sample], list[Sample]] | None = None,
+          init: str | os.PathLike[str] | None = None) -> dict:
     """Train (or resume) a detector on the runs of `data`; checkpoint to `out` after each epoch.
 
     Returns the final checkpoint payload's ``train`` section (epoch, history, options).
-    `samples` = (train, test) replaces reading `data` (used by tests).
+    `samples` = (train, test) replaces reading `data` (used by tests). `init`: weights (a checkpoint or
+    exported weights, e.g. the shipped ones) that a new run starts from, with a fresh optimizer and
+    epoch 1 (fine-tuning); `resume` instead continues a run with its optimizer and history.
     """
     bev = BEVConfig(roi=(options.roi_m, options.roi_m), size=(options.image_size, options.image_size))
     sensor = None
@@ -201,14 +205,43 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
         train_s, test_s = samples
     if not train_s:
         raise ValueError(f"{data}: no training frames")
+    if resume is not None and init is not None:
+        raise ValueError("give resume (continue a run) or init (start from weights), not both")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
         return _train(train_s, test_s, bev, out, options, resume, progress, log,
-                      os.fspath(data) if samples is None else "<samples>", sensor)
+                      os.fspath(data) if samples is None else "<samples>", sensor, init)
 
 
-def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None):
-    if resume is not None:
+def _from_weights(path, options: TrainOptions, train_s, log) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
+    """Model and velocity MLP of the weights at `path`, checked against `options`."""
+    ck = load_checkpoint(path)
+    if int(ck["dilation"]) != options.dilation:
+        raise ValueError(f"init weights {path} were trained with dilation {ck['dilation']}, "
+                         f"options ask for {options.dilation}")
+    size, roi = int(ck["bev"]["size"][0]), float(ck["bev"]["roi"][0])
+    if (size, roi) != (options.image_size, options.roi_m):
+        raise ValueError(f"init weights {path} take {size} px images of {roi} m, options ask for "
+                         f"{options.image_size} px of {options.roi_m} m")
+    mcfg = ModelConfig.from_dict(ck["model_config"])
+    model = ComplexYOLO(mcfg)
+    model.load_state_dict(ck["model"])
+    velocity = VelocityMLP()
+    velocity.load_state_dict(ck["velocity"])
+    log(f"initialised from {path}")
+    if options.refit_velocity:
+        feats, speeds = _velocity_training_set(train_s)
+        velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
+        log(f"velocity MLP refitted on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
+    return mcfg, model, velocity
+
+
+def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None, init=None):
+    if init is not None:
+        mcfg, model, velocity = _from_weights(init, options, train_s, log)
+        start, history, best = 1, [], {}
+        ck = None
+    elif resume is not None:
         ck = load_checkpoint(resume)
         if "train" not in ck or "optimizer" not in ck["train"]:
             raise CheckpointError(f"{resume}: has no training state (shipped weights cannot be resumed)")
@@ -262,7 +295,9 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         for k in bar:
             batch = [augment(train_s[i], rng, aug) for i in order[k:k + options.batch_size]]
             x, targets = make_batch(batch, bev, options.dilation)
-            loss, _parts = yolo_loss(model(x), targets, mcfg.anchors, bev, weights)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=options.bf16):
+                heads = model(x)
+            loss, _parts = yolo_loss([h.float() for h in heads], targets, mcfg.anchors, bev, weights)
             opt.zero_grad()
             loss.backward()
             opt.step()

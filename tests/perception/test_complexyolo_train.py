@@ -13,7 +13,7 @@ from perception.complexyolo.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from perception.complexyolo.config import preset
+from perception.complexyolo.config import ModelConfig, preset
 from perception.complexyolo.data import Sample, make_batch
 from perception.complexyolo.detector import DetectConfig, bev_to_dict
 from perception.complexyolo.loss import yolo_loss
@@ -81,6 +81,22 @@ def test_resume_continues_bit_for_bit(samples, tmp_path):
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0)
     assert "val_fn" in a["train"]["history"][-1]  # validation ran on the last epoch
+
+
+def test_bf16_training_learns_and_is_reproducible(samples, tmp_path):
+    quiet = dict(progress=False, log=lambda s: None, samples=(samples, samples[:2]))
+    train("-", tmp_path / "a.pt", _options(epochs=3, bf16=True), **quiet)
+    train("-", tmp_path / "b.pt", _options(epochs=3, bf16=True), **quiet)
+    train("-", tmp_path / "f.pt", _options(epochs=1), **quiet)
+    a, b, f = (load_checkpoint(tmp_path / n) for n in ("a.pt", "b.pt", "f.pt"))
+    for k in a["model"]:
+        assert a["model"][k].dtype == f["model"][k].dtype  # the weights stay float32
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0)
+    losses = [h["train_loss"] for h in a["train"]["history"]]
+    assert losses[-1] < losses[0]
+    # autocast is really on: the first epoch's loss differs from the float32 run's
+    assert losses[0] != f["train"]["history"][0]["train_loss"]
+    assert a["train"]["options"]["bf16"] is True
 
 
 def test_checkpoint_round_trip_gives_the_same_detector(samples, tmp_path):
@@ -236,6 +252,7 @@ def test_cli_bench_detector_prints_ratios(capsys):
     text = capsys.readouterr().out
     assert "baseline: one 3->16 3x3 conv" in text and "small preset, channels_last" in text
     assert "frames/s" in text and "paper preset" not in text
+    assert "bfloat16 autocast" in text and "DetectConfig(bf16=True)" in text
 
 
 def test_cosine_learning_rate_schedule():
@@ -329,3 +346,25 @@ def test_validation_on_multi_sensor_srr_frames_uses_the_data_sensor(tmp_path):
     with pytest.raises(ValueError, match="sensor"):
         det = ComplexYOLODetector.from_checkpoint(tmp_path / "srr.pt", detect=DetectConfig(score_threshold=1e-3))
         detect_frames(det.model, det.velocity, frames, det.bev, 3, det.detect)
+
+
+def test_init_from_exported_weights_starts_a_new_run(samples, tmp_path):
+    from perception.complexyolo.checkpoint import export_weights
+
+    quiet = dict(progress=False, log=lambda s: None, samples=(samples, samples[:2]))
+    train("-", tmp_path / "a.pt", _options(epochs=2), **quiet)
+    weights, _ = export_weights(tmp_path / "a.pt", tmp_path / "w.pt")
+    # a vanishing learning rate: the new run's parameters are the initial weights
+    train("-", tmp_path / "b.pt", _options(epochs=1, lr=1e-12, seed=1), init=weights, **quiet)
+    a, b = load_checkpoint(weights), load_checkpoint(tmp_path / "b.pt")
+    assert b["train"]["epoch"] == 1 and len(b["train"]["history"]) == 1  # epoch 1, own history
+    assert b["model_config"] == a["model_config"]
+    model = ComplexYOLO(ModelConfig.from_dict(a["model_config"]))
+    for name, _ in model.named_parameters():
+        torch.testing.assert_close(b["model"][name], a["model"][name], rtol=0, atol=1e-9)
+    for k in a["velocity"]:
+        torch.testing.assert_close(b["velocity"][k], a["velocity"][k], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="dilation 3"):
+        train("-", tmp_path / "c.pt", _options(dilation=1), init=weights, **quiet)
+    with pytest.raises(ValueError, match="not both"):
+        train("-", tmp_path / "c.pt", _options(), init=weights, resume=tmp_path / "a.pt", **quiet)

@@ -1,0 +1,32 @@
+"""bfloat16 autocast inference (DetectConfig(bf16=True)) finds what float32 finds."""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from perception.complexyolo import ComplexYOLODetector
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.sensors import RDL
+
+
+def test_bf16_inference_finds_the_car_where_float32_does():
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    sim = RadarSimulator(RDL, "detection", seed=4)
+    cars = [VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6), VehicleTarget(11.0, -3.0, math.pi, 5.0, object_id=1)]
+    frames = [sim.scan(cars, t=0.05 * i) for i in range(3)]
+    fp32 = det.frames(frames)
+    det.detect = dataclasses.replace(det.detect, bf16=True)
+    bf16 = det.frames(frames)
+    for (b32, _, v32), (b16, _, v16) in zip(fp32, bf16):
+        assert len(b16) == len(b32) == 2
+        for car in cars:
+            i = int(np.argmin(np.hypot(b32[:, 0] - car.x, b32[:, 1] - car.y)))
+            j = int(np.argmin(np.hypot(b16[:, 0] - car.x, b16[:, 1] - car.y)))
+            assert math.hypot(b32[i, 0] - car.x, b32[i, 1] - car.y) < 0.5  # both find the truth
+            assert math.hypot(b16[j, 0] - b32[i, 0], b16[j, 1] - b32[i, 1]) < 0.1
+            dh = (b16[j, 4] - b32[i, 4] + math.pi) % (2 * math.pi) - math.pi
+            assert abs(dh) < math.radians(3.0)
+            assert abs(v16[j] - v32[i]) < 0.3
+    # autocast is really on: the bfloat16 network answers slightly differently
+    assert any(not np.array_equal(b16, b32) for (b32, _, _), (b16, _, _) in zip(fp32, bf16))
