@@ -145,8 +145,10 @@ class ComplexYOLODetector:
         if not isinstance(velocity, VelocityMLP):
             raise TypeError(f"velocity must be a VelocityMLP, got {type(velocity).__name__}")
         dilate(np.zeros((1, 1), dtype=np.float32), dilation)  # validates dilation
-        # a private, BatchNorm-folded copy: the caller's model stays trainable
-        self.model = copy.deepcopy(model).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
+        # a private, BatchNorm-folded copy (the caller's model stays trainable); a model already folded
+        # for inference is shared as it is (from_checkpoint's per-process cache)
+        self.model = (model if model.inference_ready
+                      else copy.deepcopy(model).eval().fuse_batchnorm().to(memory_format=torch.channels_last))
         self.velocity = velocity.eval()
         self.bev = bev
         self.dilation = int(dilation)
@@ -226,11 +228,7 @@ class ComplexYOLODetector:
         """Load a checkpoint written by training (`perception.complexyolo.train`).
 
         `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant)."""
-        ck = load_checkpoint(path)
-        model = ComplexYOLO(ModelConfig.from_dict(ck["model_config"]))
-        model.load_state_dict(ck["model"])
-        vel = VelocityMLP()
-        vel.load_state_dict(ck["velocity"])
+        model, vel, ck = _inference_network(path)
         bev = BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["bev"].items()})
         det = detect or DetectConfig(**ck["detect"])
         return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed,
@@ -241,6 +239,32 @@ class ComplexYOLODetector:
         """Shipped small-preset weights (perception/weights/<name>.pt): "rdl", "srr" (DIL-3) or
         "rdl-nodil", "srr-nodil" (trained without dilation)."""
         return cls.from_checkpoint(pretrained_path(name), variant=variant, **kwargs)
+
+
+#: Loaded checkpoints, folded for inference, by (real path, mtime, size): an env builds a detector on every reset
+_NETWORKS: dict[tuple[str, int, int], tuple[ComplexYOLO, VelocityMLP, dict]] = {}
+_NETWORKS_MAX = 4
+
+
+def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, VelocityMLP, dict]:
+    """(inference-ready model, velocity MLP, checkpoint fields bev / dilation / detect) of `path`, loaded once
+    per process and file version; detectors share them (inference does not change them)."""
+    if not os.path.isfile(path):
+        load_checkpoint(path)  # raises the FileNotFoundError that names the file
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_mtime_ns, st.st_size)
+    hit = _NETWORKS.get(key)
+    if hit is None:
+        ck = load_checkpoint(path)
+        model = ComplexYOLO(ModelConfig.from_dict(ck["model_config"]))
+        model.load_state_dict(ck["model"])
+        model = model.eval().fuse_batchnorm().to(memory_format=torch.channels_last)
+        vel = VelocityMLP()
+        vel.load_state_dict(ck["velocity"])
+        if len(_NETWORKS) >= _NETWORKS_MAX:
+            _NETWORKS.pop(next(iter(_NETWORKS)))
+        hit = _NETWORKS[key] = (model, vel.eval(), {k: ck[k] for k in ("bev", "dilation", "detect")})
+    return hit
 
 
 def estimates_from_boxes(boxes: np.ndarray, scores: np.ndarray, speeds: np.ndarray,

@@ -134,7 +134,13 @@ class ComplexYOLO(nn.Module):
                 fused.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
                 fused.bias.copy_(bn.bias - bn.running_mean * scale)
                 m[0], m[1] = fused, nn.Identity()
+        self.batchnorm_folded = True
         return self
+
+    @property
+    def inference_ready(self) -> bool:
+        """In eval mode with every BatchNorm folded: what `ComplexYOLODetector` runs (it shares such a model)."""
+        return not self.training and getattr(self, "batchnorm_folded", False)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = self.stage2(self.stage1(self.stem(x)))

@@ -30,3 +30,23 @@ def test_bf16_inference_finds_the_car_where_float32_does():
             assert abs(v16[j] - v32[i]) < 0.3
     # autocast is really on: the bfloat16 network answers slightly differently
     assert any(not np.array_equal(b16, b32) for (b32, _, _), (b16, _, _) in zip(fp32, bf16))
+
+
+def test_from_checkpoint_loads_a_file_once_per_version(tmp_path):
+    import shutil
+
+    from perception.complexyolo.detector import pretrained_path
+
+    path = shutil.copy(pretrained_path("rdl"), tmp_path / "w.pt")
+    a = ComplexYOLODetector.from_checkpoint(path, seed=1)
+    b = ComplexYOLODetector.from_checkpoint(path, variant="chassis", seed=2)
+    assert a.model is b.model and a.velocity is b.velocity  # one folded network, shared
+    assert (a.variant_name, b.variant_name) == ("native", "chassis")
+    pc = RadarSimulator(RDL, "detection", seed=0).scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
+    before = a.boxes(pc)[0]
+    import os
+
+    os.utime(path, ns=(0, 0))  # a new file version is loaded again
+    c = ComplexYOLODetector.from_checkpoint(path)
+    assert c.model is not a.model
+    np.testing.assert_array_equal(c.boxes(pc)[0], before)
