@@ -240,9 +240,29 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     }
 
 
+def _group_max(keys: np.ndarray, values: np.ndarray, payload: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unique keys ascending, inverse index, per key the payload of its largest value): np.unique's first two
+    answers, and for ties the entry that comes first, what a stable lexsort on (-value, key) picks; one
+    stable sort instead of a two-key lexsort."""
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    start = np.ones(len(sk), bool)
+    start[1:] = sk[1:] != sk[:-1]
+    starts = np.flatnonzero(start)
+    group = np.cumsum(start) - 1
+    inv = np.empty(len(keys), np.intp)
+    inv[order] = group
+    sv = values[order]
+    best = np.maximum.reduceat(sv, starts)
+    # the first (in the original order, which the stable sort keeps inside a group) entry holding the maximum
+    pos = np.where(sv == best[group], np.arange(len(sv)), len(sv))
+    first = np.minimum.reduceat(pos, starts)
+    return sk[starts], inv, payload[order[first]]
+
+
 def _circular_span(cols: np.ndarray, n: int) -> tuple[int, int]:
     """(start, length) of the shortest circular arc of 0..n-1 that holds every value of `cols`."""
-    u = np.unique(cols)
+    u = np.flatnonzero(np.bincount(cols, minlength=n))  # the occupied columns, ascending
     gaps = np.diff(np.append(u, u[0] + n))  # gap after each occupied column, the last one wrapping
     k = int(np.argmax(gaps))
     return int(u[(k + 1) % len(u)]), int(n - gaps[k] + 1)
@@ -337,13 +357,8 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         ncell = (nr * n_d + nd)[valid]
         contrib = contrib[valid]
         source = np.broadcast_to(best[:, None], nr.shape)[valid]
-        cells, inv = np.unique(ncell, return_inverse=True)
+        cells, inv, label_src = _group_max(ncell, contrib, source)
         smeared = np.bincount(inv, contrib, len(cells))
-        order = np.lexsort((-contrib, inv))
-        first = np.ones(len(order), bool)
-        first[1:] = inv[order][1:] != inv[order][:-1]
-        label_src = np.empty(len(cells), np.int64)
-        label_src[inv[order][first]] = source[order][first]
         # CA-CFAR on every cell: strong returns in the training ring raise the noise estimate
         hit, snr_rep = _cfar_decision(rng, smeared, _ring_mean(cells, smeared, n_r, n_d), pfa, sensor.n_virtual)
         cells, snr, src, snr_rep = cells[hit], smeared[hit], label_src[hit], snr_rep[hit]

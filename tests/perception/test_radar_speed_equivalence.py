@@ -353,3 +353,23 @@ def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
 
     pc = RadarSimulator(RDL, "detection", seed=0).scan([VehicleTarget(-8.0, 0.0, 0.0, 5.0)])
     assert np.all(pc.part == int(Part.CLUTTER))
+
+
+def test_group_max_is_unique_plus_the_stable_lexsort_rule():
+    from perception.radar.detection import _group_max
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 17, 500):
+        keys = rng.integers(0, max(2, n // 3), n)
+        values = rng.integers(0, 4, n).astype(float)  # many ties
+        payload = rng.integers(0, 10**6, n)
+        cells, inv, best = _group_max(keys, values, payload)
+        ref_cells, ref_inv = np.unique(keys, return_inverse=True)
+        order = np.lexsort((-values, ref_inv))
+        first = np.ones(n, bool)
+        first[1:] = ref_inv[order][1:] != ref_inv[order][:-1]
+        ref = np.empty(len(ref_cells), payload.dtype)
+        ref[ref_inv[order][first]] = payload[order][first]
+        np.testing.assert_array_equal(cells, ref_cells)
+        np.testing.assert_array_equal(inv, ref_inv)
+        np.testing.assert_array_equal(best, ref)
