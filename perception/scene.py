@@ -362,16 +362,46 @@ def occluded(sc: Scatterers, boxes: np.ndarray, box_ids: np.ndarray, sensor_xy: 
     return hidden
 
 
+def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float | None = None,
+                margin_m: float = 0.1) -> bool:
+    """True when no point of the car's box (grown by `margin_m`; every scatterer of the car lies in it) is
+    within +-half_angle_rad of the sensor's boresight (+x) and within max_range_m of the sensor (origin).
+    Conservative: False whenever it cannot tell."""
+    c, s = math.cos(target.heading), math.sin(target.heading)
+    hl, hw = 0.5 * target.length + margin_m, 0.5 * target.width + margin_m
+    if max_range_m is not None:  # distance from the origin to the box, in the box frame
+        ox, oy = -(c * target.x + s * target.y), s * target.x - c * target.y
+        if math.hypot(max(abs(ox) - hl, 0.0), max(abs(oy) - hw, 0.0)) > max_range_m:
+            return True
+    if half_angle_rad > 0.5 * math.pi:  # a view wider than a half-plane is not convex: no angular test
+        return False
+    cx = target.x + c * hl * _CORNERS[:, 0] - s * hw * _CORNERS[:, 1]
+    cy = target.y + s * hl * _CORNERS[:, 0] + c * hw * _CORNERS[:, 1]
+    ca, sa = math.cos(half_angle_rad), math.sin(half_angle_rad)
+    # the view is the intersection of two half-planes; a convex box outside one of them is outside it
+    return bool(np.all(cy * ca - cx * sa > 0.0) or np.all(-cy * ca - cx * sa > 0.0))
+
+
 def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
                 fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
-                ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
+                ego_velocity: tuple[float, float] = (0.0, 0.0), cull_half_angle_rad: float | None = None,
+                cull_range_m: float | None = None, cull_horizon_s: float = 0.1) -> Scatterers:
     """All scatterers of a scene seen from a sensor at the origin: direct returns (minus occluded ones),
-    ghosts and clutter. Target velocities are over ground; the sensor moves at ego_velocity."""
+    ghosts and clutter. Target velocities are over ground; the sensor moves at ego_velocity.
+
+    cull_half_angle_rad / cull_range_m: cars wholly outside that view (`out_of_view`) get no scatterers
+    (they still occlude); for a sensor that cannot see there, it saves their cost. The box is grown by what
+    the car moves relative to the sensor in cull_horizon_s (at least the coherent interval the scatterers are
+    evaluated over). Not with mirror ghosts, whose images may fall in view."""
+    cull = (cull_half_angle_rad is not None or cull_range_m is not None) and cfg.mirror_line_y is None
+    half = math.pi if cull_half_angle_rad is None else cull_half_angle_rad
     direct = []
     boxes, ids = [], []
     for tgt in targets:
         if isinstance(tgt, VehicleTarget):
-            direct.append(vehicle_scatterers(tgt, cfg, rng))
+            drift = (abs(tgt.speed) + math.hypot(*ego_velocity) + abs(tgt.yaw_rate) * tgt.length) * cull_horizon_s
+            if not (cull and out_of_view(tgt, half, cull_range_m, 0.1 + drift)):
+                direct.append(vehicle_scatterers(tgt, cfg, rng))
             boxes.append((tgt.x, tgt.y, tgt.heading, tgt.length, tgt.width))
             ids.append(tgt.object_id)
         elif isinstance(tgt, PointTarget):

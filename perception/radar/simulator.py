@@ -94,7 +94,13 @@ class RadarSimulator:
         c, s = math.cos(mount.yaw), math.sin(mount.yaw)
         ev = (c * ego_velocity[0] + s * ego_velocity[1], -s * ego_velocity[0] + c * ego_velocity[1])
         local = [_to_mount(t, mount) for t in targets]
-        return build_scene(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev)
+        # cars the mount cannot see get no scatterers: the fast model keeps only returns inside the field of
+        # view and range; the signal chain also hears the antenna pattern's rest up to +-90 deg and aliased
+        # ranges, so there only cars wholly behind the mount are dropped
+        view = dict(cull_half_angle_rad=0.5 * math.pi, cull_horizon_s=self.sensor.cpi_s)
+        if self.fidelity == "detection":
+            view.update(cull_half_angle_rad=self.sensor.fov_half_rad, cull_range_m=self.sensor.max_range_m)
+        return build_scene(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev, **view)
 
     def scan(self, targets: Sequence[PointTarget | VehicleTarget], t: float = 0.0,
              ego_velocity: tuple[float, float] = (0.0, 0.0)) -> PointCloud:

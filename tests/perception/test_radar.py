@@ -125,17 +125,19 @@ def test_detection_fidelity_is_calibrated_against_the_signal_chain():
 def test_srr_detection_fidelity_reports_the_signal_chains_snr():
     """The series radar's short peak list: the car's median SNR and RCS within 3 dB of the signal chain's."""
     def medians(fidelity, frames):
-        sim = RadarSimulator(SRR, fidelity, seed=5)
+        # pooled over seeds: a frame lists only ~8 car detections, whose median RCS alone spreads by +-4 dB
         snr, rcs = [], []
-        for k in range(frames):
-            pc = sim.scan([VehicleTarget(8.0, 3.0, math.pi, V)], t=0.05 * k)
-            car = pc.object_id == 0
-            snr += list(pc.snr[car])
-            rcs += list(pc.rcs[car])
+        for seed in (5, 6, 7):
+            sim = RadarSimulator(SRR, fidelity, seed=seed)
+            for k in range(frames):
+                pc = sim.scan([VehicleTarget(8.0, 3.0, math.pi, V)], t=0.05 * k)
+                car = pc.object_id == 0
+                snr += list(pc.snr[car])
+                rcs += list(pc.rcs[car])
         return np.median(snr), np.median(rcs)
 
-    snr_s, rcs_s = medians("signal", 2)
-    snr_d, rcs_d = medians("detection", 8)
+    snr_s, rcs_s = medians("signal", 3)
+    snr_d, rcs_d = medians("detection", 12)
     assert abs(snr_d - snr_s) < 3.0, (snr_d, snr_s)
     assert abs(rcs_d - rcs_s) < 3.0, (rcs_d, rcs_s)
 

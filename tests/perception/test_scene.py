@@ -127,3 +127,34 @@ def test_bad_inputs():
     with pytest.raises(TypeError, match="targets"):
         build_scene([(1.0, 2.0)], QUIET, np.random.default_rng(0))
     assert len(Scatterers.concat([])) == 0
+
+
+def test_cars_culled_as_out_of_view_have_no_scatterer_in_view():
+    from perception.scene import out_of_view
+
+    rng = np.random.default_rng(7)
+    culled = kept = 0
+    for _ in range(400):
+        car = VehicleTarget(float(rng.uniform(-30, 30)), float(rng.uniform(-30, 30)), float(rng.uniform(-4, 4)),
+                            float(rng.uniform(0, 25)), yaw_rate=float(rng.normal(0, 0.5)))
+        half, max_range, horizon = float(rng.choice([math.radians(60), math.pi / 2])), 25.0, 0.03
+        drift = (car.speed + abs(car.yaw_rate) * car.length) * horizon
+        if not out_of_view(car, half, max_range, 0.1 + drift):
+            kept += 1
+            continue
+        culled += 1
+        # every scatterer, over the whole interval, lies outside the view or beyond the range
+        sc = vehicle_scatterers(car, QUIET, np.random.default_rng(0), sensor_xy=(0.0, 0.0))
+        sc_all = build_scene([car], SceneConfig(clutter_density_per_m2=0.0), np.random.default_rng(0))
+        for pts in (sc, sc_all):
+            x, y, _ = pts.positions(np.linspace(0.0, horizon, 5))
+            visible = (np.abs(np.arctan2(y, x)) <= half) & (np.hypot(x, y) < max_range)
+            assert not visible.any()
+    assert culled > 100 and kept > 100  # both outcomes exercised
+    # and the scene builder drops such cars but keeps their boxes as occluders
+    behind = VehicleTarget(-10.0, 0.0, 0.0, 5.0, object_id=3)
+    sc = build_scene([behind, VehicleTarget(10.0, 0.0, math.pi, 5.0, object_id=4)], QUIET,
+                     np.random.default_rng(0), cull_half_angle_rad=math.radians(60), cull_range_m=25.0)
+    assert set(np.unique(sc.object_id)) == {4}
+    sc = build_scene([behind], QUIET, np.random.default_rng(0))  # no culling asked: the car is there
+    assert set(np.unique(sc.object_id)) == {3}
