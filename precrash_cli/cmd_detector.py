@@ -93,7 +93,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         raise SystemExit(f"{name}: {args.data} has no runs in split {args.split!r}")
     sensor = get_sensor(info["sensor"])
     detect = None
-    if args.score_threshold is not None or args.no_heading_fix:
+    if args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
             ref = (base(args.checkpoint) if base else ComplexYOLODetector.from_pretrained(args.pretrained)).detect
@@ -102,7 +102,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         try:
             detect = dataclasses.replace(
                 ref, **({} if args.score_threshold is None else {"score_threshold": args.score_threshold}),
-                **({"resolve_heading": False} if args.no_heading_fix else {}))
+                **({"resolve_heading": False} if args.no_heading_fix else {}),
+                **({"bf16": True} if args.bf16 else {}), **({"mirror_tta": True} if args.mirror_tta else {}))
         except ValueError as err:
             raise SystemExit(f"{name}: {err}") from None
 
@@ -187,7 +188,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     if args.json:
         meta = {"data": str(args.data), "split": args.split, "runs": len(runs), "frames": n_frames,
                 "sensor": info["sensor"], "fidelity": info["fidelity"], "trained_dilation": trained,
-                "checkpoint": args.checkpoint, "pretrained": args.pretrained, "gate_m": args.gate}
+                "checkpoint": args.checkpoint, "pretrained": args.pretrained, "gate_m": args.gate,
+                "detect": dataclasses.asdict(make("native", None).detect)}
         out = {f"{_VARIANT_DB[v]}-DIL-{d}": r for (v, d), r in results.items()}
         out.update({f"{k}-overlap": r for k, r in t4.items()})
         if nodil is not None:
@@ -259,6 +261,9 @@ def register(groups) -> None:
     e.add_argument("--score-threshold", type=float, help="detection score threshold (default: the checkpoint's)")
     e.add_argument("--no-heading-fix", action="store_true",
                    help="keep the network's heading (no Doppler direction check of 180-degree flips)")
+    e.add_argument("--bf16", action="store_true", help="network under bfloat16 autocast (DetectConfig.bf16)")
+    e.add_argument("--mirror-tta", action="store_true",
+                   help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
     e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)

@@ -68,6 +68,7 @@ class DetectConfig:
     max_candidates: int = 64  # best-scored boxes entering NMS
     resolve_heading: bool = True  # turn headings by pi that point against the Doppler motion
     bf16: bool = False  # network under bfloat16 autocast: faster on CPUs with AMX / AVX512-BF16 (README)
+    mirror_tta: bool = False  # also run the image mirrored about the x axis and merge both views (`merge_views`)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -82,6 +83,9 @@ class DetectConfig:
 def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
                  detect: DetectConfig = DetectConfig()) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS."""
+    n = images.shape[0]
+    if detect.mirror_tta:  # y -> -y is a flip of the image columns (the origin sits between two columns)
+        images = torch.cat([images, images.flip(-1)]).contiguous(memory_format=torch.channels_last)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
         heads = model(images)
     boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
@@ -94,7 +98,52 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
             b, s = b[top], s[top]
         k = rotated_nms(b.float(), s.float(), detect.nms_iou)
         out.append((b[k].double().numpy(), s[k].double().numpy()))
+    if detect.mirror_tta:
+        out = [merge_views(*out[i], *_mirrored(*out[n + i]), detect.score_threshold) for i in range(n)]
     return out
+
+
+def _mirrored(boxes: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes of the mirrored view in the original frame: y -> -y, heading -> -heading."""
+    b = boxes.copy()
+    b[:, 1], b[:, 4] = -b[:, 1], -b[:, 4]
+    return b, scores
+
+
+def merge_views(b1: np.ndarray, s1: np.ndarray, b2: np.ndarray, s2: np.ndarray, threshold: float,
+                gate_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Merge the boxes (K, 5: x, y, l, w, heading) and scores of two views of one frame (test-time
+    augmentation). Pairs closer than `gate_m` (centres; greedy, nearest first) become one box: centre and
+    size averaged, heading the circular mean when the two agree within 90 deg (else the better-scored
+    one's), score the mean. A box seen in one view only keeps half its score and stays if that reaches
+    `threshold`. The rule treats both views alike, so the merged detector is exactly mirror-equivariant."""
+    d = np.hypot(b1[:, None, 0] - b2[None, :, 0], b1[:, None, 1] - b2[None, :, 1])
+    used1, used2 = np.zeros(len(b1), bool), np.zeros(len(b2), bool)
+    rows, scores = [], []
+    for flat in np.argsort(d, axis=None, kind="stable"):
+        i, j = divmod(int(flat), len(b2))
+        if d[i, j] > gate_m:
+            break
+        if used1[i] or used2[j]:
+            continue
+        used1[i] = used2[j] = True
+        box = 0.5 * (b1[i] + b2[j])
+        dh = (b2[j, 4] - b1[i, 4] + math.pi) % (2 * math.pi) - math.pi
+        if abs(dh) <= 0.5 * math.pi:
+            box[4] = (b1[i, 4] + 0.5 * dh + math.pi) % (2 * math.pi) - math.pi
+        else:
+            box[4] = b1[i, 4] if s1[i] >= s2[j] else b2[j, 4]
+        rows.append(box)
+        scores.append(0.5 * (s1[i] + s2[j]))
+    for b, s, used in ((b1, s1, used1), (b2, s2, used2)):
+        for i in np.flatnonzero(~used & (0.5 * s >= threshold)):
+            rows.append(b[i])
+            scores.append(0.5 * s[i])
+    if not rows:
+        return np.zeros((0, 5)), np.zeros(0)
+    boxes, scores = np.array(rows), np.array(scores)
+    order = np.lexsort((boxes[:, 1], boxes[:, 0], -scores))
+    return boxes[order], scores[order]
 
 
 def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointCloud], bev: BEVConfig, dilation: int,

@@ -115,3 +115,8 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
     assert "FN 6/6 (100.00 %)" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="score_threshold"):
         main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--score-threshold", "1.5"])
+    out = tmp_path / "m.json"
+    assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--bf16", "--mirror-tta",
+                 "--threads", "1", "--json", str(out)]) == 0
+    detect = json.loads(out.read_text())["meta"]["detect"]
+    assert detect["bf16"] is True and detect["mirror_tta"] is True and detect["score_threshold"] == 0.01
