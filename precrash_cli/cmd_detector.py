@@ -25,7 +25,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         options = TrainOptions(preset=args.preset, dilation=args.dilation, epochs=args.epochs,
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
                                val_frames=args.val_frames, train_frames=args.train_frames,
-                               lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16)
+                               lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16,
+                               paste_p=args.paste_p)
         init = args.init
         if init is not None and not os.path.exists(init):
             from perception.complexyolo.detector import PRETRAINED, pretrained_path
@@ -238,6 +239,9 @@ def register(groups) -> None:
     t.add_argument("--val-frames", type=int, default=400, help="test frames per validation (0 = all)")
     t.add_argument("--train-frames", type=int, default=0, help="training frames drawn per epoch (0 = all)")
     t.add_argument("--threads", type=int, help="torch threads (default: torch's own; 1 is as fast on a busy 2-core CPU)")
+    t.add_argument("--paste-p", type=float, default=0.0,
+                   help="probability of pasting the car of another training frame into a frame (multi-car scenes "
+                        "from one-car recordings; 0 = off)")
     t.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast for the forward pass (about 1.6x the frames/s on CPUs with AMX or "
                         "AVX512-BF16; slower elsewhere)")

@@ -12,12 +12,17 @@ consistent:
   velocity are invariant under the reflection;
 - rotation by a small angle theta about the sensor: (x, y) rotated, azimuth += theta,
   heading += theta; the Doppler is again unchanged (rotation about the sensor keeps
-  ranges and radial velocities).
+  ranges and radial velocities);
+- object paste (`paste`, the ground-truth sampling of LiDAR detectors): the car of another
+  recorded frame, its detections and box, joins the frame where it overlaps no box; each
+  car's detections behind the other's box (seen from the sensor) are dropped. The recorded
+  catalogues hold one car per frame; without this the detector learns that there is only one.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +32,7 @@ from perception.bev import BEVConfig, dilate, metre_to_pixel, project
 from perception.datasets.h5 import read_runs
 from perception.types import PointCloud
 
-__all__ = ["Augment", "Sample", "augment", "load_samples", "make_batch", "sample_boxes"]
+__all__ = ["Augment", "Sample", "augment", "load_samples", "make_batch", "paste", "sample_boxes"]
 
 
 @dataclass(frozen=True)
@@ -43,10 +48,12 @@ class Sample:
 class Augment:
     mirror_p: float = 0.5
     max_rotation_deg: float = 5.0
+    paste_p: float = 0.0  # probability of pasting a second recorded car into a frame (`paste`)
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.mirror_p <= 1.0:
-            raise ValueError(f"mirror_p must be in [0, 1], got {self.mirror_p!r}")
+        for name in ("mirror_p", "paste_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if not 0.0 <= self.max_rotation_deg <= 45.0:
             raise ValueError(f"max_rotation_deg must be in [0, 45], got {self.max_rotation_deg!r}")
 
@@ -76,10 +83,14 @@ def load_samples(path: str | os.PathLike[str], split: str | None, bev: BEVConfig
     return out
 
 
-def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment()) -> Sample:
-    """Mirror (probability `mirror_p`) and rotate (uniform +-`max_rotation_deg`) a sample."""
+def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment(),
+            donors: Sequence[Sample] = ()) -> Sample:
+    """Paste a car from a random one of `donors` (probability `paste_p`; `paste`), then mirror (probability
+    `mirror_p`) and rotate (uniform +-`max_rotation_deg`) a sample."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator")
+    if config.paste_p > 0.0 and len(donors) and rng.random() < config.paste_p:
+        sample = paste(sample, donors[int(rng.integers(len(donors)))]) or sample
     mirror = rng.random() < config.mirror_p
     theta = np.radians(rng.uniform(-config.max_rotation_deg, config.max_rotation_deg))
     d = sample.pc.data.copy()
@@ -97,6 +108,37 @@ def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment(
     boxes[:, 0], boxes[:, 1] = c * bx - s * by, s * bx + c * by
     boxes[:, 4] = _wrap(boxes[:, 4] + theta)
     return Sample(PointCloud(d, sample.pc.t), boxes, sample.speeds.copy(), sample.run_id, sample.family)
+
+
+def paste(sample: Sample, donor: Sample, clearance_m: float = 0.5) -> Sample | None:
+    """`sample` with the car of `donor` (its detections with an object id, its one box and speed) added, or
+    None when the donor has not exactly one box or its box comes within `clearance_m` of one of the
+    sample's (bounding circles). The pasted detections get a fresh object id; detections of either car
+    whose line of sight from the sensor (the origin: one radar, as the paper's RDL) crosses the other
+    car's box are dropped (perception.scene.occluded, the scene model's slab test)."""
+    from perception.scene import occluded
+
+    if donor.boxes.shape[0] != 1:
+        return None
+    b = donor.boxes[0]
+    reach = 0.5 * np.hypot(sample.boxes[:, 2], sample.boxes[:, 3]) + 0.5 * np.hypot(b[2], b[3]) + clearance_m
+    if np.any(np.hypot(sample.boxes[:, 0] - b[0], sample.boxes[:, 1] - b[1]) < reach):
+        return None
+    own = sample.pc.data
+    new_id = int(own["object_id"].max(initial=-1)) + 1
+    d = donor.pc.data[donor.pc.data["object_id"] >= 0].copy()
+    d["object_id"] = new_id
+    merged = np.concatenate([own, d])
+    # boxes (x, y, heading, length, width) as the occlusion test takes them, one per car
+    boxes = np.concatenate([sample.boxes[:, [0, 1, 4, 2, 3]], b[None, [0, 1, 4, 2, 3]]])
+    ids = np.concatenate([np.full(len(sample.boxes), -2), [new_id]]).astype(np.int32)
+    pc = PointCloud(merged, sample.pc.t)
+    hidden = occluded(pc, boxes[-1:], ids[-1:])  # the sample's detections behind the pasted car
+    if len(sample.boxes):  # the pasted car's detections behind the sample's cars
+        back = occluded(pc, boxes[:-1], ids[:-1]) & (merged["object_id"] == new_id)
+        hidden |= back
+    return Sample(PointCloud(merged[~hidden], sample.pc.t), np.concatenate([sample.boxes, donor.boxes]),
+                  np.concatenate([sample.speeds, donor.speeds]), sample.run_id, sample.family)
 
 
 def bev_image(pc: PointCloud, bev: BEVConfig, dilation: int) -> np.ndarray:

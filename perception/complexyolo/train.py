@@ -73,6 +73,7 @@ class TrainOptions:
     train_frames: int = 0  # frames drawn per epoch (0 = all training frames)
     mirror_p: float = 0.5
     max_rotation_deg: float = 5.0
+    paste_p: float = 0.0  # probability of pasting a second recorded car into a training frame (data.paste)
     lr_schedule: str = "constant"  # "constant" | "cosine"
     lr_min_ratio: float = 0.05
     refit_velocity: bool = False  # on resume: refit the velocity MLP on this data's ground truth
@@ -276,7 +277,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)
     if ck is not None:
         opt.load_state_dict(ck["train"]["optimizer"])
-    aug = Augment(options.mirror_p, options.max_rotation_deg)
+    aug = Augment(options.mirror_p, options.max_rotation_deg, options.paste_p)
     weights = LossWeights()
     detect = DetectConfig()
     val_s = _evenly(test_s, options.val_frames)
@@ -293,7 +294,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         bar = tqdm(range(0, len(order), options.batch_size), desc=f"epoch {epoch}/{options.epochs}",
                    disable=not progress, unit="batch")
         for k in bar:
-            batch = [augment(train_s[i], rng, aug) for i in order[k:k + options.batch_size]]
+            batch = [augment(train_s[i], rng, aug, train_s) for i in order[k:k + options.batch_size]]
             x, targets = make_batch(batch, bev, options.dilation)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=options.bf16):
                 heads = model(x)

@@ -368,3 +368,36 @@ def test_init_from_exported_weights_starts_a_new_run(samples, tmp_path):
         train("-", tmp_path / "c.pt", _options(dilation=1), init=weights, **quiet)
     with pytest.raises(ValueError, match="not both"):
         train("-", tmp_path / "c.pt", _options(), init=weights, resume=tmp_path / "a.pt", **quiet)
+
+
+def _one_car(x, y, heading, seed, speed=5.0):
+    sim = RadarSimulator(RDL, "detection", seed=seed)
+    car = VehicleTarget(x, y, heading, speed)
+    return Sample(sim.scan([car]), np.array([[x, y, car.length, car.width, heading]]), np.array([speed]))
+
+
+def test_paste_adds_the_donor_car_and_applies_occlusion():
+    from perception.complexyolo.data import Augment, augment, paste
+
+    base, far = _one_car(15.0, 0.0, math.pi, 1), _one_car(10.0, 6.0, math.pi / 2, 2)
+    out = paste(base, far)
+    assert out.boxes.shape == (2, 5) and np.array_equal(out.boxes[1], far.boxes[0])
+    np.testing.assert_array_equal(out.speeds, [5.0, 5.0])
+    pasted = out.pc.object_id == 1
+    assert pasted.sum() == (far.pc.object_id >= 0).sum()  # its car, not its clutter
+    assert (out.pc.object_id == 0).sum() == (base.pc.object_id == 0).sum()  # nothing in between: all kept
+    assert paste(base, _one_car(16.0, 1.0, 0.0, 3)) is None  # would overlap
+    assert paste(base, Sample(far.pc, np.zeros((0, 5)), np.zeros(0))) is None  # no car to paste
+    # a car pasted between the sensor and the frame's car hides it
+    front = paste(base, _one_car(8.0, 0.0, math.pi, 4))
+    kept, before = (front.pc.object_id == 0).sum(), (base.pc.object_id == 0).sum()
+    assert before > 30 and kept < 0.1 * before
+    assert (front.pc.object_id == 1).sum() == (_one_car(8.0, 0.0, math.pi, 4).pc.object_id >= 0).sum()
+    # through augment: always with paste_p=1, never with 0 (and then no random draw is spent on it)
+    rng = np.random.default_rng(0)
+    assert augment(base, rng, Augment(mirror_p=0.0, max_rotation_deg=0.0, paste_p=1.0), [far]).boxes.shape[0] == 2
+    a = augment(base, np.random.default_rng(5), Augment(paste_p=0.0), [far])
+    b = augment(base, np.random.default_rng(5), Augment(paste_p=0.0))
+    assert a.boxes.shape[0] == 1 and np.array_equal(a.boxes, b.boxes)
+    with pytest.raises(ValueError, match="paste_p"):
+        Augment(paste_p=1.5)
