@@ -99,3 +99,16 @@ def test_merge_views_rule():
     flipped[0, 4] = 0.1 + math.pi  # heading disagreement of 180 deg: the better-scored view's heading
     boxes, _ = merge_views(a, np.array([0.9, 0.5]), flipped, np.array([0.7, 0.9]), threshold=0.3)
     assert boxes[0, 4] == 0.1
+
+
+def test_detector_scenes_benchmark_reports_recalls(capsys):
+    from benchmarks.detector_scenes import main, scenes
+
+    a = scenes(5)
+    assert a == scenes(5)  # seeded
+    assert all(math.hypot(p[0] - q[0], p[1] - q[1]) >= 6.0 for p, q in a)
+    main(["--scenes", "3"])
+    out = capsys.readouterr().out
+    assert "one car" in out and "two cars" in out and "broadside" in out
+    values = [float(line.split()[-4]) for line in out.splitlines() if "of" in line and "cars" in line]
+    assert values and all(0.0 <= v <= 1.0 or math.isnan(v) for v in values)
