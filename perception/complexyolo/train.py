@@ -94,6 +94,9 @@ class TrainOptions:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        for name in ("mirror_p", "paste_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if not 0.0 < self.lr_min_ratio <= 1.0:
             raise ValueError(f"lr_min_ratio must be in (0, 1], got {self.lr_min_ratio!r}")
 

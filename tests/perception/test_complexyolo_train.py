@@ -401,3 +401,5 @@ def test_paste_adds_the_donor_car_and_applies_occlusion():
     assert a.boxes.shape[0] == 1 and np.array_equal(a.boxes, b.boxes)
     with pytest.raises(ValueError, match="paste_p"):
         Augment(paste_p=1.5)
+    with pytest.raises(ValueError, match="paste_p"):
+        TrainOptions(paste_p=-0.1)
