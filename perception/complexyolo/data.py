@@ -124,20 +124,18 @@ def paste(sample: Sample, donor: Sample, clearance_m: float = 0.5) -> Sample | N
     reach = 0.5 * np.hypot(sample.boxes[:, 2], sample.boxes[:, 3]) + 0.5 * np.hypot(b[2], b[3]) + clearance_m
     if np.any(np.hypot(sample.boxes[:, 0] - b[0], sample.boxes[:, 1] - b[1]) < reach):
         return None
-    own = sample.pc.data
-    new_id = int(own["object_id"].max(initial=-1)) + 1
+    own = sample.pc
+    new_id = int(own.data["object_id"].max(initial=-1)) + 1
     d = donor.pc.data[donor.pc.data["object_id"] >= 0].copy()
     d["object_id"] = new_id
-    merged = np.concatenate([own, d])
-    # boxes (x, y, heading, length, width) as the occlusion test takes them, one per car
-    boxes = np.concatenate([sample.boxes[:, [0, 1, 4, 2, 3]], b[None, [0, 1, 4, 2, 3]]])
-    ids = np.concatenate([np.full(len(sample.boxes), -2), [new_id]]).astype(np.int32)
-    pc = PointCloud(merged, sample.pc.t)
-    hidden = occluded(pc, boxes[-1:], ids[-1:])  # the sample's detections behind the pasted car
-    if len(sample.boxes):  # the pasted car's detections behind the sample's cars
-        back = occluded(pc, boxes[:-1], ids[:-1]) & (merged["object_id"] == new_id)
-        hidden |= back
-    return Sample(PointCloud(merged[~hidden], sample.pc.t), np.concatenate([sample.boxes, donor.boxes]),
+    pasted = PointCloud(d, own.t)
+    # boxes as the occlusion test takes them, (x, y, heading, length, width); an id none of the tested
+    # detections carries, so that every box may hide them
+    as_occluder = [0, 1, 4, 2, 3]
+    keep_own = ~occluded(own, b[None, as_occluder], np.array([new_id]))
+    keep_pasted = ~occluded(pasted, sample.boxes[:, as_occluder], np.full(len(sample.boxes), -2))
+    merged = np.concatenate([own.data[keep_own], d[keep_pasted]])
+    return Sample(PointCloud(merged, own.t), np.concatenate([sample.boxes, donor.boxes]),
                   np.concatenate([sample.speeds, donor.speeds]), sample.run_id, sample.family)
 
 

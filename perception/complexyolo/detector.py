@@ -290,6 +290,16 @@ class ComplexYOLODetector:
         return cls.from_checkpoint(pretrained_path(name), variant=variant, **kwargs)
 
 
+def networks_from_checkpoint(ck: dict) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
+    """(model config, detector network, velocity MLP) with the weights of a loaded checkpoint (`load_checkpoint`)."""
+    mcfg = ModelConfig.from_dict(ck["model_config"])
+    model = ComplexYOLO(mcfg)
+    model.load_state_dict(ck["model"])
+    velocity = VelocityMLP()
+    velocity.load_state_dict(ck["velocity"])
+    return mcfg, model, velocity
+
+
 #: Loaded checkpoints, folded for inference, by (real path, mtime, size): an env builds a detector on every reset
 _NETWORKS: dict[tuple[str, int, int], tuple[ComplexYOLO, VelocityMLP, dict]] = {}
 _NETWORKS_MAX = 4
@@ -305,11 +315,8 @@ def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, Veloc
     hit = _NETWORKS.get(key)
     if hit is None:
         ck = load_checkpoint(path)
-        model = ComplexYOLO(ModelConfig.from_dict(ck["model_config"]))
-        model.load_state_dict(ck["model"])
+        _, model, vel = networks_from_checkpoint(ck)
         model = model.eval().fuse_batchnorm().to(memory_format=torch.channels_last)
-        vel = VelocityMLP()
-        vel.load_state_dict(ck["velocity"])
         if len(_NETWORKS) >= _NETWORKS_MAX:
             _NETWORKS.pop(next(iter(_NETWORKS)))
         hit = _NETWORKS[key] = (model, vel.eval(), {k: ck[k] for k in ("bev", "dilation", "detect")})

@@ -47,7 +47,7 @@ from perception.complexyolo.data import (
     load_samples,
     make_batch,
 )
-from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_frames
+from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_frames, networks_from_checkpoint
 from perception.complexyolo.loss import LossWeights, yolo_loss
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.velocity import (
@@ -227,11 +227,7 @@ def _from_weights(path, options: TrainOptions, train_s, log) -> tuple[ModelConfi
     if (size, roi) != (options.image_size, options.roi_m):
         raise ValueError(f"init weights {path} take {size} px images of {roi} m, options ask for "
                          f"{options.image_size} px of {options.roi_m} m")
-    mcfg = ModelConfig.from_dict(ck["model_config"])
-    model = ComplexYOLO(mcfg)
-    model.load_state_dict(ck["model"])
-    velocity = VelocityMLP()
-    velocity.load_state_dict(ck["velocity"])
+    mcfg, model, velocity = networks_from_checkpoint(ck)
     log(f"initialised from {path}")
     if options.refit_velocity:
         feats, speeds = _velocity_training_set(train_s)
@@ -249,11 +245,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         ck = load_checkpoint(resume)
         if "train" not in ck or "optimizer" not in ck["train"]:
             raise CheckpointError(f"{resume}: has no training state (shipped weights cannot be resumed)")
-        mcfg = ModelConfig.from_dict(ck["model_config"])
-        model = ComplexYOLO(mcfg)
-        model.load_state_dict(ck["model"])
-        velocity = VelocityMLP()
-        velocity.load_state_dict(ck["velocity"])
+        mcfg, model, velocity = networks_from_checkpoint(ck)
         start = int(ck["train"]["epoch"]) + 1
         history = list(ck["train"]["history"])
         best = dict(ck["train"].get("best", {}))
