@@ -399,8 +399,8 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     boxes, ids = [], []
     for tgt in targets:
         if isinstance(tgt, VehicleTarget):
-            drift = (abs(tgt.speed) + math.hypot(*ego_velocity) + abs(tgt.yaw_rate) * tgt.length) * cull_horizon_s
-            if not (cull and out_of_view(tgt, half, cull_range_m, 0.1 + drift)):
+            if not (cull and out_of_view(tgt, half, cull_range_m, 0.1 + cull_horizon_s * (
+                    abs(tgt.speed) + math.hypot(*ego_velocity) + abs(tgt.yaw_rate) * tgt.length))):
                 direct.append(vehicle_scatterers(tgt, cfg, rng))
             boxes.append((tgt.x, tgt.y, tgt.heading, tgt.length, tgt.width))
             ids.append(tgt.object_id)

@@ -174,13 +174,13 @@ class TrackerBase:
     def _doppler_compatible(self, clusters: list[Cluster]) -> np.ndarray | None:
         """(T, C) bool: each cluster's median radial velocity over ground within the Doppler gate of
         each track's predicted one, los . v; None without a gate."""
-        if self._velocity(self.tracks[0]) is None:
+        vs = [self._velocity(tr) for tr in self.tracks]
+        if vs[0] is None:
             return None
         m = self.management
         los = np.array([c.los for c in clusters])  # (C, 2)
         ground = np.array([c.doppler for c in clusters]) + los @ self.ego_velocity
         var_c = np.array([c.doppler_var for c in clusters]) + m.doppler_gate_sigma ** 2
-        vs = [self._velocity(tr) for tr in self.tracks]
         v = np.array([a for a, _ in vs])  # (T, 2)
         P = np.array([b for _, b in vs])  # (T, 2, 2)
         pred = v @ los.T  # (T, C)
