@@ -21,6 +21,9 @@ from precrash_env.collision import box_distance, first_contact
 from precrash_env.world import ScriptedVehicle, Segment, Trajectory, World, make_road
 
 KMH = 1.0 / 3.6
+# A swerve or turn needing more lateral acceleration than dry-asphalt tyre friction (~0.8 g)
+# gives is not a car manoeuvre: such draws are redrawn (the unbounded two-arc swerve reached 3 g).
+MAX_LATERAL_ACCEL_MPS2 = 8.0
 
 
 @dataclass(frozen=True)
@@ -384,6 +387,8 @@ def _build_evasive(params, sensor, ego_len, ego_w):
     elif params["manoeuvre"] == "turn":
         # turn away from the ego side the target overlaps (left turn = +yaw for heading 0)
         away = (1.0 if y >= 0 else -1.0) * (1.0 if h0 == 0.0 else -1.0)
+        if math.radians(params["turn_rate_dps"]) * vt > MAX_LATERAL_ACCEL_MPS2:
+            return None
         segments = [Segment(t_man, 0.0, away * math.radians(params["turn_rate_dps"]))]
     else:
         # swerve away from the ego side the target overlaps
@@ -393,6 +398,8 @@ def _build_evasive(params, sensor, ego_len, ego_w):
         if arc is None:
             return None
         w, half = arc
+        if abs(w) * vt > MAX_LATERAL_ACCEL_MPS2:
+            return None
         segments = [Segment(t_man, 0.0, w), Segment(t_man + half, 0.0, -w), Segment(t_man + 2 * half, 0.0, 0.0)]
     return Scenario("evasive", params, _ego(params, ego_len, ego_w),
                     (Trajectory(x0, y0, h0, vt, segments), params["target_length_m"], params["target_width_m"]),

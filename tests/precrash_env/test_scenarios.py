@@ -136,3 +136,36 @@ def test_impossible_fixed_case_is_a_clear_error():
         sample_scenario("overlap", given | {p.name: p.sample[0] for p in FAMILY_PARAMS["overlap"]
                                              if not p.is_choice and p.name not in given},
                         np.random.default_rng(0), SRR)
+
+
+def _peak_lateral_accel(trajectory, t_end, dt=0.002):
+    """Largest |a x v| / |v| of the box centre, from second differences of its positions."""
+    t = np.arange(0.0, t_end, dt)
+    p = np.array([trajectory.pose(float(ti))[:2] for ti in t])
+    v = (p[2:] - p[:-2]) / (2 * dt)
+    a = (p[2:] - 2 * p[1:-1] + p[:-2]) / dt ** 2
+    speed = np.hypot(v[:, 0], v[:, 1])
+    moving = speed > 0.5
+    return float(np.max(np.abs(v[moving, 0] * a[moving, 1] - v[moving, 1] * a[moving, 0]) / speed[moving]))
+
+
+@pytest.mark.parametrize("manoeuvre", ["swerve", "turn"])
+def test_evasive_manoeuvres_stay_within_tyre_friction(manoeuvre):
+    # dry asphalt gives ~0.8 g; the unbounded two-arc swerve used to reach ~3 g
+    rng = np.random.default_rng(11)
+    peaks = []
+    for _ in range(60):
+        sc = sample_scenario("evasive", {"manoeuvre": manoeuvre}, rng, SRR)
+        peaks.append(_peak_lateral_accel(sc.target[0], sc.horizon_s))
+    assert max(peaks) <= 8.0 * 1.01
+    assert max(peaks) > 4.0  # the manoeuvres are still hard
+
+
+def test_a_three_g_swerve_is_refused():
+    given = {p.name: p.sample[0] for p in FAMILY_PARAMS["evasive"] if not p.is_choice}
+    given |= {"approach": "front", "manoeuvre": "swerve", "target_speed_kmh": 20.0,
+              "swerve_offset_m": 3.1, "swerve_duration_s": 0.8}
+    with pytest.raises(ValueError, match="admit no valid"):
+        sample_scenario("evasive", given, np.random.default_rng(0), SRR)
+    ok = sample_scenario("evasive", given | {"swerve_duration_s": 1.5}, np.random.default_rng(0), SRR)
+    assert ok.params["swerve_duration_s"] == 1.5
