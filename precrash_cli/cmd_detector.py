@@ -27,14 +27,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                                val_frames=args.val_frames, train_frames=args.train_frames,
                                lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16,
                                paste_p=args.paste_p)
-        init = args.init
-        if init is not None and not os.path.exists(init):
-            from perception.complexyolo.detector import PRETRAINED, pretrained_path
-
-            if init not in PRETRAINED:
-                raise FileNotFoundError(f"--init: {init} is neither a file nor shipped weights "
-                                        f"({', '.join(sorted(PRETRAINED))})")
-            init = pretrained_path(init)
+        init = None if args.init is None else _weights_path(args.init, "--init")
         result = train(args.data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
     except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
         raise SystemExit(f"precrash train-detector: {err}") from None
@@ -200,6 +193,31 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def _weights_path(value: str, flag: str):
+    """A checkpoint path, or the path of the shipped weights of that name."""
+    if os.path.exists(value):
+        return value
+    from perception.complexyolo.detector import PRETRAINED, pretrained_path
+
+    if value not in PRETRAINED:
+        raise FileNotFoundError(f"{flag}: {value} is neither a file nor shipped weights ({', '.join(sorted(PRETRAINED))})")
+    return pretrained_path(value)
+
+
+def cmd_refit_velocity(args: argparse.Namespace) -> int:
+    from perception.complexyolo.checkpoint import CheckpointError
+    from perception.complexyolo.train import refit_velocity
+    from perception.datasets.h5 import DatasetError
+
+    try:
+        path = refit_velocity(_weights_path(args.weights, "--weights"), args.data, args.out, seed=args.seed,
+                              speed_augment=not args.no_speed_augment)
+    except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
+        raise SystemExit(f"precrash refit-velocity: {err}") from None
+    print(f"wrote {path}")
+    return 0
+
+
 def cmd_export_detector(args: argparse.Namespace) -> int:
     from perception.complexyolo.checkpoint import CheckpointError, export_weights
 
@@ -276,6 +294,16 @@ def register(groups) -> None:
     x.add_argument("--checkpoint", required=True)
     x.add_argument("--out", required=True, help="e.g. perception/weights/rdl.pt")
     x.set_defaults(func=cmd_export_detector)
+
+    r = groups.top.add_parser("refit-velocity", help="refit only the velocity MLP of detector weights on recorded runs")
+    r.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
+    r.add_argument("--data", required=True, help="HDF5 runs from `precrash record` (their train split is used)")
+    r.add_argument("--out", required=True, help="weights written (atomically) with the new velocity MLP")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--no-speed-augment", action="store_true",
+                   help="fit on the recorded speeds only (without it the MLP is also taught other speeds by "
+                        "scaling each box's Doppler, up to where the sensor aliases the wheel tops)")
+    r.set_defaults(func=cmd_refit_velocity)
 
     b = groups.bench.add_parser("detector", help="ComplexYOLO inference ms per 416x416 frame and training frames/s")
     b.add_argument("--repeats", type=int, default=20)

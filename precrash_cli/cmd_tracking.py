@@ -9,20 +9,12 @@ import time
 TRACKERS = ("standard", "imm-eot")
 
 
-def ego_motion_of_run(scenario: dict):
-    """The vehicle-bus input of a recorded run: its scenarios keep the ego at the constant
-    `ego_speed_kmh` straight ahead (precrash_env.scenarios), so (speed m/s, 0, 0); None at rest."""
-    v = float(scenario.get("ego_speed_kmh", 0.0)) / 3.6
-    if v == 0.0:
-        return None
-    return lambda: (v, 0.0, 0.0)
-
-
 def cmd_eval_tracker(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from perception.datasets.h5 import iter_runs, open_info
     from perception.evaluation import (
+        RunEgoMotion,
         evaluate_sequences,
         format_comparison_table,
         format_interval_table,
@@ -50,8 +42,10 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
     results, timing = {}, {}
     for name in names:
         t0 = time.perf_counter()
-        seqs = [perceive_run(classes[name](sensor, ego_motion=ego_motion_of_run(r.scenario)), r)
-                for r in tqdm(runs, desc=name, unit="run", disable=args.no_progress)]
+        seqs = []
+        for r in tqdm(runs, desc=name, unit="run", disable=args.no_progress):
+            feed = RunEgoMotion(r)
+            seqs.append(perceive_run(classes[name](sensor, ego_motion=feed if feed.moving else None), r, ego=feed))
         timing[name] = (time.perf_counter() - t0) / sum(r.n_frames for r in runs)
         results[name] = evaluate_sequences(seqs, gate=args.gate, heading_mode=args.heading_mode)
     head = (f"{args.data}: sensor {info['sensor']}, {len(runs)} runs ({args.split}), gate {args.gate:g} m, "

@@ -234,12 +234,13 @@ class _RawRun:
     detections: np.ndarray
     truth: np.ndarray
     truth_valid: np.ndarray
+    ego_motion: np.ndarray
 
     def to_run(self, split: str) -> Run:
         o = self.frame_offset
         frames = [PointCloud(self.detections[o[i]:o[i + 1]], t) for i, t in enumerate(self.frame_time)]
         return Run(self.run_id, self.family, self.seed, self.scenario, split, self.frame_time, frames,
-                   self.truth, self.truth_valid)
+                   self.truth, self.truth_valid, self.ego_motion)
 
 
 def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
@@ -251,9 +252,11 @@ def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int)
         set_up = base._settings.sensor
         frames: list[PointCloud] = []
         states = []
+        ego_motion: list[tuple[float, float, float]] = []
 
         def capture() -> None:
             frames.append(base.pointcloud)
+            ego_motion.append(base.ego_motion())
             world = base.world
             visible = world.visible_fraction(set_up, world.target) > 0.0
             target = next((st for st, _ in base._scene_truth() if st.object_id == 1), None)
@@ -275,7 +278,8 @@ def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int)
     np.cumsum(sizes, out=offsets[1:])
     detections = np.concatenate([f.data for f in frames]) if frames else np.zeros(0, dtype=POINT_DTYPE)
     return _RawRun(index, str(info["family"]), run_seed, dict(info["scenario"]),
-                   np.array([f.t for f in frames], dtype=np.float64), offsets, detections, truth, valid)
+                   np.array([f.t for f in frames], dtype=np.float64), offsets, detections, truth, valid,
+                   np.array(ego_motion, dtype=np.float64).reshape(-1, 3))
 
 
 def record_run(catalog: str, index: int, sensor: str, fidelity: str, seed: int = 0, split: str = "train") -> Run:
@@ -283,8 +287,9 @@ def record_run(catalog: str, index: int, sensor: str, fidelity: str, seed: int =
 
     One frame per radar cycle, the reset frame included: the radar PointCloud (fusion
     frame, t = env time) and the target truth in the sensor frame; truth is not valid
-    where the target is outside the set-up's view (visible_fraction == 0). `split` is
-    only a label here; `record` assigns the real split.
+    where the target is outside the set-up's view (visible_fraction == 0); the ego motion
+    per frame (`Run.ego_motion`, the env's `ego_motion()`). `split` is only a label here;
+    `record` assigns the real split.
     """
     get_catalogue(catalog)
     _check_sensor_fidelity(sensor, fidelity)

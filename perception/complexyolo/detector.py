@@ -256,11 +256,21 @@ class ComplexYOLODetector:
         vx, vy, _yaw_rate = self.ego_motion()
         return float(vx), float(vy)
 
-    def frames(self, pointclouds: list[PointCloud]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def frames(self, pointclouds: list[PointCloud], ego_motion: np.ndarray | None = None
+               ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """`boxes` of many frames, batched (evaluation). The variant's generator runs through
-        the frames in order, as with `update`. `ego_motion` is not applied: recorded runs of
-        the paper catalogues have a standing sensor."""
+        the frames in order, as with `update`. `ego_motion`: None (the sensor stands still) or
+        (n_frames, 3) vx, vy m/s, yaw rate rad/s per frame (`Run.ego_motion`), whose velocity
+        compensates each frame's Doppler as `update` does with the `ego_motion` callable (which
+        this method does not call)."""
         pcs = [self._variant(pc) if self._variant is not None else pc for pc in pointclouds]
+        if ego_motion is not None:
+            ego = np.asarray(ego_motion, dtype=np.float64)
+            if ego.shape != (len(pcs), 3):
+                raise ValueError(f"ego_motion must be None or an (n_frames, 3) = ({len(pcs)}, 3) array, "
+                                 f"got shape {ego.shape}")
+            pcs = [ego_compensated(pc, (float(e[0]), float(e[1])), self.sensor) if e[0] or e[1] else pc
+                   for pc, e in zip(pcs, ego)]
         return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,
                              self.heading)
 
@@ -278,7 +288,7 @@ class ComplexYOLODetector:
 
         `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant)."""
         model, vel, ck = _inference_network(path)
-        bev = BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["bev"].items()})
+        bev = bev_from_dict(ck["bev"])
         det = detect or DetectConfig(**ck["detect"])
         return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed,
                    sensor, heading, ego_motion)
@@ -338,3 +348,8 @@ def estimates_from_boxes(boxes: np.ndarray, scores: np.ndarray, speeds: np.ndarr
 
 def bev_to_dict(bev: BEVConfig) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(bev).items()}
+
+
+def bev_from_dict(d: dict) -> BEVConfig:
+    """The `BEVConfig` a checkpoint stores (`bev_to_dict`)."""
+    return BEVConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})

@@ -30,6 +30,7 @@ from perception.evaluation import (
     DEFAULT_GATE_M,
     EvaluationResult,
     RunSequence,
+    ego_motion_of_run,
     evaluate_sequences,
     run_label,
     truths_from_run,
@@ -85,9 +86,13 @@ def _visible_truths(run: Run, detector: ComplexYOLODetector) -> list:
 
 
 def detect_run(detector: ComplexYOLODetector, run: Run) -> RunSequence:
-    """Detect every frame of `run` (variant generator reset first) and pair it with the visible truth."""
+    """Detect every frame of `run` (variant generator reset first; Doppler compensated by the run's
+    ego motion, `ego_motion_of_run`) and pair it with the visible truth."""
     detector.reset()
-    estimates = [estimates_from_boxes(*r) for r in detector.frames(run.frames)]
+    ego = ego_motion_of_run(run)
+    results = detector.frames(run.frames, ego)
+    estimates = [estimates_from_boxes(*r, None if ego is None else (float(e[0]), float(e[1])))
+                 for r, e in zip(results, ego if ego is not None else [None] * len(results))]
     return RunSequence(run.run_id, run.family, estimates, _visible_truths(run, detector),
                        np.asarray(run.frame_time), run_label(run), dict(run.scenario))
 

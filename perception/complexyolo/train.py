@@ -31,8 +31,6 @@ import torch
 from tqdm import tqdm
 
 from perception.bev import BEVConfig
-from perception.datasets.h5 import open_info
-from perception.sensors import RadarSensor, get_sensor
 from perception.complexyolo.anchors import kmeans_anchors
 from perception.complexyolo.checkpoint import (
     CheckpointError,
@@ -47,17 +45,26 @@ from perception.complexyolo.data import (
     load_samples,
     make_batch,
 )
-from perception.complexyolo.detector import DetectConfig, bev_to_dict, detect_frames, networks_from_checkpoint
+from perception.complexyolo.detector import (
+    DetectConfig,
+    bev_from_dict,
+    bev_to_dict,
+    detect_frames,
+    networks_from_checkpoint,
+)
 from perception.complexyolo.loss import LossWeights, yolo_loss
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.velocity import (
+    SpeedAugmentation,
     VelocityMLP,
     fit_velocity_mlp,
-    mean_doppler_in_boxes,
-    velocity_features,
+    velocity_training_set,
 )
+from perception.datasets.h5 import open_info
+from perception.sensors import RadarSensor, get_sensor
 
-__all__ = ["TrainOptions", "best_path", "evaluate_samples", "match_metrics", "selection_score", "train"]
+__all__ = ["TrainOptions", "best_path", "evaluate_samples", "match_metrics", "refit_velocity", "selection_score",
+           "train"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +84,7 @@ class TrainOptions:
     lr_schedule: str = "constant"  # "constant" | "cosine"
     lr_min_ratio: float = 0.05
     refit_velocity: bool = False  # on resume: refit the velocity MLP on this data's ground truth
+    speed_augment: bool = True  # velocity MLP: teach speeds the data lacks (velocity.SpeedAugmentation)
     bf16: bool = False  # forward pass under bfloat16 autocast (loss and weights stay float32)
     image_size: int = 416
     roi_m: float = 40.0
@@ -171,16 +179,38 @@ def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sa
                          [r[2] for r in res])
 
 
-def _velocity_training_set(samples: list[Sample]) -> tuple[np.ndarray, np.ndarray]:
-    feats, speeds = [], []
-    for s in samples:
-        if s.boxes.shape[0]:
-            dopp, _count = mean_doppler_in_boxes(s.pc, s.boxes)
-            feats.append(velocity_features(s.boxes, dopp))
-            speeds.append(s.speeds)
-    if not feats:
-        raise ValueError("no training frame holds a target box: cannot fit the velocity MLP or anchors")
-    return np.concatenate(feats), np.concatenate(speeds)
+def _fit_velocity(samples: list[Sample], options: TrainOptions, sensor: RadarSensor | None,
+                  log: Callable[[str], None], what: str) -> VelocityMLP:
+    """The velocity MLP fitted on the ground-truth boxes of `samples`, with `SpeedAugmentation` for
+    `sensor` when `options.speed_augment` (and a sensor is known)."""
+    return _fit_velocity_mlp(samples, options.seed, options.speed_augment, sensor, log, what)
+
+
+def _fit_velocity_mlp(samples, seed, speed_augment, sensor, log, what) -> VelocityMLP:
+    data = velocity_training_set((s.pc, s.boxes, s.speeds) for s in samples)
+    augment = SpeedAugmentation.for_sensor(sensor) if speed_augment and sensor is not None else None
+    velocity, v_rmse = fit_velocity_mlp(data, None, seed=seed, augment=augment)
+    how = (f", speeds augmented to {3.6 * augment.max_speed:.0f} km/h" if augment is not None else "")
+    log(f"velocity MLP {what} on {data.speeds.size} ground-truth boxes{how}: training RMSE {3.6 * v_rmse:.2f} km/h")
+    return velocity
+
+
+def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str], out: str | os.PathLike[str],
+                   seed: int = 0, speed_augment: bool = True, log: Callable[[str], None] = print) -> Path:
+    """Refit only the velocity MLP of `weights` (a checkpoint or exported weights) on the ground-truth
+    boxes of the training runs of `data` (with `SpeedAugmentation` for its sensor unless
+    `speed_augment` is False) and write the result to `out` atomically; everything else is kept and
+    the refit is noted under "velocity_refit". Returns the path written."""
+    ck = load_checkpoint(weights)
+    samples = load_samples(data, "train", bev_from_dict(ck["bev"]))
+    if not any(s.boxes.shape[0] for s in samples):
+        raise ValueError(f"{data}: no training frame holds a target box to fit the velocity MLP on")
+    sensor = get_sensor(str(open_info(data)["sensor"]))
+    velocity = _fit_velocity_mlp(samples, int(seed), bool(speed_augment), sensor, log, "refitted")
+    payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
+    payload["velocity"] = velocity.state_dict()
+    payload["velocity_refit"] = {"data": os.fspath(data), "seed": int(seed), "speed_augment": bool(speed_augment)}
+    return save_checkpoint(out, payload)
 
 
 def _evenly(samples: list, n: int) -> list:
@@ -217,7 +247,7 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
                       os.fspath(data) if samples is None else "<samples>", sensor, init)
 
 
-def _from_weights(path, options: TrainOptions, train_s, log) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
+def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
     """Model and velocity MLP of the weights at `path`, checked against `options`."""
     ck = load_checkpoint(path)
     if int(ck["dilation"]) != options.dilation:
@@ -230,15 +260,13 @@ def _from_weights(path, options: TrainOptions, train_s, log) -> tuple[ModelConfi
     mcfg, model, velocity = networks_from_checkpoint(ck)
     log(f"initialised from {path}")
     if options.refit_velocity:
-        feats, speeds = _velocity_training_set(train_s)
-        velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
-        log(f"velocity MLP refitted on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
+        velocity = _fit_velocity(train_s, options, sensor, log, "refitted")
     return mcfg, model, velocity
 
 
 def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None, init=None):
     if init is not None:
-        mcfg, model, velocity = _from_weights(init, options, train_s, log)
+        mcfg, model, velocity = _from_weights(init, options, train_s, log, sensor)
         start, history, best = 1, [], {}
         ck = None
     elif resume is not None:
@@ -253,19 +281,15 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
             best = {}
         log(f"resumed from {resume} after epoch {start - 1}")
         if options.refit_velocity:
-            feats, speeds = _velocity_training_set(train_s)
-            velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
-            log(f"velocity MLP refitted on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
+            velocity = _fit_velocity(train_s, options, sensor, log, "refitted")
     else:
         boxes = np.concatenate([s.boxes for s in train_s if s.boxes.shape[0]] or [np.zeros((0, 5))])
         anchors = kmeans_anchors(boxes, np.random.default_rng([options.seed, 1]))
         mcfg = preset(options.preset, anchors=anchors)
         model = ComplexYOLO(mcfg)
-        feats, speeds = _velocity_training_set(train_s)
-        velocity, v_rmse = fit_velocity_mlp(feats, speeds, seed=options.seed)
+        velocity = _fit_velocity(train_s, options, sensor, log, "fitted")
         log("anchors (l, w, heading deg): " + ", ".join(f"({a[0]:.2f}, {a[1]:.2f}, {math.degrees(a[2]):.0f})"
                                                           for a in anchors))
-        log(f"velocity MLP on {speeds.size} ground-truth boxes: training RMSE {3.6 * v_rmse:.2f} km/h")
         start, history, best = 1, [], {}
         ck = None
     model = model.to(memory_format=torch.channels_last)

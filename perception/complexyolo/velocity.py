@@ -1,7 +1,17 @@
 """Velocity MLP (paper): speed over ground from a box (x, y, heading) and the mean Doppler of
-the detections inside it. Trained on ground-truth boxes, applied to detector boxes."""
+the detections inside it. Trained on ground-truth boxes, applied to detector boxes.
+
+Recorded catalogues hold few speeds (every paper-rdl target drives at 20 km/h), and an MLP fitted
+on them answers that speed whatever the Doppler says. `SpeedAugmentation` teaches it the others
+from the same detections: a rigid car's scatterers, rolling wheels included, all move in
+proportion to its speed, so a box driven at s' instead of s has every Doppler scaled by s'/s,
+wrapped into the sensor's unambiguous interval as the radar measures it (at high speed the wheel
+tops alias first)."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -9,9 +19,13 @@ from torch import nn
 
 from perception.types import PointCloud
 
-__all__ = ["BOX_MARGIN_M", "VelocityMLP", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "velocity_features"]
+__all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "VelocityMLP", "VelocityTrainingSet",
+           "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "velocity_features",
+           "velocity_training_set"]
 
 BOX_MARGIN_M = 0.3  # m added to each side: radar returns scatter ~0.3 m around the contour
+MAX_AUGMENTED_SPEED_MPS = 60.0 / 3.6  # above the env's sampled target speeds (10-50 km/h)
+_MIN_SCALABLE_SPEED_MPS = 0.5  # a box slower than this keeps its speed (its Doppler is mostly noise)
 
 
 def points_in_boxes(pc: PointCloud, boxes: np.ndarray, margin: float = BOX_MARGIN_M) -> np.ndarray:
@@ -64,12 +78,95 @@ class VelocityMLP(nn.Module):
         return self(torch.from_numpy(velocity_features(boxes, dopp))).double().numpy()
 
 
-def fit_velocity_mlp(features: np.ndarray, speeds: np.ndarray, seed: int, epochs: int = 300,
-                     lr: float = 3e-3, batch_size: int = 256) -> tuple[VelocityMLP, float]:
-    """Train a `VelocityMLP` (Adam, MSE) on ground-truth features (n, 5) and speeds (n,) m/s.
+@dataclass(frozen=True)
+class VelocityTrainingSet:
+    """Ground-truth boxes for the MLP: features (n, 5), speeds (n,) m/s, and the detections inside
+    each box (grown by `BOX_MARGIN_M`) as box index (m,) and Doppler (m,) m/s, for `SpeedAugmentation`."""
 
-    Deterministic for a seed. Returns (model, training RMSE m/s).
+    features: np.ndarray
+    speeds: np.ndarray
+    det_box: np.ndarray
+    det_doppler: np.ndarray
+
+
+def velocity_training_set(frames: Iterable[tuple[PointCloud, np.ndarray, np.ndarray]]) -> VelocityTrainingSet:
+    """The `VelocityTrainingSet` of (point cloud, truth boxes (K, 5), truth speeds (K,)) frames."""
+    feats, speeds, det_box, det_doppler = [], [], [], []
+    n = 0
+    for pc, boxes, sp in frames:
+        b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+        if not b.shape[0]:
+            continue
+        inside = points_in_boxes(pc, b) if len(pc) else np.zeros((b.shape[0], 0), dtype=bool)
+        k, i = np.nonzero(inside)
+        d = np.asarray(pc.doppler, dtype=np.float64)[i]
+        count = inside.sum(1)
+        mean = np.bincount(k, weights=d, minlength=b.shape[0]) / np.maximum(count, 1)
+        feats.append(velocity_features(b, mean))
+        speeds.append(np.asarray(sp, dtype=np.float64).reshape(-1))
+        det_box.append(k + n)
+        det_doppler.append(d)
+        n += b.shape[0]
+    if not feats:
+        raise ValueError("no training frame holds a target box: cannot fit the velocity MLP")
+    return VelocityTrainingSet(np.concatenate(feats), np.concatenate(speeds), np.concatenate(det_box),
+                               np.concatenate(det_doppler))
+
+
+@dataclass(frozen=True)
+class SpeedAugmentation:
+    """Each epoch every moving training box gets a new speed s' ~ U(0, max_speed) m/s: its detections'
+    Doppler scale by s'/s and wrap into [-v_unambiguous, v_unambiguous) (module docstring)."""
+
+    max_speed: float = MAX_AUGMENTED_SPEED_MPS
+    v_unambiguous: float = float("inf")
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
+            raise ValueError(f"max_speed must be a finite speed > 0 m/s, got {self.max_speed!r}")
+        if not self.v_unambiguous > 0:
+            raise ValueError(f"v_unambiguous must be > 0 m/s, got {self.v_unambiguous!r}")
+
+    @classmethod
+    def for_sensor(cls, sensor) -> SpeedAugmentation:
+        """Speeds up to where the wheel tops (twice the car's speed) reach the unambiguous velocity of
+        `sensor` (a `RadarSensor`; RDL: 8.1 m/s = 29 km/h), at most `MAX_AUGMENTED_SPEED_MPS`. Beyond,
+        aliased wheel returns make the mean Doppler ambiguous: the MLP cannot tell those speeds apart."""
+        v = float(sensor.max_unambiguous_velocity_mps)
+        return cls(min(MAX_AUGMENTED_SPEED_MPS, 0.5 * v), v)
+
+    def draw(self, data: VelocityTrainingSet, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(features (n, 5) float32, speeds (n,)) of one augmented epoch."""
+        s = data.speeds
+        moving = np.abs(s) >= _MIN_SCALABLE_SPEED_MPS
+        new = rng.uniform(0.0, self.max_speed, s.shape)
+        scale = np.where(moving, new / np.where(moving, np.abs(s), 1.0), 1.0)
+        d = data.det_doppler * scale[data.det_box]
+        if np.isfinite(self.v_unambiguous):
+            v = self.v_unambiguous
+            d = (d + v) % (2.0 * v) - v
+        count = np.bincount(data.det_box, minlength=s.size)
+        mean = np.bincount(data.det_box, weights=d, minlength=s.size) / np.maximum(count, 1)
+        feats = data.features.copy()
+        feats[:, 4] = (mean / 10.0).astype(np.float32)
+        return feats, s * scale
+
+
+def fit_velocity_mlp(features: np.ndarray | VelocityTrainingSet, speeds: np.ndarray | None, seed: int,
+                     epochs: int = 300, lr: float = 3e-3, batch_size: int = 256,
+                     augment: SpeedAugmentation | None = None) -> tuple[VelocityMLP, float]:
+    """Train a `VelocityMLP` (Adam, MSE) on ground-truth features (n, 5) and speeds (n,) m/s, or on a
+    `VelocityTrainingSet` (speeds None), which `augment` needs: its speeds are redrawn every epoch.
+
+    Deterministic for a seed. Returns (model, training RMSE m/s on the recorded speeds).
     """
+    data = features if isinstance(features, VelocityTrainingSet) else None
+    if data is not None:
+        if speeds is not None:
+            raise ValueError("speeds must be None when features is a VelocityTrainingSet (it holds them)")
+        features, speeds = data.features, data.speeds
+    if augment is not None and data is None:
+        raise ValueError("augment needs the detections of each box: pass a VelocityTrainingSet")
     x = torch.as_tensor(np.asarray(features, dtype=np.float32))
     y = torch.as_tensor(np.asarray(speeds, dtype=np.float32))
     if x.ndim != 2 or x.shape[1] != 5 or y.shape != (x.shape[0],):
@@ -77,16 +174,21 @@ def fit_velocity_mlp(features: np.ndarray, speeds: np.ndarray, seed: int, epochs
     if x.shape[0] == 0:
         raise ValueError("fit_velocity_mlp needs at least one training box")
     gen = torch.Generator().manual_seed(int(seed))
+    rng = np.random.default_rng([int(seed), 7])
     with torch.random.fork_rng(devices=[]):  # seeded init without touching the global RNG
         torch.manual_seed(int(seed))
         model = VelocityMLP()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     n = x.shape[0]
     for _ in range(epochs):
+        xe, ye = x, y
+        if augment is not None:
+            fa, sa = augment.draw(data, rng)
+            xe, ye = torch.from_numpy(fa), torch.from_numpy(sa.astype(np.float32))
         perm = torch.randperm(n, generator=gen)
         for k in range(0, n, batch_size):
             idx = perm[k:k + batch_size]
-            loss = ((model(x[idx]) - y[idx]) ** 2).mean()
+            loss = ((model(xe[idx]) - ye[idx]) ** 2).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()

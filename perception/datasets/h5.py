@@ -1,9 +1,9 @@
-"""Recorded runs of radar frames in HDF5 (h5py): format "precrash-radar-runs", version 1.
+"""Recorded runs of radar frames in HDF5 (h5py): format "precrash-radar-runs", version 2.
 
 A file holds whole runs (episodes). Layout::
 
     /                         attrs: format        = "precrash-radar-runs"
-                                     format_version = 1
+                                     format_version = 2 (1 is read too)
                                      sensor         = sensor name ("rdl", "srr", ...)
                                      sensor_json    = json of dataclasses.asdict(sensor)
                                      fidelity       = radar fidelity ("signal", "detection", ...)
@@ -19,6 +19,10 @@ A file holds whole runs (episodes). Layout::
                                      (float64, SI) of the target box centre in the sensor
                                      frame; NaN where not valid
         truth_valid  (n_frames,)     bool, False where there is no target truth
+        ego_motion   (n_frames, 3)   float64, optional (version 2): the ego's vx, vy (m/s)
+                                     and yaw rate (rad/s) in its own frame at each frame, as
+                                     the env's perceivers get them; absent: unknown (Run.
+                                     ego_motion None), e.g. every version-1 file
 
 Writing is atomic (temporary file in the target directory, fsync, `os.replace`): a
 failure leaves no partial file and an existing target untouched. Reading a file that is
@@ -63,7 +67,7 @@ __all__ = [
 ]
 
 FORMAT = "precrash-radar-runs"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: optional per-run ego_motion
 SPLITS = ("train", "test")
 DETECTIONS_GZIP_LEVEL = 4
 _CHUNK_ROWS = 16384  # ~1 MB of POINT_DTYPE rows per chunk at most
@@ -99,7 +103,8 @@ class Run:
     """One recorded run (episode): its frames, target truth per frame and provenance.
 
     `frames[i].t == frame_time[i]`; `truth` has dtype `TRUTH_DTYPE`, shape (n_frames,);
-    `truth_valid` is a bool array, shape (n_frames,).
+    `truth_valid` is a bool array, shape (n_frames,). `ego_motion` (n_frames, 3): the ego's
+    vx, vy m/s and yaw rate rad/s in its own frame per frame, or None where unknown.
     """
 
     run_id: int
@@ -111,6 +116,7 @@ class Run:
     frames: list[PointCloud]
     truth: np.ndarray
     truth_valid: np.ndarray
+    ego_motion: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -145,8 +151,19 @@ def _json_default(value: object) -> object:
 
 # --- writing -----------------------------------------------------------------------------
 
-def _validate_run(run: Run) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Check one run; return (run_id, frame_time, frame_offset, detections, truth, truth_valid)."""
+def _check_ego_motion(ego: Any, n: int, where: str, error: type[ValueError] = ValueError) -> np.ndarray | None:
+    if ego is None:
+        return None
+    arr = np.asarray(ego, dtype=np.float64)
+    if arr.shape != (n, 3) or not np.isfinite(arr).all():
+        raise error(f"{where}: ego_motion must be None or a finite (n_frames, 3) = ({n}, 3) array of vx, vy m/s "
+                    f"and yaw rate rad/s, got shape {arr.shape}")
+    return arr
+
+
+def _validate_run(run: Run) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     np.ndarray | None]:
+    """Check one run; return (run_id, frame_time, frame_offset, detections, truth, truth_valid, ego_motion)."""
     if not isinstance(run, Run):
         raise TypeError(f"runs must yield perception.datasets.Run objects, got {type(run).__name__}")
     if isinstance(run.run_id, bool) or not isinstance(run.run_id, numbers.Integral) or run.run_id < 0:
@@ -193,11 +210,12 @@ def _validate_run(run: Run) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np
     frame_offset = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(sizes, out=frame_offset[1:])
     detections = np.concatenate([f.data for f in frames]) if n else np.zeros(0, dtype=POINT_DTYPE)
-    return run_id, frame_time, frame_offset, detections, truth, truth_valid
+    ego_motion = _check_ego_motion(run.ego_motion, n, where)
+    return run_id, frame_time, frame_offset, detections, truth, truth_valid, ego_motion
 
 
 def _write_run(runs_group: h5py.Group, run: Run) -> int:
-    run_id, frame_time, frame_offset, detections, truth, truth_valid = _validate_run(run)
+    run_id, frame_time, frame_offset, detections, truth, truth_valid, ego_motion = _validate_run(run)
     name = f"{run_id:06d}"
     if name in runs_group:
         raise ValueError(f"duplicate run_id {run_id}")
@@ -220,6 +238,8 @@ def _write_run(runs_group: h5py.Group, run: Run) -> int:
     )
     g.create_dataset("truth", data=truth)
     g.create_dataset("truth_valid", data=truth_valid)
+    if ego_motion is not None:
+        g.create_dataset("ego_motion", data=ego_motion)
     return run_id
 
 
@@ -387,6 +407,7 @@ def _read_run(g: h5py.Group, run_id: int, where: str, split: str) -> Run:
         for k in TRUTH_DTYPE.names:
             converted[k] = truth[k]
         truth = converted
+    ego_motion = _check_ego_motion(g["ego_motion"][()], n, where, DatasetError) if "ego_motion" in g else None
     try:
         scenario = json.loads(_attr_str(g.attrs, "scenario_json", where))
     except json.JSONDecodeError as exc:
@@ -405,6 +426,7 @@ def _read_run(g: h5py.Group, run_id: int, where: str, split: str) -> Run:
         frames=frames,
         truth=truth,
         truth_valid=truth_valid.astype(bool, copy=False),
+        ego_motion=ego_motion,
     )
 
 

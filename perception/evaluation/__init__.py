@@ -26,6 +26,8 @@ from perception.evaluation.metrics import (
 )
 from perception.evaluation.plots import plot_trajectories
 from perception.evaluation.runs import (
+                                           RunEgoMotion,
+                                           ego_motion_of_run,
                                            perceive_run,
                                            perceive_runs,
                                            run_label,
@@ -40,8 +42,8 @@ from perception.evaluation.tables import (
 
 __all__ = [
     "DEFAULT_GATE_M", "HEADING_MODES", "INTERVALS", "METRICS_FORMAT", "METRICS_FORMAT_VERSION",
-    "Accumulator", "EvaluationResult", "FrameMatch", "Metrics", "RunSequence",
-    "evaluate_sequences", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
+    "Accumulator", "EvaluationResult", "FrameMatch", "Metrics", "RunEgoMotion", "RunSequence",
+    "ego_motion_of_run", "evaluate_sequences", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
     "heading_error", "match_frame", "perceive_run", "perceive_runs", "plot_trajectories", "read_json", "run_label",
     "truths_from_run", "write_json",
 ]

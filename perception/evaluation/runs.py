@@ -10,7 +10,45 @@ from perception.datasets.h5 import Run
 from perception.evaluation.metrics import RunSequence
 from perception.types import Perceiver, VehicleState
 
-__all__ = ["perceive_run", "perceive_runs", "run_label", "truths_from_run"]
+__all__ = ["RunEgoMotion", "ego_motion_of_run", "perceive_run", "perceive_runs", "run_label", "truths_from_run"]
+
+KMH = 1.0 / 3.6
+
+
+def ego_motion_of_run(run: Run) -> np.ndarray | None:
+    """(n_frames, 3) vx, vy m/s and yaw rate rad/s of the ego in its own frame per frame of `run`.
+
+    The recorded rows (`Run.ego_motion`, format 2), else, for files without them, the
+    scenario's `ego_speed_kmh` straight ahead: the scenarios keep the ego at that constant
+    speed, and `precrash record` leaves it idle (an impact then goes unseen). None when the
+    ego stands still in every frame (no compensation to do)."""
+    if not isinstance(run, Run):
+        raise TypeError(f"run must be a perception.datasets.h5.Run, got {type(run).__name__}")
+    if run.ego_motion is not None:
+        rows = np.asarray(run.ego_motion, dtype=np.float64)
+    else:
+        rows = np.zeros((run.n_frames, 3))
+        rows[:, 0] = float(run.scenario.get("ego_speed_kmh", 0.0)) * KMH
+    return rows if np.any(rows[:, :2]) else None
+
+
+class RunEgoMotion:
+    """The vehicle-bus callable (`ego_motion()` -> (vx, vy, yaw_rate)) of a recorded run for a
+    tracker: `perceive_run(..., ego=feed)` moves it to each frame before the update."""
+
+    def __init__(self, run: Run) -> None:
+        self.rows = ego_motion_of_run(run)
+        self.frame = 0
+
+    @property
+    def moving(self) -> bool:
+        return self.rows is not None
+
+    def __call__(self) -> tuple[float, float, float]:
+        if self.rows is None:
+            return 0.0, 0.0, 0.0
+        vx, vy, w = self.rows[self.frame]
+        return float(vx), float(vy), float(w)
 
 
 def truths_from_run(run: Run, object_id: int = 1) -> list[list[VehicleState]]:
@@ -42,13 +80,18 @@ def run_label(run: Run) -> str:
 
 
 def perceive_run(perceiver: Perceiver, run: Run,
-                 on_frame: Callable[[int], None] | None = None) -> RunSequence:
-    """Reset `perceiver`, feed it every frame of `run` in order and pair its output with the truth."""
+                 on_frame: Callable[[int], None] | None = None, ego: RunEgoMotion | None = None) -> RunSequence:
+    """Reset `perceiver`, feed it every frame of `run` in order and pair its output with the truth.
+    `ego`: the run's `RunEgoMotion` the perceiver was given as its `ego_motion`, moved to each frame."""
+    if ego is not None and not isinstance(ego, RunEgoMotion):
+        raise TypeError(f"ego must be a RunEgoMotion or None, got {type(ego).__name__}")
     if not isinstance(perceiver, Perceiver):
         raise TypeError(f"perceiver must follow perception.types.Perceiver, got {type(perceiver).__name__}")
     perceiver.reset()
     estimates = []
     for i, (pc, t) in enumerate(zip(run.frames, run.frame_time)):
+        if ego is not None:
+            ego.frame = i
         estimates.append(list(perceiver.update(pc, float(t))))
         if on_frame is not None:
             on_frame(i)

@@ -224,10 +224,8 @@ class PreCrashEnv(AbstractEnv):
         self.radar = (RadarSimulator(s.sensor, s.fidelity, seed=self.radar_rng)
                       if spec.needs_pointcloud or s.observation.type == "pointcloud" else None)
         self.pointcloud = PointCloud.empty(0.0)
-        # ego motion as the radar gets it from the vehicle bus: speed along the ego heading and yaw rate
         self.perceiver = spec.factory(PerceptionContext(
-            s.sensor, self.perception_rng, self._visible_truth, self._scene_truth,
-            ego_motion=lambda: (float(self.world.ego.speed), 0.0, float(self.world.ego.yaw_rate))))
+            s.sensor, self.perception_rng, self._visible_truth, self._scene_truth, ego_motion=self.ego_motion))
         self.perceiver.reset()
         self.collision_time: float | None = None
         self.collided_with: ScriptedVehicle | None = None
@@ -236,6 +234,11 @@ class PreCrashEnv(AbstractEnv):
         self.outcome = "pending"
         self.estimates: list[ObjectEstimate] = []
         self.estimated_ttc = np.zeros(0)
+
+    def ego_motion(self) -> tuple[float, float, float]:
+        """(vx, vy) m/s and yaw rate rad/s of the ego in its own frame, as the radar gets them from
+        the vehicle bus: speed along the ego heading, no side slip."""
+        return float(self.world.ego.speed), 0.0, float(self.world.ego.yaw_rate)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self.done:

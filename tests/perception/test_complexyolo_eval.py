@@ -120,3 +120,38 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
                  "--threads", "1", "--json", str(out)]) == 0
     detect = json.loads(out.read_text())["meta"]["detect"]
     assert detect["bf16"] is True and detect["mirror_tta"] is True and detect["score_threshold"] == 0.01
+
+
+def test_recorded_ego_motion_compensates_the_doppler():
+    # one approaching car seen from a standing radar, and the same frames as a radar driving at
+    # 8 m/s sees them (every Doppler lowered by the sensor's own radial motion)
+    sim = RadarSimulator(RDL, fidelity="detection", seed=3)
+    frames, states = [], []
+    for i, x in enumerate((14.0, 12.0, 10.0, 8.0, 6.0)):
+        target = VehicleTarget(x=x, y=1.0, heading=math.pi, speed=5.0)
+        frames.append(sim.scan([target], t=0.05 * i))
+        states.append(VehicleState(x, 1.0, math.pi, 5.0, target.length, target.width))
+    truth, valid = truth_from_states(states)
+    times = np.array([f.t for f in frames])
+    ve = 8.0
+    driving = []
+    for f in frames:
+        d = f.data.copy()
+        d["doppler"] -= ve * np.cos(d["azimuth"])
+        driving.append(type(f)(d, f.t))
+    standing = Run(0, "overlap", 0, {}, "test", times, frames, truth, valid)
+    moving = Run(0, "overlap", 0, {}, "test", times, driving, truth, valid, np.tile([ve, 0.0, 0.0], (5, 1)))
+    unknown = Run(0, "overlap", 0, {}, "test", times, driving, truth, valid)  # ego motion not recorded
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    ref, ref_seq = evaluate_detector(det, [standing])
+    comp, comp_seq = evaluate_detector(det, [moving])
+    _raw, raw_seq = evaluate_detector(det, [unknown])
+    assert ref.total().matched == 5 and comp.total().matched == 5
+    for a, b in zip(ref_seq[0].estimates, comp_seq[0].estimates):
+        for ea, eb in zip(a, b):
+            assert (eb.x, eb.y, eb.heading, eb.speed) == pytest.approx((ea.x, ea.y, ea.heading, ea.speed), abs=1e-6)
+            assert (eb.vx, eb.vy) == pytest.approx((ea.vx - ve, ea.vy), abs=1e-6)  # relative to the sensor
+    # without the recorded ego motion the detector sees other Doppler images and answers otherwise
+    ref_xy = [(e.x, e.y) for f in ref_seq[0].estimates for e in f]
+    raw_xy = [(e.x, e.y) for f in raw_seq[0].estimates for e in f]
+    assert len(raw_xy) != len(ref_xy) or np.abs(np.subtract(raw_xy, ref_xy)).max() > 0.01

@@ -20,9 +20,12 @@ from perception.complexyolo.loss import yolo_loss
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.train import TrainOptions, match_metrics, train
 from perception.complexyolo.velocity import (
+    SpeedAugmentation,
     VelocityMLP,
+    VelocityTrainingSet,
     fit_velocity_mlp,
     mean_doppler_in_boxes,
+    velocity_training_set,
 )
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
@@ -193,6 +196,54 @@ def test_velocity_mlp_learns_speed_from_doppler_and_geometry():
     assert np.sqrt(np.mean((pred - speed[500:]) ** 2)) < 0.35 * base  # 0.24 measured
     _model2, rmse2 = fit_velocity_mlp(feats[:500], speed[:500], seed=0, epochs=60, batch_size=50)
     assert rmse2 == rmse
+
+
+def _scenes(sim, rng, n, kmh):
+    """(pc, truth box (1, 5), speed (1,)) of one simulated car per frame, random pose, `kmh` km/h."""
+    out = []
+    for _ in range(n):
+        x, y = rng.uniform(5, 16), rng.uniform(-5, 5)
+        h = math.atan2(y, x) + math.pi + rng.uniform(-1.0, 1.0)  # approaching, off the line of sight
+        car = VehicleTarget(x=x, y=y, heading=h, speed=kmh / 3.6)
+        out.append((sim.scan([car], t=0.0), np.array([[x, y, car.length, car.width, h]]), np.array([kmh / 3.6])))
+    return out
+
+
+def test_speed_augmentation_teaches_speeds_the_recordings_lack():
+    # a catalogue of 20 km/h cars only (as paper-rdl): the plain MLP answers ~20 km/h whatever the
+    # Doppler; scaling each box's Doppler with a redrawn speed (rigid body and rolling wheels) and
+    # aliasing it as the RDL does makes it follow cars simulated at other speeds
+    sim = RadarSimulator(RDL, fidelity="detection", seed=5)
+    rng = np.random.default_rng(5)
+    data = velocity_training_set(_scenes(sim, rng, 150, 20.0))
+    assert data.det_box.size > 50 * data.speeds.size  # the detections of every box are kept
+    plain, _ = fit_velocity_mlp(data, None, seed=0, epochs=200, batch_size=16)
+    aug = SpeedAugmentation.for_sensor(RDL)
+    # up to where the wheel tops (2x the speed) reach the RDL's unambiguous velocity: 29 km/h
+    assert aug.v_unambiguous == pytest.approx(RDL.max_unambiguous_velocity_mps)
+    assert aug.max_speed == pytest.approx(0.5 * RDL.max_unambiguous_velocity_mps)
+    taught, _ = fit_velocity_mlp(data, None, seed=0, epochs=200, batch_size=16, augment=aug)
+    for kmh in (6.0, 12.0, 27.0):
+        test = _scenes(sim, rng, 30, kmh)
+        err_plain = np.median([abs(plain.predict(pc, b)[0] * 3.6 - kmh) for pc, b, _ in test])
+        err_taught = np.median([abs(taught.predict(pc, b)[0] * 3.6 - kmh) for pc, b, _ in test])
+        assert err_taught < 2.5, (kmh, err_taught)
+        assert err_plain > 2 * err_taught, (kmh, err_plain, err_taught)
+
+
+def test_speed_augmentation_scales_and_aliases_each_detection():
+    data = VelocityTrainingSet(features=np.zeros((2, 5), np.float32), speeds=np.array([5.0, 0.1]),
+                               det_box=np.array([0, 0, 1]), det_doppler=np.array([-4.0, -6.0, 0.05]))
+    aug = SpeedAugmentation(max_speed=20.0, v_unambiguous=16.0)
+    feats, speeds = aug.draw(data, np.random.default_rng(0))
+    k = speeds[0] / 5.0
+    wrapped = (np.array([-4.0, -6.0]) * k + 16.0) % 32.0 - 16.0
+    assert feats[0, 4] == pytest.approx(wrapped.mean() / 10.0, rel=1e-6)
+    assert speeds[1] == 0.1 and feats[1, 4] == pytest.approx(0.005)  # too slow to scale: kept
+    with pytest.raises(ValueError, match="VelocityTrainingSet"):
+        fit_velocity_mlp(np.zeros((2, 5)), np.zeros(2), seed=0, augment=aug)
+    with pytest.raises(ValueError, match="max_speed"):
+        SpeedAugmentation(max_speed=0.0)
 
 
 def test_match_metrics_simple_rule():
@@ -403,3 +454,29 @@ def test_paste_adds_the_donor_car_and_applies_occlusion():
         Augment(paste_p=1.5)
     with pytest.raises(ValueError, match="paste_p"):
         TrainOptions(paste_p=-0.1)
+
+
+def test_cli_refit_velocity_replaces_only_the_velocity_mlp(samples, tmp_path, capsys):
+    from perception.complexyolo.detector import pretrained_path
+    from perception.datasets.h5 import Run, truth_from_states, write_runs
+    from perception.types import VehicleState
+
+    frames = [s.pc for s in samples]
+    truth, valid = truth_from_states([VehicleState(*s.boxes[0, :2], s.boxes[0, 4], s.speeds[0], *s.boxes[0, 2:4])
+                                      for s in samples])
+    times = np.array([f.t for f in frames])
+    path = tmp_path / "rdl.h5"
+    write_runs(path, [Run(0, "passing", 0, {}, "train", times, frames, truth, valid)], "rdl", "detection")
+    out = tmp_path / "refit.pt"
+    assert main(["refit-velocity", "--weights", "rdl", "--data", str(path), "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    old, new = load_checkpoint(pretrained_path("rdl")), load_checkpoint(out)
+    for k in old["model"]:
+        torch.testing.assert_close(new["model"][k], old["model"][k], rtol=0, atol=0)
+    assert any(not torch.equal(new["velocity"][k], old["velocity"][k]) for k in old["velocity"])
+    assert new["velocity_refit"] == {"data": str(path), "seed": 0, "speed_augment": True}
+    ComplexYOLODetector.from_checkpoint(out)  # loads as a detector
+    with pytest.raises(SystemExit, match="neither a file nor shipped"):
+        main(["refit-velocity", "--weights", "nope", "--data", str(path), "--out", str(out)])
+    with pytest.raises(SystemExit, match="refit-velocity"):
+        main(["refit-velocity", "--weights", "rdl", "--data", str(tmp_path / "none.h5"), "--out", str(out)])

@@ -68,6 +68,34 @@ def assert_runs_equal(a: Run, b: Run) -> None:
     assert b.truth.dtype == TRUTH_DTYPE
     assert a.truth.tobytes() == b.truth.tobytes()
     np.testing.assert_array_equal(a.truth_valid, b.truth_valid)
+    if a.ego_motion is None:
+        assert b.ego_motion is None
+    else:
+        assert np.asarray(a.ego_motion, dtype=np.float64).tobytes() == b.ego_motion.tobytes()
+
+
+def test_ego_motion_round_trip_and_version_1_files(tmp_path):
+    path = tmp_path / "runs.h5"
+    moving = make_run(0, [3, 1, 2])
+    moving.ego_motion = np.array([[10.0, 0.0, 0.0], [9.5, 0.0, 0.05], [3.0, 0.2, 0.4]])
+    still = make_run(1, [2, 2])  # unknown ego motion: stored as absent, read as None
+    write_runs(path, [moving, still], RDL, "detection")
+    back = read_runs(path)
+    assert_runs_equal(moving, back[0])
+    assert_runs_equal(still, back[1])
+    with h5py.File(path, "a") as f:  # a version-1 file has no ego_motion datasets
+        f.attrs["format_version"] = 1
+        del f["runs/000000/ego_motion"]
+    assert read_runs(path)[0].ego_motion is None
+
+
+@pytest.mark.parametrize("ego", [np.zeros((2, 3)), np.zeros((3, 2)), np.full((3, 3), np.nan)])
+def test_bad_ego_motion_is_rejected(tmp_path, ego):
+    run = make_run(0, [1, 1, 1])
+    run.ego_motion = ego
+    with pytest.raises(ValueError, match="ego_motion"):
+        write_runs(tmp_path / "x.h5", [run], RDL, "detection")
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_round_trip(tmp_path):

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from precrash_cli.main import main
@@ -40,8 +41,28 @@ def test_bench_tracking_prints_medians(capsys):
     assert "srr" in text and "rdl" in text and "IMM/std" in text
 
 
-def test_recorded_runs_give_the_trackers_their_ego_speed():
-    from precrash_cli.cmd_tracking import ego_motion_of_run
+def test_recorded_runs_give_the_trackers_their_ego_motion():
+    from perception.datasets.h5 import Run
+    from perception.evaluation import RunEgoMotion, ego_motion_of_run
+    from perception.types import PointCloud
 
-    assert ego_motion_of_run({"ego_speed_kmh": 0.0}) is None and ego_motion_of_run({}) is None
-    assert ego_motion_of_run({"ego_speed_kmh": 36.0})() == pytest.approx((10.0, 0.0, 0.0))
+    frames = [PointCloud.empty(0.1 * i) for i in range(3)]
+    truth = np.zeros(3, dtype=[(k, float) for k in ("x", "y", "heading", "speed", "length", "width")])
+
+    def run(scenario, ego=None):
+        return Run(0, "sudden", 0, scenario, "test", np.array([f.t for f in frames]), frames, truth,
+                   np.ones(3, bool), ego)
+
+    assert ego_motion_of_run(run({"ego_speed_kmh": 0.0})) is None and ego_motion_of_run(run({})) is None
+    # files without recorded rows (format 1): the scenario's constant speed straight ahead
+    assert ego_motion_of_run(run({"ego_speed_kmh": 36.0})) == pytest.approx(np.tile([10.0, 0.0, 0.0], (3, 1)))
+    # recorded rows win over the scenario (an impact changes the ego's motion)
+    rows = np.array([[10.0, 0.0, 0.0], [9.0, 0.0, 0.1], [2.0, 0.0, 0.3]])
+    feed = RunEgoMotion(run({"ego_speed_kmh": 36.0}, rows))
+    assert feed.moving
+    seen = []
+    for i in range(3):
+        feed.frame = i
+        seen.append(feed())
+    assert seen == [tuple(r) for r in rows]
+    assert not RunEgoMotion(run({}, np.zeros((3, 3)))).moving

@@ -1,14 +1,17 @@
 """Doppler in the trackers' data association: the track-level gate, the per-detection gate of IMM-EOT on
 sparse sensors, and the radial velocity over ground they use. Hand-made frames with exact geometry."""
 
-import math
-
 import numpy as np
 import pytest
 
 from perception.sensors import SRR
 from perception.tracking import IMMEOTConfig, IMMEOTTracker, StandardTracker
-from perception.tracking.measurement import ClusterConfig, SensorGeometry, extract_clusters, ground_radial_velocity
+from perception.tracking.measurement import (
+    ClusterConfig,
+    SensorGeometry,
+    extract_clusters,
+    ground_radial_velocity,
+)
 from perception.types import POINT_DTYPE, PointCloud
 
 DT = SRR.cycle_time_s

@@ -179,6 +179,17 @@ def test_record_run_matches_dataset_and_stored_scenario_reproduces(rdl_path):
     env.close()
 
 
+def test_recordings_carry_the_ego_motion():
+    run = record_run("sudden", 0, "rdl", "detection", seed=1)
+    rows = run.ego_motion
+    assert rows.shape == (run.n_frames, 3)
+    v0 = run.scenario["ego_speed_kmh"] / 3.6
+    assert rows[0, 0] == pytest.approx(v0) and not rows[:, 1].any()
+    # Sudden's ego drives at its constant speed until the impact changes its motion
+    assert rows[:, 0].max() == pytest.approx(v0)
+    assert np.all(rows[:, 0] <= v0 + 1e-9)
+
+
 def test_paper_srr_two_runs(tmp_path):
     path = record("paper-srr", "srr", "detection", 2, tmp_path / "srr.h5", workers=1, progress=False)
     runs = read_runs(path)
