@@ -28,7 +28,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                                lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16,
                                paste_p=args.paste_p)
         init = None if args.init is None else _weights_path(args.init, "--init")
-        result = train(args.data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
+        data = args.data[0] if len(args.data) == 1 else args.data
+        result = train(data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
     except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
         raise SystemExit(f"precrash train-detector: {err}") from None
     last = result["history"][-1] if result["history"] else {}
@@ -238,7 +239,8 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
 
 def register(groups) -> None:
     t = groups.top.add_parser("train-detector", help="train ComplexYOLO on a recorded HDF5 dataset")
-    t.add_argument("--data", required=True, help="HDF5 runs from `precrash record`, e.g. data/rdl.h5")
+    t.add_argument("--data", required=True, nargs="+",
+                   help="HDF5 runs from `precrash record`, e.g. data/rdl.h5 (several: their splits pooled)")
     t.add_argument("--preset", default="small", choices=["small", "paper"])
     t.add_argument("--dilation", type=int, default=3, help="radar-image dilation size (1 = none)")
     t.add_argument("--epochs", type=int, default=10)

@@ -158,10 +158,10 @@ def cmd_bench_env(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record radar runs of a catalogue into an HDF5 dataset and print a one-paragraph summary."""
-    from precrash_env.recording import dataset_summary, get_catalogue, record
+    from precrash_env.recording import RANDOM_POSES, dataset_summary, get_catalogue, record
 
     try:
-        sensor = args.sensor or get_catalogue(args.catalog).sensor
+        sensor = args.sensor or ("rdl" if args.catalog == RANDOM_POSES else get_catalogue(args.catalog).sensor)
         t0 = time.perf_counter()
         path = record(args.catalog, sensor, args.fidelity, args.runs, args.out, seed=args.seed,
                       workers=args.workers, progress=not args.no_progress)
@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("record", help="record radar runs of a scenario catalogue into an HDF5 dataset")
     r.add_argument("--catalog", required=True,
-                   help="paper-rdl, paper-srr or a family (overlap, passing, crossing, sudden, evasive, mixed)")
+                   help="paper-rdl, paper-srr, a family (overlap, passing, crossing, sudden, evasive, mixed) or "
+                        "random-poses (one car per frame at random poses before a standing sensor)")
     r.add_argument("--sensor", choices=["rdl", "srr"], help="sensor set-up (default: the catalogue's own)")
     r.add_argument("--runs", type=int, required=True)
     r.add_argument("--fidelity", default="detection", choices=["signal", "detection"])

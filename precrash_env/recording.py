@@ -79,13 +79,15 @@ from tqdm import tqdm
 
 import precrash_env  # noqa: F401  (registers the env ids)
 from perception.datasets.h5 import Run, iter_runs, open_info, split_runs, truth_from_states, write_runs
-from perception.radar import FIDELITIES
-from perception.types import POINT_DTYPE, PointCloud
+from perception.radar import FIDELITIES, RadarSimulator, VehicleTarget
+from perception.sensors import get_sensor
+from perception.types import POINT_DTYPE, PointCloud, VehicleState
 from precrash_env.envs import ENV_IDS
 from precrash_env.scenarios import FAMILIES
 
 __all__ = [
     "CATALOGUES",
+    "RANDOM_POSES",
     "SENSORS",
     "TEST_FRACTION",
     "Catalogue",
@@ -187,14 +189,57 @@ CATALOGUES: dict[str, Catalogue] = {
 }
 
 
+# Not an env catalogue: one car per frame at an independent random pose before a standing sensor,
+# the poses the paper catalogues lack (broadside and receding cars anywhere in view), simulated
+# directly; `record --catalog random-poses` writes them like any catalogue.
+RANDOM_POSES = "random-poses"
+POSE_FRAMES_PER_RUN = 40
+POSE_RANGE_M = (4.0, 19.0)
+POSE_AZIMUTH_RAD = 0.9  # +-52 deg of boresight
+POSE_MAX_SPEED_MPS = 8.0
+
+
 def catalogue_names() -> list[str]:
     return list(CATALOGUES)
 
 
 def get_catalogue(name: str) -> Catalogue:
     if not isinstance(name, str) or name not in CATALOGUES:
-        raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names()}")
+        raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names() + [RANDOM_POSES]}")
     return CATALOGUES[name]
+
+
+def _check_catalogue(name: str) -> None:
+    if name != RANDOM_POSES:
+        get_catalogue(name)
+
+
+def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
+    """Run `index` of `RANDOM_POSES`: `POSE_FRAMES_PER_RUN` frames, each one car with its centre 4-19 m
+    from the sensor within +-52 deg of boresight, any heading, 0-8 m/s, 4-5 m x 1.7-2 m; truth valid
+    where the car has a detection. Run seed `seed + index` fixes poses and radar."""
+    run_seed = seed + index
+    rng = np.random.default_rng([run_seed, 17])
+    set_up = get_sensor(sensor)
+    sim = RadarSimulator(set_up, fidelity, seed=run_seed)
+    frames, states = [], []
+    for k in range(POSE_FRAMES_PER_RUN):
+        r, az = rng.uniform(*POSE_RANGE_M), rng.uniform(-POSE_AZIMUTH_RAD, POSE_AZIMUTH_RAD)
+        car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
+                            speed=rng.uniform(0.0, POSE_MAX_SPEED_MPS), length=rng.uniform(4.0, 5.0),
+                            width=rng.uniform(1.7, 2.0), object_id=1)
+        pc = sim.scan([car], t=k * set_up.cycle_time_s)
+        frames.append(pc)
+        states.append(VehicleState(car.x, car.y, car.heading, car.speed, car.length, car.width, object_id=1)
+                      if np.any(pc.object_id == 1) else None)
+    truth, valid = truth_from_states(states)
+    sizes = np.array([len(f) for f in frames], dtype=np.int64)
+    offsets = np.zeros(len(frames) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    scenario = {"poses": "random", "range_m": list(POSE_RANGE_M), "azimuth_deg": float(np.degrees(POSE_AZIMUTH_RAD)),
+                "max_speed_mps": POSE_MAX_SPEED_MPS, "ego_speed_kmh": 0.0}
+    return _RawRun(index, RANDOM_POSES, run_seed, scenario, np.array([f.t for f in frames]), offsets,
+                   np.concatenate([f.data for f in frames]), truth, valid, np.zeros((len(frames), 3)))
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -244,6 +289,8 @@ class _RawRun:
 
 
 def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
+    if catalog == RANDOM_POSES:
+        return _random_pose_raw(index, sensor, fidelity, seed)
     env_id, scenario, run_seed = catalogue_entry(catalog, index, seed)
     config = {"sensor": sensor, "fidelity": fidelity, "observation": {"type": "pointcloud"}, "scenario": scenario}
     env = gym.make(env_id, config=config)
@@ -291,7 +338,7 @@ def record_run(catalog: str, index: int, sensor: str, fidelity: str, seed: int =
     per frame (`Run.ego_motion`, the env's `ego_motion()`). `split` is only a label here;
     `record` assigns the real split.
     """
-    get_catalogue(catalog)
+    _check_catalogue(catalog)
     _check_sensor_fidelity(sensor, fidelity)
     return _record_raw(catalog, _check_int("index", index, 0), sensor, fidelity, _check_int("seed", seed, 0)
                        ).to_run(split)
@@ -344,7 +391,7 @@ def record(
     `split_runs(range(runs), 0.3, seed)`. The same arguments give a bit-identical dataset
     for any `workers`. Missing parent directories of `out` are created.
     """
-    get_catalogue(catalog)
+    _check_catalogue(catalog)
     _check_sensor_fidelity(sensor, fidelity)
     runs = _check_int("runs", runs, 1)
     workers = _check_int("workers", workers, 1)

@@ -22,7 +22,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -219,11 +219,13 @@ def _evenly(samples: list, n: int) -> list:
     return [samples[i] for i in np.linspace(0, len(samples) - 1, n).round().astype(int)]
 
 
-def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: TrainOptions = TrainOptions(),
+def train(data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], out: str | os.PathLike[str],
+          options: TrainOptions = TrainOptions(),
           resume: str | os.PathLike[str] | None = None, progress: bool = True,
           log: Callable[[str], None] = print, samples: tuple[list[Sample], list[Sample]] | None = None,
           init: str | os.PathLike[str] | None = None) -> dict:
-    """Train (or resume) a detector on the runs of `data`; checkpoint to `out` after each epoch.
+    """Train (or resume) a detector on the runs of `data` (one dataset or several of one sensor set-up,
+    their train and test splits pooled); checkpoint to `out` after each epoch.
 
     Returns the final checkpoint payload's ``train`` section (epoch, history, options).
     `samples` = (train, test) replaces reading `data` (used by tests). `init`: weights (a checkpoint or
@@ -232,9 +234,16 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
     """
     bev = BEVConfig(roi=(options.roi_m, options.roi_m), size=(options.image_size, options.image_size))
     sensor = None
+    paths = [data] if isinstance(data, (str, os.PathLike)) else list(data)
+    if not paths:
+        raise ValueError("data must name at least one recorded dataset")
     if samples is None:
-        train_s, test_s = load_samples(data, "train", bev), load_samples(data, "test", bev)
-        sensor = get_sensor(str(open_info(data)["sensor"]))
+        train_s = [x for p in paths for x in load_samples(p, "train", bev)]
+        test_s = [x for p in paths for x in load_samples(p, "test", bev)]
+        sensors = sorted({str(open_info(p)["sensor"]) for p in paths})
+        if len(sensors) > 1:
+            raise ValueError(f"data files must hold one sensor set-up, got {sensors}")
+        sensor = get_sensor(sensors[0])
     else:
         train_s, test_s = samples
     if not train_s:
@@ -244,7 +253,7 @@ def train(data: str | os.PathLike[str], out: str | os.PathLike[str], options: Tr
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
         return _train(train_s, test_s, bev, out, options, resume, progress, log,
-                      os.fspath(data) if samples is None else "<samples>", sensor, init)
+                      "+".join(os.fspath(p) for p in paths) if samples is None else "<samples>", sensor, init)
 
 
 def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:

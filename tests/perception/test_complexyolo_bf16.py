@@ -110,5 +110,8 @@ def test_detector_scenes_benchmark_reports_recalls(capsys):
     main(["--scenes", "3"])
     out = capsys.readouterr().out
     assert "one car" in out and "two cars" in out and "broadside" in out
-    values = [float(line.split()[-4]) for line in out.splitlines() if "of" in line and "cars" in line]
+    lines = out.splitlines()
+    values = [float(line.split()[-4]) for line in lines if "of" in line and "cars" in line and "km/h" not in line]
     assert values and all(0.0 <= v <= 1.0 or math.isnan(v) for v in values)
+    speeds = [float(line.split()[-4]) for line in lines if line.strip().startswith("cars at")]
+    assert len(speeds) == 3 and all(v >= 0.0 or math.isnan(v) for v in speeds)

@@ -18,7 +18,7 @@ from perception.complexyolo.data import Sample, make_batch
 from perception.complexyolo.detector import DetectConfig, bev_to_dict
 from perception.complexyolo.loss import yolo_loss
 from perception.complexyolo.model import ComplexYOLO
-from perception.complexyolo.train import TrainOptions, match_metrics, train
+from perception.complexyolo.train import TrainOptions, best_path, match_metrics, train
 from perception.complexyolo.velocity import (
     SpeedAugmentation,
     VelocityMLP,
@@ -480,3 +480,27 @@ def test_cli_refit_velocity_replaces_only_the_velocity_mlp(samples, tmp_path, ca
         main(["refit-velocity", "--weights", "nope", "--data", str(path), "--out", str(out)])
     with pytest.raises(SystemExit, match="refit-velocity"):
         main(["refit-velocity", "--weights", "rdl", "--data", str(tmp_path / "none.h5"), "--out", str(out)])
+
+
+def test_training_pools_several_datasets_of_one_sensor(samples, tmp_path):
+    from perception.datasets.h5 import Run, truth_from_states, write_runs
+    from perception.types import VehicleState
+
+    def runs_of(chunk, split, rid):
+        frames = [s.pc for s in chunk]
+        truth, valid = truth_from_states([VehicleState(*s.boxes[0, :2], s.boxes[0, 4], s.speeds[0],
+                                                       *s.boxes[0, 2:4]) for s in chunk])
+        return Run(rid, "passing", rid, {}, split, np.array([f.t for f in frames]), frames, truth, valid)
+
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    write_runs(a, [runs_of(samples[:4], "train", 0)], "rdl", "detection")  # no test runs
+    write_runs(b, [runs_of(samples[4:6], "train", 0), runs_of(samples[6:], "test", 1)], "rdl", "detection")
+    out = tmp_path / "pooled.pt"
+    result = train([a, b], out, _options(), progress=False, log=lambda s: None)
+    last = result["history"][-1]
+    assert last["val_gt"] == 2  # validation on b's test run
+    assert load_checkpoint(out)["train"]["epoch"] == 1
+    srr = tmp_path / "srr.h5"
+    write_runs(srr, [runs_of(samples[:2], "train", 0)], "srr", "detection")
+    with pytest.raises(ValueError, match="one sensor"):
+        train([a, srr], tmp_path / "x.pt", _options(), progress=False, log=lambda s: None)

@@ -251,3 +251,28 @@ def test_cli_record(tmp_path, capsys):
 def test_cli_record_unknown_catalogue(tmp_path):
     with pytest.raises(SystemExit, match="unknown catalogue"):
         main(["record", "--catalog", "nope", "--runs", "1", "--out", str(tmp_path / "x.h5"), "--no-progress"])
+
+
+def test_random_pose_catalogue(tmp_path):
+    from perception.types import Part
+    from precrash_env.recording import POSE_FRAMES_PER_RUN, RANDOM_POSES
+
+    path = record(RANDOM_POSES, "rdl", "detection", 3, tmp_path / "poses.h5", seed=4, workers=1, progress=False)
+    runs = read_runs(path)
+    assert [r.family for r in runs] == [RANDOM_POSES] * 3 and [r.seed for r in runs] == [4, 5, 6]
+    headings = []
+    for run in runs:
+        assert run.n_frames == POSE_FRAMES_PER_RUN and not run.ego_motion.any()
+        for pc, rec, ok in zip(run.frames, run.truth, run.truth_valid):
+            assert ok == bool(np.any(pc.object_id == 1))
+            if not ok:
+                continue
+            r, az = math.hypot(rec["x"], rec["y"]), math.atan2(rec["y"], rec["x"])
+            assert 4.0 <= r <= 19.0 and abs(az) <= 0.9 and 0.0 <= rec["speed"] <= 8.0
+            own = (pc.object_id == 1) & (pc.part != Part.GHOST)
+            # the car's own detections (not its multipath ghosts) lie on its box
+            assert np.hypot(pc.x[own] - rec["x"], pc.y[own] - rec["y"]).max() < 0.5 * math.hypot(5.0, 2.0) + 1.0
+            headings.append(rec["heading"])
+    assert np.ptp(headings) > 5.0  # any heading, not the catalogues' few
+    assert record_run(RANDOM_POSES, 1, "rdl", "detection", seed=4).frames[3].data.tobytes() == \
+        runs[1].frames[3].data.tobytes()
