@@ -19,6 +19,7 @@ import numpy as np
 from perception.complexyolo import ComplexYOLODetector
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
+from precrash_env.recording import POSE_AZIMUTH_RAD, POSE_MAX_SPEED_MPS, POSE_RANGE_M
 
 ASPECTS = (("driving at the sensor (< 45 deg)", 0.0, 45.0), ("broadside (45-135 deg)", 45.0, 135.0),
            ("receding (> 135 deg)", 135.0, 180.1))
@@ -26,8 +27,9 @@ SPEEDS_KMH = ((0.0, 10.0), (10.0, 20.0), (20.0, 29.0))
 
 
 def _pose(rng: np.random.Generator) -> tuple[float, float, float, float]:
-    r, az = rng.uniform(4.0, 19.0), rng.uniform(-0.9, 0.9)
-    return r * math.cos(az), r * math.sin(az), rng.uniform(-math.pi, math.pi), rng.uniform(0.0, 8.0)
+    # the poses of the random-poses recordings (the held-out scenes have their own seed)
+    r, az = rng.uniform(*POSE_RANGE_M), rng.uniform(-POSE_AZIMUTH_RAD, POSE_AZIMUTH_RAD)
+    return r * math.cos(az), r * math.sin(az), rng.uniform(-math.pi, math.pi), rng.uniform(0.0, POSE_MAX_SPEED_MPS)
 
 
 def scenes(n: int, seed: int = 123) -> list[tuple[tuple, tuple]]:

@@ -26,7 +26,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
                                val_frames=args.val_frames, train_frames=args.train_frames,
                                lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16,
-                               paste_p=args.paste_p)
+                               paste_p=args.paste_p, speed_augment=not args.no_speed_augment)
         init = None if args.init is None else _weights_path(args.init, "--init")
         data = args.data[0] if len(args.data) == 1 else args.data
         result = train(data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
@@ -262,6 +262,8 @@ def register(groups) -> None:
     t.add_argument("--paste-p", type=float, default=0.0,
                    help="probability of pasting the car of another training frame into a frame (multi-car scenes "
                         "from one-car recordings; 0 = off)")
+    t.add_argument("--no-speed-augment", action="store_true",
+                   help="fit the velocity MLP on the recorded speeds only (velocity.SpeedAugmentation is on by default)")
     t.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast for the forward pass (about 1.6x the frames/s on CPUs with AMX or "
                         "AVX512-BF16; slower elsewhere)")

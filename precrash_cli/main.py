@@ -158,10 +158,10 @@ def cmd_bench_env(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record radar runs of a catalogue into an HDF5 dataset and print a one-paragraph summary."""
-    from precrash_env.recording import RANDOM_POSES, dataset_summary, get_catalogue, record
+    from precrash_env.recording import dataset_summary, default_sensor, record
 
     try:
-        sensor = args.sensor or ("rdl" if args.catalog == RANDOM_POSES else get_catalogue(args.catalog).sensor)
+        sensor = args.sensor or default_sensor(args.catalog)
         t0 = time.perf_counter()
         path = record(args.catalog, sensor, args.fidelity, args.runs, args.out, seed=args.seed,
                       workers=args.workers, progress=not args.no_progress)

@@ -51,6 +51,11 @@ variants evenly. Catalogues:
     ``mixed`` the family is drawn per run and stored as the run's family). Native sensor
     ``srr``.
 
+``random-poses`` (`RANDOM_POSES`) -- not an env catalogue: one car per frame at an
+    independent random pose before a standing sensor (`_random_pose_raw`), simulated
+    directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not know it;
+    `record`, `record_run` and `default_sensor` do.
+
 The sensor set-up is chosen separately (`record(..., sensor=...)`); `Catalogue.sensor`
 is the set-up the catalogue mirrors, the CLI's default.
 
@@ -78,7 +83,14 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import precrash_env  # noqa: F401  (registers the env ids)
-from perception.datasets.h5 import Run, iter_runs, open_info, split_runs, truth_from_states, write_runs
+from perception.datasets.h5 import (
+    Run,
+    iter_runs,
+    open_info,
+    split_runs,
+    truth_from_states,
+    write_runs,
+)
 from perception.radar import FIDELITIES, RadarSimulator, VehicleTarget
 from perception.sensors import get_sensor
 from perception.types import POINT_DTYPE, PointCloud, VehicleState
@@ -95,6 +107,7 @@ __all__ = [
     "catalogue_entry",
     "catalogue_names",
     "dataset_summary",
+    "default_sensor",
     "get_catalogue",
     "record",
     "record_run",
@@ -205,8 +218,14 @@ def catalogue_names() -> list[str]:
 
 def get_catalogue(name: str) -> Catalogue:
     if not isinstance(name, str) or name not in CATALOGUES:
-        raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names() + [RANDOM_POSES]}")
+        hint = f" ({RANDOM_POSES!r} is recorded directly, not an env catalogue)" if name == RANDOM_POSES else ""
+        raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names()}{hint}")
     return CATALOGUES[name]
+
+
+def default_sensor(catalog: str) -> str:
+    """The sensor set-up `catalog` mirrors (the CLI's default): `Catalogue.sensor`, "rdl" for random poses."""
+    return "rdl" if catalog == RANDOM_POSES else get_catalogue(catalog).sensor
 
 
 def _check_catalogue(name: str) -> None:
@@ -387,7 +406,8 @@ def record(
 ) -> Path:
     """Record `runs` runs of `catalog` into the HDF5 dataset `out` (written atomically); returns its path.
 
-    Run i is `catalogue_entry(catalog, i, seed)`; runs are assigned to train / test by
+    Run i is `catalogue_entry(catalog, i, seed)` (for `RANDOM_POSES`: `_random_pose_raw` with run
+    seed `seed + i`); runs are assigned to train / test by
     `split_runs(range(runs), 0.3, seed)`. The same arguments give a bit-identical dataset
     for any `workers`. Missing parent directories of `out` are created.
     """

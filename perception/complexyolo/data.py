@@ -29,7 +29,10 @@ import numpy as np
 import torch
 
 from perception.bev import BEVConfig, dilate, metre_to_pixel, project
-from perception.datasets.h5 import read_runs
+from perception.complexyolo.heading import ego_compensated
+from perception.datasets.h5 import open_info, read_runs
+from perception.evaluation.runs import ego_motion_of_run
+from perception.sensors import get_sensor
 from perception.types import PointCloud
 
 __all__ = ["Augment", "Sample", "augment", "load_samples", "make_batch", "paste", "sample_boxes"]
@@ -74,10 +77,15 @@ def sample_boxes(truth: np.ndarray, valid: bool, bev: BEVConfig) -> tuple[np.nda
 
 
 def load_samples(path: str | os.PathLike[str], split: str | None, bev: BEVConfig) -> list[Sample]:
-    """Every frame of the runs of `split` ("train", "test" or None for all) as samples."""
+    """Every frame of the runs of `split` ("train", "test" or None for all) as samples, the Doppler
+    compensated by each run's ego motion (`ego_motion_of_run`) as evaluation and the env do."""
+    sensor = get_sensor(str(open_info(path)["sensor"]))
     out = []
     for run in read_runs(path, split):
+        ego = ego_motion_of_run(run)
         for i, pc in enumerate(run.frames):
+            if ego is not None and (ego[i, 0] or ego[i, 1]):
+                pc = ego_compensated(pc, (float(ego[i, 0]), float(ego[i, 1])), sensor)
             boxes, speeds = sample_boxes(run.truth[i], bool(run.truth_valid[i]), bev)
             out.append(Sample(pc, boxes, speeds, run.run_id, run.family))
     return out

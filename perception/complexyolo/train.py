@@ -179,14 +179,10 @@ def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sa
                          [r[2] for r in res])
 
 
-def _fit_velocity(samples: list[Sample], options: TrainOptions, sensor: RadarSensor | None,
+def _fit_velocity(samples: list[Sample], seed: int, speed_augment: bool, sensor: RadarSensor | None,
                   log: Callable[[str], None], what: str) -> VelocityMLP:
     """The velocity MLP fitted on the ground-truth boxes of `samples`, with `SpeedAugmentation` for
-    `sensor` when `options.speed_augment` (and a sensor is known)."""
-    return _fit_velocity_mlp(samples, options.seed, options.speed_augment, sensor, log, what)
-
-
-def _fit_velocity_mlp(samples, seed, speed_augment, sensor, log, what) -> VelocityMLP:
+    `sensor` when `speed_augment` (and a sensor is known)."""
     data = velocity_training_set((s.pc, s.boxes, s.speeds) for s in samples)
     augment = SpeedAugmentation.for_sensor(sensor) if speed_augment and sensor is not None else None
     velocity, v_rmse = fit_velocity_mlp(data, None, seed=seed, augment=augment)
@@ -201,12 +197,14 @@ def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str]
     boxes of the training runs of `data` (with `SpeedAugmentation` for its sensor unless
     `speed_augment` is False) and write the result to `out` atomically; everything else is kept and
     the refit is noted under "velocity_refit". Returns the path written."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an integer, got {seed!r}")
     ck = load_checkpoint(weights)
     samples = load_samples(data, "train", bev_from_dict(ck["bev"]))
     if not any(s.boxes.shape[0] for s in samples):
         raise ValueError(f"{data}: no training frame holds a target box to fit the velocity MLP on")
     sensor = get_sensor(str(open_info(data)["sensor"]))
-    velocity = _fit_velocity_mlp(samples, int(seed), bool(speed_augment), sensor, log, "refitted")
+    velocity = _fit_velocity(samples, seed, bool(speed_augment), sensor, log, "refitted")
     payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
     payload["velocity"] = velocity.state_dict()
     payload["velocity_refit"] = {"data": os.fspath(data), "seed": int(seed), "speed_augment": bool(speed_augment)}
@@ -224,8 +222,9 @@ def train(data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], out: 
           resume: str | os.PathLike[str] | None = None, progress: bool = True,
           log: Callable[[str], None] = print, samples: tuple[list[Sample], list[Sample]] | None = None,
           init: str | os.PathLike[str] | None = None) -> dict:
-    """Train (or resume) a detector on the runs of `data` (one dataset or several of one sensor set-up,
-    their train and test splits pooled); checkpoint to `out` after each epoch.
+    """Train (or resume) a detector on the runs of `data`: one dataset, or several of one sensor set-up
+    (the train runs of all files train, the test runs of all files validate); checkpoint to `out`
+    after each epoch.
 
     Returns the final checkpoint payload's ``train`` section (epoch, history, options).
     `samples` = (train, test) replaces reading `data` (used by tests). `init`: weights (a checkpoint or
@@ -269,7 +268,7 @@ def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tup
     mcfg, model, velocity = networks_from_checkpoint(ck)
     log(f"initialised from {path}")
     if options.refit_velocity:
-        velocity = _fit_velocity(train_s, options, sensor, log, "refitted")
+        velocity = _fit_velocity(train_s, options.seed, options.speed_augment, sensor, log, "refitted")
     return mcfg, model, velocity
 
 
@@ -290,13 +289,13 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
             best = {}
         log(f"resumed from {resume} after epoch {start - 1}")
         if options.refit_velocity:
-            velocity = _fit_velocity(train_s, options, sensor, log, "refitted")
+            velocity = _fit_velocity(train_s, options.seed, options.speed_augment, sensor, log, "refitted")
     else:
         boxes = np.concatenate([s.boxes for s in train_s if s.boxes.shape[0]] or [np.zeros((0, 5))])
         anchors = kmeans_anchors(boxes, np.random.default_rng([options.seed, 1]))
         mcfg = preset(options.preset, anchors=anchors)
         model = ComplexYOLO(mcfg)
-        velocity = _fit_velocity(train_s, options, sensor, log, "fitted")
+        velocity = _fit_velocity(train_s, options.seed, options.speed_augment, sensor, log, "fitted")
         log("anchors (l, w, heading deg): " + ", ".join(f"({a[0]:.2f}, {a[1]:.2f}, {math.degrees(a[2]):.0f})"
                                                           for a in anchors))
         start, history, best = 1, [], {}

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from perception.radar.detection import wrap_velocity
 from perception.types import PointCloud
 
 __all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "VelocityMLP", "VelocityTrainingSet",
@@ -100,9 +101,7 @@ def velocity_training_set(frames: Iterable[tuple[PointCloud, np.ndarray, np.ndar
         inside = points_in_boxes(pc, b) if len(pc) else np.zeros((b.shape[0], 0), dtype=bool)
         k, i = np.nonzero(inside)
         d = np.asarray(pc.doppler, dtype=np.float64)[i]
-        count = inside.sum(1)
-        mean = np.bincount(k, weights=d, minlength=b.shape[0]) / np.maximum(count, 1)
-        feats.append(velocity_features(b, mean))
+        feats.append(velocity_features(b, mean_doppler_in_boxes(pc, b)[0]))
         speeds.append(np.asarray(sp, dtype=np.float64).reshape(-1))
         det_box.append(k + n)
         det_doppler.append(d)
@@ -122,16 +121,19 @@ class SpeedAugmentation:
     v_unambiguous: float = float("inf")
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.max_speed) and self.max_speed > 0):
-            raise ValueError(f"max_speed must be a finite speed > 0 m/s, got {self.max_speed!r}")
-        if not self.v_unambiguous > 0:
-            raise ValueError(f"v_unambiguous must be > 0 m/s, got {self.v_unambiguous!r}")
+        for name in ("max_speed", "v_unambiguous"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not v > 0:
+                raise ValueError(f"{name} must be a speed > 0 m/s, got {v!r}")
+        if not np.isfinite(self.max_speed):
+            raise ValueError(f"max_speed must be finite, got {self.max_speed!r}")
 
     @classmethod
     def for_sensor(cls, sensor) -> SpeedAugmentation:
-        """Speeds up to where the wheel tops (twice the car's speed) reach the unambiguous velocity of
-        `sensor` (a `RadarSensor`; RDL: 8.1 m/s = 29 km/h), at most `MAX_AUGMENTED_SPEED_MPS`. Beyond,
-        aliased wheel returns make the mean Doppler ambiguous: the MLP cannot tell those speeds apart."""
+        """Car speeds up to half the unambiguous velocity of `sensor` (a `RadarSensor`), where the wheel
+        tops (twice the car's speed) reach it, at most `MAX_AUGMENTED_SPEED_MPS`: for the RDL (16.3 m/s
+        unambiguous) cars up to 8.1 m/s = 29 km/h. Beyond, aliased wheel returns make the mean Doppler
+        ambiguous: the MLP cannot tell those speeds apart."""
         v = float(sensor.max_unambiguous_velocity_mps)
         return cls(min(MAX_AUGMENTED_SPEED_MPS, 0.5 * v), v)
 
@@ -143,8 +145,7 @@ class SpeedAugmentation:
         scale = np.where(moving, new / np.where(moving, np.abs(s), 1.0), 1.0)
         d = data.det_doppler * scale[data.det_box]
         if np.isfinite(self.v_unambiguous):
-            v = self.v_unambiguous
-            d = (d + v) % (2.0 * v) - v
+            d = wrap_velocity(d, self.v_unambiguous)
         count = np.bincount(data.det_box, minlength=s.size)
         mean = np.bincount(data.det_box, weights=d, minlength=s.size) / np.maximum(count, 1)
         feats = data.features.copy()
@@ -165,6 +166,8 @@ def fit_velocity_mlp(features: np.ndarray | VelocityTrainingSet, speeds: np.ndar
         if speeds is not None:
             raise ValueError("speeds must be None when features is a VelocityTrainingSet (it holds them)")
         features, speeds = data.features, data.speeds
+    if augment is not None and not isinstance(augment, SpeedAugmentation):
+        raise TypeError(f"augment must be a SpeedAugmentation or None, got {type(augment).__name__}")
     if augment is not None and data is None:
         raise ValueError("augment needs the detections of each box: pass a VelocityTrainingSet")
     x = torch.as_tensor(np.asarray(features, dtype=np.float32))

@@ -155,9 +155,11 @@ def _check_ego_motion(ego: Any, n: int, where: str, error: type[ValueError] = Va
     if ego is None:
         return None
     arr = np.asarray(ego, dtype=np.float64)
-    if arr.shape != (n, 3) or not np.isfinite(arr).all():
-        raise error(f"{where}: ego_motion must be None or a finite (n_frames, 3) = ({n}, 3) array of vx, vy m/s "
+    if arr.shape != (n, 3):
+        raise error(f"{where}: ego_motion must be None or an (n_frames, 3) = ({n}, 3) array of vx, vy m/s "
                     f"and yaw rate rad/s, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise error(f"{where}: ego_motion holds non-finite values (rows {np.flatnonzero(~np.isfinite(arr).all(1))[:5].tolist()})")
     return arr
 
 

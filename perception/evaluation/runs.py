@@ -7,13 +7,10 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from perception.datasets.h5 import Run
-from perception.evaluation.metrics import RunSequence
+from perception.evaluation.metrics import MPS_TO_KMH, RunSequence
 from perception.types import Perceiver, VehicleState
 
 __all__ = ["RunEgoMotion", "ego_motion_of_run", "perceive_run", "perceive_runs", "run_label", "truths_from_run"]
-
-KMH = 1.0 / 3.6
-
 
 def ego_motion_of_run(run: Run) -> np.ndarray | None:
     """(n_frames, 3) vx, vy m/s and yaw rate rad/s of the ego in its own frame per frame of `run`.
@@ -21,15 +18,15 @@ def ego_motion_of_run(run: Run) -> np.ndarray | None:
     The recorded rows (`Run.ego_motion`, format 2), else, for files without them, the
     scenario's `ego_speed_kmh` straight ahead: the scenarios keep the ego at that constant
     speed, and `precrash record` leaves it idle (an impact then goes unseen). None when the
-    ego stands still in every frame (no compensation to do)."""
+    ego stands still and does not turn in any frame (nothing to compensate)."""
     if not isinstance(run, Run):
         raise TypeError(f"run must be a perception.datasets.h5.Run, got {type(run).__name__}")
     if run.ego_motion is not None:
         rows = np.asarray(run.ego_motion, dtype=np.float64)
     else:
         rows = np.zeros((run.n_frames, 3))
-        rows[:, 0] = float(run.scenario.get("ego_speed_kmh", 0.0)) * KMH
-    return rows if np.any(rows[:, :2]) else None
+        rows[:, 0] = float(run.scenario.get("ego_speed_kmh", 0.0)) / MPS_TO_KMH
+    return rows if np.any(rows) else None
 
 
 class RunEgoMotion:
@@ -38,6 +35,7 @@ class RunEgoMotion:
 
     def __init__(self, run: Run) -> None:
         self.rows = ego_motion_of_run(run)
+        self.run_id, self.n_frames = run.run_id, run.n_frames
         self.frame = 0
 
     @property
@@ -85,6 +83,9 @@ def perceive_run(perceiver: Perceiver, run: Run,
     `ego`: the run's `RunEgoMotion` the perceiver was given as its `ego_motion`, moved to each frame."""
     if ego is not None and not isinstance(ego, RunEgoMotion):
         raise TypeError(f"ego must be a RunEgoMotion or None, got {type(ego).__name__}")
+    if ego is not None and (ego.run_id, ego.n_frames) != (run.run_id, run.n_frames):
+        raise ValueError(f"ego is the RunEgoMotion of run {ego.run_id} ({ego.n_frames} frames), not of run "
+                         f"{run.run_id} ({run.n_frames} frames)")
     if not isinstance(perceiver, Perceiver):
         raise TypeError(f"perceiver must follow perception.types.Perceiver, got {type(perceiver).__name__}")
     perceiver.reset()
@@ -100,7 +101,8 @@ def perceive_run(perceiver: Perceiver, run: Run,
 
 
 def perceive_runs(make_perceiver: Callable[[], Perceiver], runs: Iterable[Run]) -> list[RunSequence]:
-    """`perceive_run` for each run with one perceiver (reset between runs)."""
+    """`perceive_run` for each run with one perceiver (reset between runs), without ego motion: for
+    recordings with a standing sensor (see `RunEgoMotion` for the others)."""
     p = make_perceiver()
     return [perceive_run(p, r) for r in runs]
 

@@ -18,7 +18,7 @@ from perception.complexyolo.data import Sample, make_batch
 from perception.complexyolo.detector import DetectConfig, bev_to_dict
 from perception.complexyolo.loss import yolo_loss
 from perception.complexyolo.model import ComplexYOLO
-from perception.complexyolo.train import TrainOptions, best_path, match_metrics, train
+from perception.complexyolo.train import TrainOptions, match_metrics, train
 from perception.complexyolo.velocity import (
     SpeedAugmentation,
     VelocityMLP,
@@ -504,3 +504,31 @@ def test_training_pools_several_datasets_of_one_sensor(samples, tmp_path):
     write_runs(srr, [runs_of(samples[:2], "train", 0)], "srr", "detection")
     with pytest.raises(ValueError, match="one sensor"):
         train([a, srr], tmp_path / "x.pt", _options(), progress=False, log=lambda s: None)
+
+
+def test_training_samples_are_ego_compensated_like_evaluation(samples, tmp_path):
+    from perception.complexyolo.data import load_samples
+    from perception.datasets.h5 import Run, truth_from_states, write_runs
+    from perception.types import VehicleState
+
+    ve = 6.0
+    frames, driving = [s.pc for s in samples], []
+    for f in frames:
+        d = f.data.copy()
+        d["doppler"] -= ve * np.cos(d["azimuth"])  # what a radar driving at 6 m/s measures
+        driving.append(PointCloud(d, f.t))
+    truth, valid = truth_from_states([VehicleState(*s.boxes[0, :2], s.boxes[0, 4], s.speeds[0], *s.boxes[0, 2:4])
+                                      for s in samples])
+    times = np.array([f.t for f in frames])
+    path = tmp_path / "moving.h5"
+    write_runs(path, [Run(0, "sudden", 0, {}, "train", times, driving, truth, valid, np.tile([ve, 0.0, 0.0], (8, 1)))],
+               "rdl", "detection")
+    loaded = load_samples(path, "train", BEVConfig(size=(128, 128)))
+    for got, want in zip(loaded, frames):
+        np.testing.assert_allclose(got.pc.doppler, want.doppler, atol=1e-5)  # float32 storage
+    with pytest.raises(TypeError, match="augment"):
+        fit_velocity_mlp(velocity_training_set((s.pc, s.boxes, s.speeds) for s in samples), None, seed=0,
+                         augment="yes")
+    for bad in ({"max_speed": True}, {"v_unambiguous": "16"}, {"max_speed": float("inf")}):
+        with pytest.raises(ValueError, match="max_speed|v_unambiguous"):
+            SpeedAugmentation(**bad)

@@ -66,3 +66,26 @@ def test_recorded_runs_give_the_trackers_their_ego_motion():
         seen.append(feed())
     assert seen == [tuple(r) for r in rows]
     assert not RunEgoMotion(run({}, np.zeros((3, 3)))).moving
+    turning = np.zeros((3, 3))
+    turning[1, 2] = 0.2  # turning on the spot: the trackers need the yaw rate
+    assert RunEgoMotion(run({}, turning)).moving
+
+
+def test_perceive_run_refuses_another_runs_ego_motion():
+    from perception.datasets.h5 import Run
+    from perception.evaluation import RunEgoMotion, perceive_run
+    from perception.sensors import SRR
+    from perception.tracking import StandardTracker
+    from perception.types import PointCloud
+
+    def run(rid, n):
+        frames = [PointCloud.empty(0.1 * i) for i in range(n)]
+        truth = np.zeros(n, dtype=[(k, float) for k in ("x", "y", "heading", "speed", "length", "width")])
+        return Run(rid, "sudden", 0, {"ego_speed_kmh": 36.0}, "test", np.array([f.t for f in frames]), frames,
+                   truth, np.zeros(n, bool))
+
+    a, b = run(0, 3), run(1, 5)
+    feed = RunEgoMotion(a)
+    with pytest.raises(ValueError, match="run 0"):
+        perceive_run(StandardTracker(SRR, ego_motion=feed), b, ego=feed)
+    assert len(perceive_run(StandardTracker(SRR, ego_motion=feed), a, ego=feed).estimates) == 3
