@@ -251,14 +251,9 @@ def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int) -> _RawR
         frames.append(pc)
         states.append(VehicleState(car.x, car.y, car.heading, car.speed, car.length, car.width, object_id=1)
                       if np.any(pc.object_id == 1) else None)
-    truth, valid = truth_from_states(states)
-    sizes = np.array([len(f) for f in frames], dtype=np.int64)
-    offsets = np.zeros(len(frames) + 1, dtype=np.int64)
-    np.cumsum(sizes, out=offsets[1:])
     scenario = {"poses": "random", "range_m": list(POSE_RANGE_M), "azimuth_deg": float(np.degrees(POSE_AZIMUTH_RAD)),
                 "max_speed_mps": POSE_MAX_SPEED_MPS, "ego_speed_kmh": 0.0}
-    return _RawRun(index, RANDOM_POSES, run_seed, scenario, np.array([f.t for f in frames]), offsets,
-                   np.concatenate([f.data for f in frames]), truth, valid, np.zeros((len(frames), 3)))
+    return _RawRun.of(index, RANDOM_POSES, run_seed, scenario, frames, states, np.zeros((len(frames), 3)))
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -300,6 +295,17 @@ class _RawRun:
     truth_valid: np.ndarray
     ego_motion: np.ndarray
 
+    @classmethod
+    def of(cls, run_id: int, family: str, seed: int, scenario: dict[str, Any], frames: list[PointCloud],
+           states: list[VehicleState | None], ego_motion: np.ndarray) -> _RawRun:
+        """The raw run of `frames` with the target state (or None) of each."""
+        truth, valid = truth_from_states(states)
+        offsets = np.zeros(len(frames) + 1, dtype=np.int64)
+        np.cumsum([len(f) for f in frames], out=offsets[1:])
+        detections = np.concatenate([f.data for f in frames]) if frames else np.zeros(0, dtype=POINT_DTYPE)
+        return cls(run_id, family, seed, scenario, np.array([f.t for f in frames], dtype=np.float64), offsets,
+                   detections, truth, valid, ego_motion)
+
     def to_run(self, split: str) -> Run:
         o = self.frame_offset
         frames = [PointCloud(self.detections[o[i]:o[i + 1]], t) for i, t in enumerate(self.frame_time)]
@@ -338,14 +344,8 @@ def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int)
                 done = terminated or truncated
     finally:
         env.close()
-    truth, valid = truth_from_states(states)
-    sizes = np.array([len(f) for f in frames], dtype=np.int64)
-    offsets = np.zeros(len(frames) + 1, dtype=np.int64)
-    np.cumsum(sizes, out=offsets[1:])
-    detections = np.concatenate([f.data for f in frames]) if frames else np.zeros(0, dtype=POINT_DTYPE)
-    return _RawRun(index, str(info["family"]), run_seed, dict(info["scenario"]),
-                   np.array([f.t for f in frames], dtype=np.float64), offsets, detections, truth, valid,
-                   np.array(ego_motion, dtype=np.float64).reshape(-1, 3))
+    return _RawRun.of(index, str(info["family"]), run_seed, dict(info["scenario"]), frames, states,
+                      np.array(ego_motion, dtype=np.float64).reshape(-1, 3))
 
 
 def record_run(catalog: str, index: int, sensor: str, fidelity: str, seed: int = 0, split: str = "train") -> Run:

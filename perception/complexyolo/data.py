@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from perception.bev import BEVConfig, dilate, metre_to_pixel, project
-from perception.complexyolo.heading import ego_compensated
+from perception.complexyolo.heading import ego_compensated_frames
 from perception.datasets.h5 import open_info, read_runs
 from perception.evaluation.runs import ego_motion_of_run
 from perception.sensors import get_sensor
@@ -82,10 +82,7 @@ def load_samples(path: str | os.PathLike[str], split: str | None, bev: BEVConfig
     sensor = get_sensor(str(open_info(path)["sensor"]))
     out = []
     for run in read_runs(path, split):
-        ego = ego_motion_of_run(run)
-        for i, pc in enumerate(run.frames):
-            if ego is not None and (ego[i, 0] or ego[i, 1]):
-                pc = ego_compensated(pc, (float(ego[i, 0]), float(ego[i, 1])), sensor)
+        for i, pc in enumerate(ego_compensated_frames(run.frames, ego_motion_of_run(run), sensor)):
             boxes, speeds = sample_boxes(run.truth[i], bool(run.truth_valid[i]), bev)
             out.append(Sample(pc, boxes, speeds, run.run_id, run.family))
     return out

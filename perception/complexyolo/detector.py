@@ -37,6 +37,7 @@ from perception.complexyolo.encoding import decode
 from perception.complexyolo.heading import (
     HeadingConfig,
     ego_compensated,
+    ego_compensated_frames,
     resolve_heading,
 )
 from perception.complexyolo.model import ComplexYOLO
@@ -264,13 +265,7 @@ class ComplexYOLODetector:
         compensates each frame's Doppler as `update` does with the `ego_motion` callable (which
         this method does not call)."""
         pcs = [self._variant(pc) if self._variant is not None else pc for pc in pointclouds]
-        if ego_motion is not None:
-            ego = np.asarray(ego_motion, dtype=np.float64)
-            if ego.shape != (len(pcs), 3):
-                raise ValueError(f"ego_motion must be None or an (n_frames, 3) = ({len(pcs)}, 3) array, "
-                                 f"got shape {ego.shape}")
-            pcs = [ego_compensated(pc, (float(e[0]), float(e[1])), self.sensor) if e[0] or e[1] else pc
-                   for pc, e in zip(pcs, ego)]
+        pcs = ego_compensated_frames(pcs, ego_motion, self.sensor)
         return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,
                              self.heading)
 

@@ -90,9 +90,8 @@ def detect_run(detector: ComplexYOLODetector, run: Run) -> RunSequence:
     ego motion, `ego_motion_of_run`) and pair it with the visible truth."""
     detector.reset()
     ego = ego_motion_of_run(run)
-    results = detector.frames(run.frames, ego)
-    estimates = [estimates_from_boxes(*r, None if ego is None else (float(e[0]), float(e[1])))
-                 for r, e in zip(results, ego if ego is not None else [None] * len(results))]
+    velocity = [None] * run.n_frames if ego is None else [(float(vx), float(vy)) for vx, vy, _ in ego]
+    estimates = [estimates_from_boxes(*r, v) for r, v in zip(detector.frames(run.frames, ego), velocity)]
     return RunSequence(run.run_id, run.family, estimates, _visible_truths(run, detector),
                        np.asarray(run.frame_time), run_label(run), dict(run.scenario))
 

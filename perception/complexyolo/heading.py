@@ -52,7 +52,7 @@ from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["HeadingConfig", "box_velocities", "ego_compensated", "resolve_heading"]
+__all__ = ["HeadingConfig", "box_velocities", "ego_compensated", "ego_compensated_frames", "resolve_heading"]
 
 _RIDGE = 1e-6  # regularises A^T A (per detection count) when the angular spread is ~0
 
@@ -185,3 +185,15 @@ def ego_compensated(pc: PointCloud, sensor_velocity: tuple[float, float], sensor
     d = pc.data.copy()
     d["doppler"] = d["doppler"] + v[0] * np.cos(phi) + v[1] * np.sin(phi)
     return PointCloud(d, pc.t)
+
+
+def ego_compensated_frames(pcs: list[PointCloud], ego_motion: np.ndarray | None,
+                           sensor: RadarSensor | None = None) -> list[PointCloud]:
+    """`ego_compensated` of each frame with its row of `ego_motion` ((n_frames, 3) vx, vy m/s, yaw
+    rate rad/s, as `Run.ego_motion`; None: a standing sensor, the frames as they are)."""
+    if ego_motion is None:
+        return list(pcs)
+    ego = np.asarray(ego_motion, dtype=np.float64)
+    if ego.shape != (len(pcs), 3):
+        raise ValueError(f"ego_motion must be None or an (n_frames, 3) = ({len(pcs)}, 3) array, got shape {ego.shape}")
+    return [ego_compensated(pc, (float(e[0]), float(e[1])), sensor) for pc, e in zip(pcs, ego)]

@@ -49,9 +49,14 @@ def mean_doppler_in_boxes(pc: PointCloud, boxes: np.ndarray, margin: float = BOX
     if len(pc) == 0 or b.shape[0] == 0:
         return np.zeros(b.shape[0]), np.zeros(b.shape[0], dtype=np.int64)
     inside = points_in_boxes(pc, b, margin)
+    return _mean_doppler(inside, pc), inside.sum(1)
+
+
+def _mean_doppler(inside: np.ndarray, pc: PointCloud) -> np.ndarray:
+    """Mean Doppler of the detections each row of the (K, N) mask `inside` selects (0 where none)."""
     count = inside.sum(1)
     total = (inside * pc.doppler[None, :]).sum(1)
-    return np.where(count > 0, total / np.maximum(count, 1), 0.0), count
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
 def velocity_features(boxes: np.ndarray, mean_doppler: np.ndarray) -> np.ndarray:
@@ -101,7 +106,7 @@ def velocity_training_set(frames: Iterable[tuple[PointCloud, np.ndarray, np.ndar
         inside = points_in_boxes(pc, b) if len(pc) else np.zeros((b.shape[0], 0), dtype=bool)
         k, i = np.nonzero(inside)
         d = np.asarray(pc.doppler, dtype=np.float64)[i]
-        feats.append(velocity_features(b, mean_doppler_in_boxes(pc, b)[0]))
+        feats.append(velocity_features(b, _mean_doppler(inside, pc)))
         speeds.append(np.asarray(sp, dtype=np.float64).reshape(-1))
         det_box.append(k + n)
         det_doppler.append(d)

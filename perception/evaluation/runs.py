@@ -12,6 +12,7 @@ from perception.types import Perceiver, VehicleState
 
 __all__ = ["RunEgoMotion", "ego_motion_of_run", "perceive_run", "perceive_runs", "run_label", "truths_from_run"]
 
+
 def ego_motion_of_run(run: Run) -> np.ndarray | None:
     """(n_frames, 3) vx, vy m/s and yaw rate rad/s of the ego in its own frame per frame of `run`.
 
