@@ -11,7 +11,9 @@ import math
 import numpy as np
 import scipy.fft
 
-from benchmarks.timing import median_ms
+import statistics
+
+from benchmarks.timing import interleaved_ms, median_ms, median_ratio
 from perception.radar import LinkBudget, RadarSimulator, VehicleTarget
 from perception.radar.cube import chirp_times, synthesize_cube, synthesize_range_doppler
 from perception.sensors import RDL, SPEED_OF_LIGHT, SRR
@@ -41,17 +43,21 @@ def naive_cube(sensor, sc, link, sensor_z: float) -> np.ndarray:
     return cube
 
 
-def run(repeats: int = 5) -> dict[str, float]:
+def run(repeats: int = 11) -> dict[str, float]:
     sim = RadarSimulator(RDL, "signal", seed=0)
     sc = sim.scatterers(CAR, RDL.mounts[0])
     rng = np.random.default_rng(0)
     cube = synthesize_cube(RDL, sc, sim.link, rng, sensor_z=0.3)
     out = {"scatterers": float(len(sc))}
-    out["signal_frame_ms"] = 1e3 * _median_time(lambda: sim.scan(CAR), repeats)
-    out["synthesis_ms"] = 1e3 * _median_time(lambda: synthesize_cube(RDL, sc, sim.link, rng, sensor_z=0.3), repeats)
-    out["range_doppler_ms"] = 1e3 * _median_time(lambda: synthesize_range_doppler(RDL, sc, sim.link, rng, sensor_z=0.3),
-                                                 repeats)
-    out["fftn_floor_ms"] = 1e3 * _median_time(lambda: scipy.fft.fftn(cube, axes=(0, 1), workers=-1), repeats)
+    # round by round, so that the ratios compare calls that saw the same machine
+    times = interleaved_ms({
+        "fftn_floor_ms": lambda: scipy.fft.fftn(cube, axes=(0, 1), workers=-1),
+        "signal_frame_ms": lambda: sim.scan(CAR),
+        "synthesis_ms": lambda: synthesize_cube(RDL, sc, sim.link, rng, sensor_z=0.3),
+        "range_doppler_ms": lambda: synthesize_range_doppler(RDL, sc, sim.link, rng, sensor_z=0.3),
+    }, repeats)
+    out.update({name: statistics.median(t) for name, t in times.items()})
+    out["frame_over_floor"] = median_ratio(times, "signal_frame_ms", "fftn_floor_ms")
     sub = sc.select(np.arange(min(40, len(sc))))  # the loop is slow: time 40 scatterers, scale linearly
     out["naive_loop_ms"] = 1e3 * _median_time(lambda: naive_cube(RDL, sub, LinkBudget(), 0.3), 1) * len(sc) / len(sub)
     for sensor in (RDL, SRR):
@@ -65,7 +71,7 @@ def format_results(r: dict[str, float]) -> str:
     return "\n".join([
         f"signal fidelity, RDL 256 x 512 x 16, one car at 8 m ({r['scatterers']:.0f} scatterers):",
         f"  frame (synthesis + FFTs + CFAR + peaks)  {r['signal_frame_ms']:8.1f} ms   "
-        f"= {r['signal_frame_ms'] / r['fftn_floor_ms']:.1f} x the fftn floor",
+        f"= {r['frame_over_floor']:.1f} x the fftn floor (median of per-round ratios)",
         f"  IF cube synthesis alone (with noise)     {r['synthesis_ms']:8.1f} ms",
         f"  fused synthesis + range/Doppler FFTs     {r['range_doppler_ms']:8.1f} ms",
         f"  scipy.fft.fftn of the cube (floor)       {r['fftn_floor_ms']:8.1f} ms",

@@ -19,7 +19,7 @@ import numpy as np
 from perception.complexyolo import ComplexYOLODetector
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
-from precrash_env.recording import POSE_AZIMUTH_RAD, POSE_MAX_SPEED_MPS, POSE_RANGE_M
+from precrash_env.recording import POSE_CATALOGUES, RANDOM_POSES
 
 ASPECTS = (("driving at the sensor (< 45 deg)", 0.0, 45.0), ("broadside (45-135 deg)", 45.0, 135.0),
            ("receding (> 135 deg)", 135.0, 180.1))
@@ -28,8 +28,9 @@ SPEEDS_KMH = ((0.0, 10.0), (10.0, 20.0), (20.0, 29.0))
 
 def _pose(rng: np.random.Generator) -> tuple[float, float, float, float]:
     # the poses of the random-poses recordings (the held-out scenes have their own seed)
-    r, az = rng.uniform(*POSE_RANGE_M), rng.uniform(-POSE_AZIMUTH_RAD, POSE_AZIMUTH_RAD)
-    return r * math.cos(az), r * math.sin(az), rng.uniform(-math.pi, math.pi), rng.uniform(0.0, POSE_MAX_SPEED_MPS)
+    poses = POSE_CATALOGUES[RANDOM_POSES]
+    r, az = rng.uniform(*poses.range_m), rng.uniform(-poses.azimuth_rad, poses.azimuth_rad)
+    return r * math.cos(az), r * math.sin(az), rng.uniform(-math.pi, math.pi), rng.uniform(0.0, poses.max_speed_mps)
 
 
 def scenes(n: int, seed: int = 123) -> list[tuple[tuple, tuple]]:

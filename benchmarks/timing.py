@@ -19,3 +19,24 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 0) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1) -> dict[str, list[float]]:
+    """Wall times (ms) of each of `fns`, called in turn `repeats` times (after `warmup` untimed rounds), so that
+    every round sees the same machine: on a shared CPU whose speed drifts, the ratio of two functions is best
+    taken round by round (`median_ratio`)."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats!r}")
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for k in range(warmup + repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            if k >= warmup:
+                times[name].append(1e3 * (time.perf_counter() - t0))
+    return times
+
+
+def median_ratio(times: dict[str, list[float]], num: str, den: str) -> float:
+    """Median over rounds of times[num] / times[den] (from `interleaved_ms`)."""
+    return statistics.median(a / b for a, b in zip(times[num], times[den], strict=True))

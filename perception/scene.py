@@ -136,11 +136,25 @@ class Scatterers:
         t = np.asarray(t, dtype=float)
         tt = t[None, :] if t.ndim else t
         col = (lambda a: a[:, None]) if t.ndim else (lambda a: a)
-        phi = col(self.phi0) - col(self.omega) * tt
-        c = col(self.rho) * np.cos(phi)
-        return (col(self.x) + col(self.vx) * tt + col(self.ux) * c,
-                col(self.y) + col(self.vy) * tt + col(self.uy) * c,
-                col(self.z) + col(self.rho) * np.sin(phi))
+        rot = np.flatnonzero(self.rho)
+        if t.ndim == 0 or len(rot) == len(self):
+            phi = col(self.phi0) - col(self.omega) * tt
+            c = col(self.rho) * np.cos(phi)
+            return (col(self.x) + col(self.vx) * tt + col(self.ux) * c,
+                    col(self.y) + col(self.vy) * tt + col(self.uy) * c,
+                    col(self.z) + col(self.rho) * np.sin(phi))
+        # many times, some points fixed to the body: the rotation terms only where rho != 0 (the same
+        # values: a body point's rotation term is 0)
+        x, y = self.x[:, None] + self.vx[:, None] * tt, self.y[:, None] + self.vy[:, None] * tt
+        z = np.repeat(self.z[:, None], tt.shape[1], axis=1)
+        if len(rot):
+            phi = self.phi0[rot, None] - self.omega[rot, None] * tt
+            rho = self.rho[rot, None]
+            c = rho * np.cos(phi)
+            x[rot] += self.ux[rot, None] * c
+            y[rot] += self.uy[rot, None] * c
+            z[rot] += rho * np.sin(phi)
+        return x, y, z
 
     def velocities(self, t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Horizontal velocity of every point at time t (m/s)."""
@@ -157,8 +171,14 @@ class Scatterers:
     def ranges(self, t: np.ndarray | float, sensor_z: float = 0.0) -> np.ndarray:
         """Path range (m): the one-way distance times the path factor."""
         x, y, z = self.positions(t)
-        pf = self.path_factor[:, None] if np.ndim(t) else self.path_factor
-        return pf * np.sqrt(x * x + y * y + (z - sensor_z) ** 2)
+        r = np.multiply(x, x, out=x)  # in place: x, y, z are this call's own arrays
+        r += np.multiply(y, y, out=y)
+        z -= sensor_z
+        r += np.multiply(z, z, out=z)
+        np.sqrt(r, out=r)
+        if np.any(self.path_factor != 1.0):
+            r *= self.path_factor[:, None] if np.ndim(t) else self.path_factor
+        return r
 
     def azimuth(self, t: float = 0.0) -> np.ndarray:
         x, y, _ = self.positions(t)

@@ -58,6 +58,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     )
     from perception.datasets.h5 import DatasetError, open_info, read_runs
     from perception.evaluation import (
+        evaluate_sequences,
         format_interval_table,
         format_run_table,
         write_json,
@@ -128,8 +129,11 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
             res, sq = evaluate_detector(det, runs, gate=args.gate)
             results[(v, d)], seqs[(v, d)] = res, sq
             t = res.total()
-            print(f"{label}: RMSE x {t.rmse_x:.3f} m, y {t.rmse_y:.3f} m, heading {t.rmse_heading_deg:.2f} deg, "
-                  f"speed {t.rmse_speed_kmh:.2f} km/h, FN {t.fn}/{t.frames} ({100 * t.fn_rate:.2f} %), FP {t.fp}")
+            # the orientation alone, front and back not told apart (a single frame often cannot)
+            axial = evaluate_sequences(sq, gate=args.gate, heading_mode="axial").total().rmse_heading_deg
+            print(f"{label}: RMSE x {t.rmse_x:.3f} m, y {t.rmse_y:.3f} m, heading {t.rmse_heading_deg:.2f} deg "
+                  f"(modulo 180: {axial:.2f}), speed {t.rmse_speed_kmh:.2f} km/h, FN {t.fn}/{t.frames} "
+                  f"({100 * t.fn_rate:.2f} %), FP {t.fp}")
     nodil = None
     if args.nodil_checkpoint:
         try:

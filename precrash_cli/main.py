@@ -232,13 +232,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=5)
     b.set_defaults(func=cmd_bench_env)
     b = benches.add_parser("radar", help="signal and detection fidelity frame times vs the FFT floor")
-    b.add_argument("--repeats", type=int, default=5)
+    b.add_argument("--repeats", type=int, default=11)
     b.set_defaults(func=cmd_bench_radar)
 
     r = sub.add_parser("record", help="record radar runs of a scenario catalogue into an HDF5 dataset")
     r.add_argument("--catalog", required=True,
                    help="paper-rdl, paper-srr, a family (overlap, passing, crossing, sudden, evasive, mixed) or "
-                        "random-poses (one car per frame at random poses before a standing sensor)")
+                        "random-poses / random-poses-near (one car per frame at random poses before a standing sensor, "
+                        "4-19 m / 2-7 m)")
     r.add_argument("--sensor", choices=["rdl", "srr"], help="sensor set-up (default: the catalogue's own)")
     r.add_argument("--runs", type=int, required=True)
     r.add_argument("--fidelity", default="detection", choices=["signal", "detection"])

@@ -51,10 +51,11 @@ variants evenly. Catalogues:
     ``mixed`` the family is drawn per run and stored as the run's family). Native sensor
     ``srr``.
 
-``random-poses`` (`RANDOM_POSES`) -- not an env catalogue: one car per frame at an
-    independent random pose before a standing sensor (`_random_pose_raw`), simulated
-    directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not know it;
-    `record`, `record_run` and `default_sensor` do.
+``random-poses``, ``random-poses-near`` (`POSE_CATALOGUES`) -- not env catalogues: one car
+    per frame at an independent random pose before a standing sensor (`_random_pose_raw`),
+    centres 4-19 m within +-52 deg, or 2-7 m within +-80 deg (cars beside the sensor),
+    simulated directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not
+    know them; `record`, `record_run` and `default_sensor` do.
 
 The sensor set-up is chosen separately (`record(..., sensor=...)`); `Catalogue.sensor`
 is the set-up the catalogue mirrors, the CLI's default.
@@ -100,6 +101,9 @@ from precrash_env.scenarios import FAMILIES
 __all__ = [
     "CATALOGUES",
     "RANDOM_POSES",
+    "RANDOM_POSES_NEAR",
+    "POSE_CATALOGUES",
+    "PoseCatalogue",
     "SENSORS",
     "TEST_FRACTION",
     "Catalogue",
@@ -202,14 +206,32 @@ CATALOGUES: dict[str, Catalogue] = {
 }
 
 
-# Not an env catalogue: one car per frame at an independent random pose before a standing sensor,
-# the poses the paper catalogues lack (broadside and receding cars anywhere in view), simulated
-# directly; `record --catalog random-poses` writes them like any catalogue.
-RANDOM_POSES = "random-poses"
+# Not env catalogues: one car per frame at an independent random pose before a standing sensor, the poses
+# the paper catalogues lack (broadside and receding cars anywhere in view; turning cars beside the sensor),
+# simulated directly; `record --catalog random-poses` writes them like any catalogue.
+@dataclass(frozen=True)
+class PoseCatalogue:
+    """Random single-car poses: centre range and bearing uniform in `range_m` x +-`azimuth_rad`, any heading,
+    speed uniform in 0..`max_speed_mps`, 4-5 m x 1.7-2 m; a pose whose box comes nearer than
+    `min_clearance_m` to the sensor (a car on the sensor) is drawn again. `salt` keeps the catalogues'
+    random streams apart."""
+
+    name: str
+    range_m: tuple[float, float]
+    azimuth_rad: float
+    max_speed_mps: float
+    min_clearance_m: float
+    salt: int
+
+
 POSE_FRAMES_PER_RUN = 40
-POSE_RANGE_M = (4.0, 19.0)
-POSE_AZIMUTH_RAD = 0.9  # +-52 deg of boresight
-POSE_MAX_SPEED_MPS = 8.0
+POSE_CATALOGUES = {c.name: c for c in (
+    PoseCatalogue("random-poses", (4.0, 19.0), 0.9, 8.0, 0.0, 17),  # +-52 deg of boresight
+    # the near field: centres 2-7 m out to +-80 deg, so cars beside the sensor, half out of view, as the
+    # evasive turns bring them (where most near-field heading error of the catalogue-trained weights lies)
+    PoseCatalogue("random-poses-near", (2.0, 7.0), 1.4, 8.0, 0.5, 18),
+)}
+RANDOM_POSES, RANDOM_POSES_NEAR = POSE_CATALOGUES
 
 
 def catalogue_names() -> list[str]:
@@ -218,42 +240,52 @@ def catalogue_names() -> list[str]:
 
 def get_catalogue(name: str) -> Catalogue:
     if not isinstance(name, str) or name not in CATALOGUES:
-        hint = f" ({RANDOM_POSES!r} is recorded directly, not an env catalogue)" if name == RANDOM_POSES else ""
+        hint = f" ({name!r} is recorded directly, not an env catalogue)" if name in POSE_CATALOGUES else ""
         raise ValueError(f"unknown catalogue {name!r}; known: {catalogue_names()}{hint}")
     return CATALOGUES[name]
 
 
 def default_sensor(catalog: str) -> str:
-    """The sensor set-up `catalog` mirrors (the CLI's default): `Catalogue.sensor`, "rdl" for random poses."""
-    return "rdl" if catalog == RANDOM_POSES else get_catalogue(catalog).sensor
+    """The sensor set-up `catalog` mirrors (the CLI's default): `Catalogue.sensor`, "rdl" for the pose catalogues."""
+    return "rdl" if catalog in POSE_CATALOGUES else get_catalogue(catalog).sensor
 
 
 def _check_catalogue(name: str) -> None:
-    if name != RANDOM_POSES:
+    if name not in POSE_CATALOGUES:
         get_catalogue(name)
 
 
-def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
-    """Run `index` of `RANDOM_POSES`: `POSE_FRAMES_PER_RUN` frames, each one car with its centre 4-19 m
-    from the sensor within +-52 deg of boresight, any heading, 0-8 m/s, 4-5 m x 1.7-2 m; truth valid
-    where the car has a detection. Run seed `seed + index` fixes poses and radar."""
+def _box_clearance(x: float, y: float, heading: float, length: float, width: float) -> float:
+    """Distance from the sensor (the origin) to the nearest point of the box (0 inside it)."""
+    c, s = np.cos(heading), np.sin(heading)
+    along, across = -(c * x + s * y), -(-s * x + c * y)  # the origin in the box frame
+    return float(np.hypot(max(abs(along) - 0.5 * length, 0.0), max(abs(across) - 0.5 * width, 0.0)))
+
+
+def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int, poses: PoseCatalogue) -> _RawRun:
+    """Run `index` of the pose catalogue `poses`: `POSE_FRAMES_PER_RUN` frames, each one car at a pose drawn
+    as `PoseCatalogue` says; truth valid where the car has a detection. Run seed `seed + index` fixes poses
+    and radar."""
     run_seed = seed + index
-    rng = np.random.default_rng([run_seed, 17])
+    rng = np.random.default_rng([run_seed, poses.salt])
     set_up = get_sensor(sensor)
     sim = RadarSimulator(set_up, fidelity, seed=run_seed)
     frames, states = [], []
     for k in range(POSE_FRAMES_PER_RUN):
-        r, az = rng.uniform(*POSE_RANGE_M), rng.uniform(-POSE_AZIMUTH_RAD, POSE_AZIMUTH_RAD)
-        car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
-                            speed=rng.uniform(0.0, POSE_MAX_SPEED_MPS), length=rng.uniform(4.0, 5.0),
-                            width=rng.uniform(1.7, 2.0), object_id=1)
+        while True:
+            r, az = rng.uniform(*poses.range_m), rng.uniform(-poses.azimuth_rad, poses.azimuth_rad)
+            car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
+                                speed=rng.uniform(0.0, poses.max_speed_mps), length=rng.uniform(4.0, 5.0),
+                                width=rng.uniform(1.7, 2.0), object_id=1)
+            if _box_clearance(car.x, car.y, car.heading, car.length, car.width) >= poses.min_clearance_m:
+                break
         pc = sim.scan([car], t=k * set_up.cycle_time_s)
         frames.append(pc)
         states.append(VehicleState(car.x, car.y, car.heading, car.speed, car.length, car.width, object_id=1)
                       if np.any(pc.object_id == 1) else None)
-    scenario = {"poses": "random", "range_m": list(POSE_RANGE_M), "azimuth_deg": float(np.degrees(POSE_AZIMUTH_RAD)),
-                "max_speed_mps": POSE_MAX_SPEED_MPS, "ego_speed_kmh": 0.0}
-    return _RawRun.of(index, RANDOM_POSES, run_seed, scenario, frames, states, np.zeros((len(frames), 3)))
+    scenario = {"poses": "random", "range_m": list(poses.range_m), "azimuth_deg": float(np.degrees(poses.azimuth_rad)),
+                "max_speed_mps": poses.max_speed_mps, "min_clearance_m": poses.min_clearance_m, "ego_speed_kmh": 0.0}
+    return _RawRun.of(index, poses.name, run_seed, scenario, frames, states, np.zeros((len(frames), 3)))
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -314,8 +346,8 @@ class _RawRun:
 
 
 def _record_raw(catalog: str, index: int, sensor: str, fidelity: str, seed: int) -> _RawRun:
-    if catalog == RANDOM_POSES:
-        return _random_pose_raw(index, sensor, fidelity, seed)
+    if catalog in POSE_CATALOGUES:
+        return _random_pose_raw(index, sensor, fidelity, seed, POSE_CATALOGUES[catalog])
     env_id, scenario, run_seed = catalogue_entry(catalog, index, seed)
     config = {"sensor": sensor, "fidelity": fidelity, "observation": {"type": "pointcloud"}, "scenario": scenario}
     env = gym.make(env_id, config=config)
@@ -406,7 +438,7 @@ def record(
 ) -> Path:
     """Record `runs` runs of `catalog` into the HDF5 dataset `out` (written atomically); returns its path.
 
-    Run i is `catalogue_entry(catalog, i, seed)` (for `RANDOM_POSES`: `_random_pose_raw` with run
+    Run i is `catalogue_entry(catalog, i, seed)` (for a pose catalogue: `_random_pose_raw` with run
     seed `seed + i`); runs are assigned to train / test by
     `split_runs(range(runs), 0.3, seed)`. The same arguments give a bit-identical dataset
     for any `workers`. Missing parent directories of `out` are created.

@@ -22,12 +22,13 @@ import math
 import os
 import threading
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import scipy.fft
 import scipy.sparse
 
-from perception.radar.dsp import WindowSpec, fft_weights
+from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
 
@@ -121,7 +122,8 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
             cube += circular_gaussian_noise(rng, np.empty_like(cube))
         return cube
     cube = np.empty((ns, nm, nk), dtype=np.complex64)
-    _run(_CubeJob(sensor, cube, view, rng if noise else None))
+    job = _CubeJob(sensor, cube, view, rng if noise else None)
+    _share(job.n_blocks, job.block)
     return cube
 
 
@@ -129,38 +131,77 @@ def synthesize_range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudg
                              t0: float = 0.0, sensor_z: float = 0.0, window: WindowSpec = "hann") -> np.ndarray:
     """(n_samples, n_chirps, n_virtual) complex64 range-Doppler cube of one frame: what
     `dsp.doppler_fft(dsp.range_fft(synthesize_cube(...), window), window)` gives for the same `rng` state
-    (to float32 rounding), in fewer passes over memory: each block of chirps is weighted by both windows
-    and range-transformed while in the cache, then one Doppler FFT runs in place."""
+    (to float32 rounding), in fewer passes over memory (`range_doppler_power`)."""
+    return range_doppler_power(sensor, sc, link, rng, t0, sensor_z, window)[0]
+
+
+def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator,
+                        t0: float = 0.0, sensor_z: float = 0.0, window: WindowSpec = "hann"
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(`synthesize_range_doppler`'s cube, its `dsp.noncoherent_power` map), equal to those two calls bit for bit.
+
+    Each block of chirps is weighted by both windows and range-transformed while in the cache; then each
+    block of range rows is Doppler-transformed in place and integrated over the antennas while in the
+    cache; both stages are shared by up to `_THREADS` threads."""
     ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
     w_range, _ = fft_weights(window, ns, ns, False)
     w_doppler, shift = fft_weights(window, nm, nm, True)
     cube = np.empty((ns, nm, nk), dtype=np.complex64)
     job = _CubeJob(sensor, cube, _in_view(sensor, sc, link, t0, sensor_z), rng,
                    weights=np.outer(w_range, w_doppler).astype(np.float32))
-    _run(job)
-    out = scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1)
-    return np.fft.fftshift(out, axes=1) if shift else out
+    _share(job.n_blocks, job.block)
+    if shift:  # an odd chirp count: the shift could not be folded into the window
+        cube = np.fft.fftshift(scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1), axes=1)
+        return cube, noncoherent_power(cube)
+    power = np.empty((ns, nm), dtype=np.float32)
+    rows = max(1, _BLOCK_BYTES // (4 * nm * nk * 8))  # range rows per task: a quarter of a cube block
+
+    def doppler_rows(i: int, ws: "_Workspace") -> None:
+        part = cube[i * rows:(i + 1) * rows]
+        out = scipy.fft.fft(part, axis=1, overwrite_x=True, workers=1)
+        if not np.shares_memory(out, part):  # pragma: no cover - scipy transforms a contiguous block in place
+            part[...] = out
+        power[i * rows:(i + 1) * rows] = noncoherent_power(part)
+
+    _share(-(-ns // rows), doppler_rows)
+    return cube, power
 
 
-def _run(job: "_CubeJob") -> None:
-    """Run the job's blocks on up to `_THREADS` threads; an exception in any of them is re-raised here."""
+def _share(n_tasks: int, task: Callable[[int, "_Workspace"], None]) -> None:
+    """Run task(i, workspace) for i = 0 .. n_tasks - 1 on up to `_THREADS` threads (numpy and scipy release the
+    GIL in the heavy steps), each task once; an exception in any of them stops the others' next tasks and is
+    re-raised here."""
+    lock = threading.Lock()
+    state = {"next": 0}
     failure: list[BaseException] = []
+
+    def worker() -> None:
+        with _workspace() as ws:
+            while True:
+                with lock:
+                    i = state["next"]
+                    state["next"] += 1
+                if i >= n_tasks:
+                    return
+                task(i, ws)
 
     def helper() -> None:
         try:
-            job.run()
+            worker()
         except BaseException as exc:  # re-raised in the calling thread
             failure.append(exc)
-            job.cancel()
+            with lock:
+                state["next"] = n_tasks
 
     helpers = [threading.Thread(target=helper, name=f"radar-cube-{i}", daemon=True)
-               for i in range(min(_THREADS, job.n_blocks) - 1)]
+               for i in range(min(_THREADS, n_tasks) - 1)]
     for thread in helpers:
         thread.start()
     try:
-        job.run()
+        worker()
     except BaseException:
-        job.cancel()
+        with lock:
+            state["next"] = n_tasks
         raise
     finally:
         for thread in helpers:
@@ -287,8 +328,8 @@ def _nufft_plan(ns: int) -> tuple[int, float, np.ndarray]:
 
 
 class _CubeJob:
-    """One cube, block of chirps by block of chirps; `run()` may be called from several threads at once
-    (they share the blocks, each block is written to `cube` once).
+    """One cube, block of chirps by block of chirps: `block(b, workspace)` writes block b, and several threads
+    may write different blocks at once (`_share`).
 
     Signal, a type-1 non-uniform FFT over fast time: s[n, m, k] = sum_i c_i[m] a_i[k] exp(j 2 pi nu_i[m] n),
     nu = beat * R_i(t_m) cycles per sample, c the amplitude and slow-time phase, a the antenna phases. With
@@ -325,24 +366,9 @@ class _CubeJob:
         if rng is not None:  # one generator per block, so that threads need not draw in order
             seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
             self.rngs = [np.random.Generator(np.random.PCG64(s)) for s in seed.spawn(self.n_blocks)]
-        self.next_block = 0
-        self.lock = threading.Lock()
 
-    def cancel(self) -> None:
-        with self.lock:
-            self.next_block = self.n_blocks
-
-    def run(self) -> None:
-        with _workspace() as ws:
-            while True:
-                with self.lock:
-                    b = self.next_block
-                    self.next_block += 1
-                if b >= self.n_blocks:
-                    return
-                self._block(b, ws)
-
-    def _block(self, b: int, ws: _Workspace) -> None:
+    def block(self, b: int, ws: _Workspace) -> None:
+        """Write block `b` of chirps into the cube."""
         ns, nm, nk = self.sensor.n_samples, self.sensor.n_chirps, self.sensor.n_virtual
         b0, b1 = b * self.bc, min((b + 1) * self.bc, nm)
         buf = ws.flat("cube-block", ns * (b1 - b0) * nk, np.complex64).reshape(ns, b1 - b0, nk)

@@ -10,7 +10,7 @@ import numpy as np
 
 from perception.radar import dsp
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
-from perception.radar.cube import LinkBudget, synthesize_range_doppler
+from perception.radar.cube import LinkBudget, range_doppler_power
 from perception.radar.detection import detect, rcs_estimate
 from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
 from perception.sensors import Mount, RadarSensor
@@ -116,8 +116,7 @@ class RadarSimulator:
 
     def _signal(self, sc: Scatterers, mount: Mount) -> dict[str, np.ndarray]:
         p = self.processing
-        rd = synthesize_range_doppler(self.sensor, sc, self.link, self.rng, sensor_z=mount.z, window=p.window)
-        power = dsp.noncoherent_power(rd)
+        rd, power = range_doppler_power(self.sensor, sc, self.link, self.rng, sensor_z=mount.z, window=p.window)
         cfar = ca_cfar_2d if p.cfar == "ca" else os_cfar_2d
         mask, noise, _ = cfar(power, guard=p.guard, train=p.train, pfa=p.pfa, n_integrated=self.sensor.n_virtual)
         det = dsp.detections_from_peaks(power, mask, noise, rd, self.sensor, method=p.azimuth_method,

@@ -82,7 +82,7 @@ def test_cli_prints_tables_ii_iii_iv_with_the_paper(dataset, tmp_path, capsys):
     for needle in ("Table II (ours", "Paper Table II", "Table III (ours)", "Paper Table III", "Table IV (ours",
                    "Paper Table IV", "NativeDB-DIL-3", "WheelExtDB-DIL-1", "NativeDB-OL-DIL-3", "RGB-DIL-3",
                    "RGB-own-model", "NativeDB-OL-RGB-model", "trained and run with DIL-1",
-                   "13.94", "false negative"):
+                   "13.94", "false negative", "(modulo 180: "):
         assert needle in text, needle
     data = json.loads(out_json.read_text())
     assert set(data["results"]) >= {"NativeDB-DIL-3", "NativeDB-DIL-1", "WheelExtDB-DIL-3", "RGB-DIL-1-runtime-overlap",

@@ -347,6 +347,20 @@ def test_fused_range_doppler_synthesis_equals_the_ffts_of_the_if_cube(window):
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-6 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("sensor", [SMALL_RDL, RDL])
+def test_range_doppler_power_is_the_cube_and_its_noncoherent_power(sensor):
+    """The fused path (Doppler FFT and antenna integration per block of range rows, in threads) gives the
+    same cube and the same power map, bit for bit, as the cube and `dsp.noncoherent_power` of it."""
+    from perception.radar import dsp
+    from perception.radar.cube import range_doppler_power, synthesize_range_doppler
+
+    sc = _car_scene(sensor, 4)
+    rd, power = range_doppler_power(sensor, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
+    want = synthesize_range_doppler(sensor, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
+    assert np.array_equal(rd, want)
+    assert power.shape == rd.shape[:2] and np.array_equal(power, dsp.noncoherent_power(want))
+
+
 def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
     """A car wholly behind the sensor has scatterers but no cell in view: only false alarms, no crash."""
     from perception.radar import RadarSimulator
@@ -373,3 +387,26 @@ def test_group_max_is_unique_plus_the_stable_lexsort_rule():
         np.testing.assert_array_equal(cells, ref_cells)
         np.testing.assert_array_equal(inv, ref_inv)
         np.testing.assert_array_equal(best, ref)
+
+
+def test_share_runs_every_task_once_and_reraises_a_worker_error():
+    import threading
+
+    from perception.radar.cube import _share
+
+    seen, lock = [], threading.Lock()
+
+    def task(i, ws):
+        with lock:
+            seen.append(i)
+
+    _share(9, task)
+    assert sorted(seen) == list(range(9))
+
+    def failing(i, ws):
+        if i == 2:
+            raise ValueError("block 2 failed")
+
+    with pytest.raises(ValueError, match="block 2 failed"):
+        _share(6, failing)
+    _share(0, task)  # nothing to do: no thread, no error

@@ -253,14 +253,16 @@ def test_cli_record_unknown_catalogue(tmp_path):
         main(["record", "--catalog", "nope", "--runs", "1", "--out", str(tmp_path / "x.h5"), "--no-progress"])
 
 
-def test_random_pose_catalogue(tmp_path):
+@pytest.mark.parametrize("name", ["random-poses", "random-poses-near"])
+def test_random_pose_catalogue(tmp_path, name):
     from perception.types import Part
-    from precrash_env.recording import POSE_FRAMES_PER_RUN, RANDOM_POSES
+    from precrash_env.recording import POSE_CATALOGUES, POSE_FRAMES_PER_RUN
 
-    path = record(RANDOM_POSES, "rdl", "detection", 3, tmp_path / "poses.h5", seed=4, workers=1, progress=False)
+    poses = POSE_CATALOGUES[name]
+    path = record(name, "rdl", "detection", 3, tmp_path / "poses.h5", seed=4, workers=1, progress=False)
     runs = read_runs(path)
-    assert [r.family for r in runs] == [RANDOM_POSES] * 3 and [r.seed for r in runs] == [4, 5, 6]
-    headings = []
+    assert [r.family for r in runs] == [name] * 3 and [r.seed for r in runs] == [4, 5, 6]
+    headings, bearings = [], []
     for run in runs:
         assert run.n_frames == POSE_FRAMES_PER_RUN and not run.ego_motion.any()
         for pc, rec, ok in zip(run.frames, run.truth, run.truth_valid):
@@ -268,11 +270,19 @@ def test_random_pose_catalogue(tmp_path):
             if not ok:
                 continue
             r, az = math.hypot(rec["x"], rec["y"]), math.atan2(rec["y"], rec["x"])
-            assert 4.0 <= r <= 19.0 and abs(az) <= 0.9 and 0.0 <= rec["speed"] <= 8.0
+            assert poses.range_m[0] <= r <= poses.range_m[1] and abs(az) <= poses.azimuth_rad
+            assert 0.0 <= rec["speed"] <= poses.max_speed_mps
+            # the sensor lies outside the box, at least the clearance away: the origin in the box frame
+            c, s = math.cos(rec["heading"]), math.sin(rec["heading"])
+            along, across = abs(c * rec["x"] + s * rec["y"]), abs(-s * rec["x"] + c * rec["y"])
+            gap = math.hypot(max(along - 0.5 * rec["length"], 0.0), max(across - 0.5 * rec["width"], 0.0))
+            assert gap >= poses.min_clearance_m - 1e-9
             own = (pc.object_id == 1) & (pc.part != Part.GHOST)
             # the car's own detections (not its multipath ghosts) lie on its box
             assert np.hypot(pc.x[own] - rec["x"], pc.y[own] - rec["y"]).max() < 0.5 * math.hypot(5.0, 2.0) + 1.0
             headings.append(rec["heading"])
+            bearings.append(abs(az))
     assert np.ptp(headings) > 5.0  # any heading, not the catalogues' few
-    assert record_run(RANDOM_POSES, 1, "rdl", "detection", seed=4).frames[3].data.tobytes() == \
+    assert max(bearings) > 0.8 * poses.azimuth_rad  # the whole bearing interval, not boresight only
+    assert record_run(name, 1, "rdl", "detection", seed=4).frames[3].data.tobytes() == \
         runs[1].frames[3].data.tobytes()
