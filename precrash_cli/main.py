@@ -238,8 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("record", help="record radar runs of a scenario catalogue into an HDF5 dataset")
     r.add_argument("--catalog", required=True,
                    help="paper-rdl, paper-srr, a family (overlap, passing, crossing, sudden, evasive, mixed) or "
-                        "random-poses / random-poses-near (one car per frame at random poses before a standing sensor, "
-                        "4-19 m / 2-7 m)")
+                        "random-poses / random-poses-near / random-poses-edge (one car per frame at random poses before a "
+                        "standing sensor: 4-19 m, 2-7 m, or at the edge of the view)")
     r.add_argument("--sensor", choices=["rdl", "srr"], help="sensor set-up (default: the catalogue's own)")
     r.add_argument("--runs", type=int, required=True)
     r.add_argument("--fidelity", default="detection", choices=["signal", "detection"])

@@ -51,10 +51,10 @@ variants evenly. Catalogues:
     ``mixed`` the family is drawn per run and stored as the run's family). Native sensor
     ``srr``.
 
-``random-poses``, ``random-poses-near`` (`POSE_CATALOGUES`) -- not env catalogues: one car
-    per frame at an independent random pose before a standing sensor (`_random_pose_raw`),
-    centres 4-19 m within +-52 deg, or 2-7 m within +-80 deg (cars beside the sensor),
-    simulated directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not
+``random-poses``, ``random-poses-near``, ``random-poses-edge`` (`POSE_CATALOGUES`) -- not env
+    catalogues: one car per frame at an independent random pose before a standing sensor
+    (`_random_pose_raw`), centres 4-19 m within +-52 deg, 2-7 m within +-80 deg (cars beside
+    the sensor), or 6-20 m at 48-72 deg (cars at the edge of the RDL's view), simulated directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not
     know them; `record`, `record_run` and `default_sensor` do.
 
 The sensor set-up is chosen separately (`record(..., sensor=...)`); `Catalogue.sensor`
@@ -102,6 +102,7 @@ __all__ = [
     "CATALOGUES",
     "RANDOM_POSES",
     "RANDOM_POSES_NEAR",
+    "RANDOM_POSES_EDGE",
     "POSE_CATALOGUES",
     "PoseCatalogue",
     "SENSORS",
@@ -207,11 +208,13 @@ CATALOGUES: dict[str, Catalogue] = {
 
 
 # Not env catalogues: one car per frame at an independent random pose before a standing sensor, the poses
-# the paper catalogues lack (broadside and receding cars anywhere in view; turning cars beside the sensor),
-# simulated directly; `record --catalog random-poses` writes them like any catalogue.
+# the paper catalogues lack (broadside and receding cars anywhere in view; turning cars beside the sensor;
+# cars entering the field of view at its edge), simulated directly; `record --catalog random-poses` writes
+# them like any catalogue.
 @dataclass(frozen=True)
 class PoseCatalogue:
-    """Random single-car poses: centre range and bearing uniform in `range_m` x +-`azimuth_rad`, any heading,
+    """Random single-car poses: centre range uniform in `range_m`, bearing uniform in +-`azimuth_rad` (or, with
+    `min_azimuth_rad` > 0, its magnitude uniform in [min_azimuth_rad, azimuth_rad], either side), any heading,
     speed uniform in 0..`max_speed_mps`, 4-5 m x 1.7-2 m; a pose whose box comes nearer than
     `min_clearance_m` to the sensor (a car on the sensor) is drawn again. `salt` keeps the catalogues'
     random streams apart."""
@@ -222,6 +225,21 @@ class PoseCatalogue:
     max_speed_mps: float
     min_clearance_m: float
     salt: int
+    min_azimuth_rad: float = 0.0
+
+    def draw(self, rng: np.random.Generator) -> VehicleTarget:
+        """One car (object id 1) at a pose of this catalogue."""
+        while True:
+            r = rng.uniform(*self.range_m)
+            if self.min_azimuth_rad > 0.0:
+                az = rng.uniform(self.min_azimuth_rad, self.azimuth_rad) * rng.choice((-1.0, 1.0))
+            else:
+                az = rng.uniform(-self.azimuth_rad, self.azimuth_rad)
+            car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
+                                speed=rng.uniform(0.0, self.max_speed_mps), length=rng.uniform(4.0, 5.0),
+                                width=rng.uniform(1.7, 2.0), object_id=1)
+            if _box_clearance(car.x, car.y, car.heading, car.length, car.width) >= self.min_clearance_m:
+                return car
 
 
 POSE_FRAMES_PER_RUN = 40
@@ -230,8 +248,11 @@ POSE_CATALOGUES = {c.name: c for c in (
     # the near field: centres 2-7 m out to +-80 deg, so cars beside the sensor, half out of view, as the
     # evasive turns bring them (where most near-field heading error of the catalogue-trained weights lies)
     PoseCatalogue("random-poses-near", (2.0, 7.0), 1.4, 8.0, 0.5, 18),
+    # the edge of the RDL's +-60 deg view, 6-20 m out: centres at 48-72 deg, cars partly in view, as a
+    # crossing car enters it (the catalogue-trained weights missed most of those frames)
+    PoseCatalogue("random-poses-edge", (6.0, 20.0), 1.25, 8.0, 0.5, 19, min_azimuth_rad=0.84),
 )}
-RANDOM_POSES, RANDOM_POSES_NEAR = POSE_CATALOGUES
+RANDOM_POSES, RANDOM_POSES_NEAR, RANDOM_POSES_EDGE = POSE_CATALOGUES
 
 
 def catalogue_names() -> list[str]:
@@ -272,19 +293,14 @@ def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int, poses: P
     sim = RadarSimulator(set_up, fidelity, seed=run_seed)
     frames, states = [], []
     for k in range(POSE_FRAMES_PER_RUN):
-        while True:
-            r, az = rng.uniform(*poses.range_m), rng.uniform(-poses.azimuth_rad, poses.azimuth_rad)
-            car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
-                                speed=rng.uniform(0.0, poses.max_speed_mps), length=rng.uniform(4.0, 5.0),
-                                width=rng.uniform(1.7, 2.0), object_id=1)
-            if _box_clearance(car.x, car.y, car.heading, car.length, car.width) >= poses.min_clearance_m:
-                break
+        car = poses.draw(rng)
         pc = sim.scan([car], t=k * set_up.cycle_time_s)
         frames.append(pc)
         states.append(VehicleState(car.x, car.y, car.heading, car.speed, car.length, car.width, object_id=1)
                       if np.any(pc.object_id == 1) else None)
     scenario = {"poses": "random", "range_m": list(poses.range_m), "azimuth_deg": float(np.degrees(poses.azimuth_rad)),
-                "max_speed_mps": poses.max_speed_mps, "min_clearance_m": poses.min_clearance_m, "ego_speed_kmh": 0.0}
+                "min_azimuth_deg": float(np.degrees(poses.min_azimuth_rad)), "max_speed_mps": poses.max_speed_mps,
+                "min_clearance_m": poses.min_clearance_m, "ego_speed_kmh": 0.0}
     return _RawRun.of(index, poses.name, run_seed, scenario, frames, states, np.zeros((len(frames), 3)))
 
 

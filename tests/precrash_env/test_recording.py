@@ -253,7 +253,7 @@ def test_cli_record_unknown_catalogue(tmp_path):
         main(["record", "--catalog", "nope", "--runs", "1", "--out", str(tmp_path / "x.h5"), "--no-progress"])
 
 
-@pytest.mark.parametrize("name", ["random-poses", "random-poses-near"])
+@pytest.mark.parametrize("name", ["random-poses", "random-poses-near", "random-poses-edge"])
 def test_random_pose_catalogue(tmp_path, name):
     from perception.types import Part
     from precrash_env.recording import POSE_CATALOGUES, POSE_FRAMES_PER_RUN
@@ -270,7 +270,7 @@ def test_random_pose_catalogue(tmp_path, name):
             if not ok:
                 continue
             r, az = math.hypot(rec["x"], rec["y"]), math.atan2(rec["y"], rec["x"])
-            assert poses.range_m[0] <= r <= poses.range_m[1] and abs(az) <= poses.azimuth_rad
+            assert poses.range_m[0] <= r <= poses.range_m[1] and poses.min_azimuth_rad <= abs(az) <= poses.azimuth_rad
             assert 0.0 <= rec["speed"] <= poses.max_speed_mps
             # the sensor lies outside the box, at least the clearance away: the origin in the box frame
             c, s = math.cos(rec["heading"]), math.sin(rec["heading"])
@@ -283,6 +283,7 @@ def test_random_pose_catalogue(tmp_path, name):
             headings.append(rec["heading"])
             bearings.append(abs(az))
     assert np.ptp(headings) > 5.0  # any heading, not the catalogues' few
-    assert max(bearings) > 0.8 * poses.azimuth_rad  # the whole bearing interval, not boresight only
+    lo, hi = poses.min_azimuth_rad, poses.azimuth_rad
+    assert max(bearings) > hi - 0.2 * (hi - lo) and min(bearings) < lo + 0.2 * (hi - lo)  # the whole interval
     assert record_run(name, 1, "rdl", "detection", seed=4).frames[3].data.tobytes() == \
         runs[1].frames[3].data.tobytes()
