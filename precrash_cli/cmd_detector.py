@@ -89,7 +89,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         raise SystemExit(f"{name}: {args.data} has no runs in split {args.split!r}")
     sensor = get_sensor(info["sensor"])
     detect = None
-    if args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta:
+    if args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta or args.no_ghost_filter:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
             ref = (base(args.checkpoint) if base else ComplexYOLODetector.from_pretrained(args.pretrained)).detect
@@ -99,7 +99,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
             detect = dataclasses.replace(
                 ref, **({} if args.score_threshold is None else {"score_threshold": args.score_threshold}),
                 **({"resolve_heading": False} if args.no_heading_fix else {}),
-                **({"bf16": True} if args.bf16 else {}), **({"mirror_tta": True} if args.mirror_tta else {}))
+                **({"bf16": True} if args.bf16 else {}), **({"mirror_tta": True} if args.mirror_tta else {}),
+                **({"suppress_ghosts": False} if args.no_ghost_filter else {}))
         except ValueError as err:
             raise SystemExit(f"{name}: {err}") from None
 
@@ -292,6 +293,8 @@ def register(groups) -> None:
     e.add_argument("--no-heading-fix", action="store_true",
                    help="keep the network's heading (no Doppler direction check of 180-degree flips)")
     e.add_argument("--bf16", action="store_true", help="network under bfloat16 autocast (DetectConfig.bf16)")
+    e.add_argument("--no-ghost-filter", action="store_true",
+                   help="keep boxes where a better box's double-bounce ghost falls (DetectConfig.suppress_ghosts)")
     e.add_argument("--mirror-tta", action="store_true",
                    help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
     e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")

@@ -3,8 +3,9 @@
 Pipeline per frame: optional input variant (a callable PointCloud -> PointCloud, e.g.
 the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.project` ->
 `bev.dilate` -> network (channels_last) -> E-RPN decode -> score threshold -> rotated NMS
--> heading direction from the Doppler of the box's detections (`heading.resolve_heading`,
-fixes 180-degree flips) -> velocity MLP -> `ObjectEstimate` (sensor frame, m, rad, m/s).
+-> double-bounce ghost boxes dropped (`multipath.suppress_double_bounce`) -> heading direction
+from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
+-> velocity MLP -> `ObjectEstimate` (sensor frame, m, rad, m/s).
 
 Sensor motion. The network, the heading fix and the velocity MLP were trained with a
 standing sensor (the paper's RDL set-up): Doppler = radial velocity over ground. Without
@@ -41,6 +42,7 @@ from perception.complexyolo.heading import (
     resolve_heading,
 )
 from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.multipath import suppress_double_bounce
 from perception.complexyolo.rotated import rotated_nms
 from perception.complexyolo.velocity import VelocityMLP
 from perception.sensors import RadarSensor
@@ -70,6 +72,7 @@ class DetectConfig:
     resolve_heading: bool = True  # turn headings by pi that point against the Doppler motion
     bf16: bool = False  # network under bfloat16 autocast: faster on CPUs with AMX / AVX512-BF16 (README)
     mirror_tta: bool = False  # also run the image mirrored about the x axis and merge both views (`merge_views`)
+    suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -160,6 +163,9 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
         x = torch.from_numpy(np.stack([dilate(project(pc, config=bev), dilation) for pc in chunk]))
         x = x.contiguous(memory_format=torch.channels_last)
         for pc, (boxes, scores) in zip(chunk, detect_boxes(model, x, bev, detect)):
+            if detect.suppress_ghosts and boxes.shape[0] > 1:
+                keep = suppress_double_bounce(boxes, scores, sensor)
+                boxes, scores = boxes[keep], scores[keep]
             if detect.resolve_heading and boxes.shape[0]:
                 boxes, _flipped = resolve_heading(pc, boxes, sensor, heading)
             speeds = velocity.predict(pc, boxes) if boxes.shape[0] else np.zeros(0)
