@@ -7,15 +7,14 @@ Run: `precrash bench radar` or `python -m benchmarks.bench_radar`. Medians of re
 from __future__ import annotations
 
 import math
+import statistics
 
 import numpy as np
 import scipy.fft
 
-import statistics
-
 from benchmarks.timing import interleaved_ms, median_ms, median_ratio
 from perception.radar import LinkBudget, RadarSimulator, VehicleTarget
-from perception.radar.cube import chirp_times, synthesize_cube, synthesize_range_doppler
+from perception.radar.cube import chirp_times, range_doppler_power, synthesize_cube
 from perception.sensors import RDL, SPEED_OF_LIGHT, SRR
 
 CAR = [VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)]
@@ -54,7 +53,7 @@ def run(repeats: int = 11) -> dict[str, float]:
         "fftn_floor_ms": lambda: scipy.fft.fftn(cube, axes=(0, 1), workers=-1),
         "signal_frame_ms": lambda: sim.scan(CAR),
         "synthesis_ms": lambda: synthesize_cube(RDL, sc, sim.link, rng, sensor_z=0.3),
-        "range_doppler_ms": lambda: synthesize_range_doppler(RDL, sc, sim.link, rng, sensor_z=0.3),
+        "range_doppler_ms": lambda: range_doppler_power(RDL, sc, sim.link, rng, sensor_z=0.3),
     }, repeats)
     out.update({name: statistics.median(t) for name, t in times.items()})
     out["frame_over_floor"] = median_ratio(times, "signal_frame_ms", "fftn_floor_ms")
@@ -73,7 +72,7 @@ def format_results(r: dict[str, float]) -> str:
         f"  frame (synthesis + FFTs + CFAR + peaks)  {r['signal_frame_ms']:8.1f} ms   "
         f"= {r['frame_over_floor']:.1f} x the fftn floor (median of per-round ratios)",
         f"  IF cube synthesis alone (with noise)     {r['synthesis_ms']:8.1f} ms",
-        f"  fused synthesis + range/Doppler FFTs     {r['range_doppler_ms']:8.1f} ms",
+        f"  synthesis + FFTs + power map (fused)     {r['range_doppler_ms']:8.1f} ms",
         f"  scipy.fft.fftn of the cube (floor)       {r['fftn_floor_ms']:8.1f} ms",
         f"  naive per-scatterer loop (extrapolated)  {r['naive_loop_ms']:8.1f} ms   "
         f"= {r['naive_loop_ms'] / r['synthesis_ms']:.0f} x slower than the synthesis",

@@ -27,6 +27,8 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
     taken round by round (`median_ratio`)."""
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats!r}")
+    if warmup < 0:
+        raise ValueError(f"warmup must be >= 0, got {warmup!r}")
     times: dict[str, list[float]] = {name: [] for name in fns}
     for k in range(warmup + repeats):
         for name, fn in fns.items():

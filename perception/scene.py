@@ -146,7 +146,7 @@ class Scatterers:
         # many times, some points fixed to the body: the rotation terms only where rho != 0 (the same
         # values: a body point's rotation term is 0)
         x, y = self.x[:, None] + self.vx[:, None] * tt, self.y[:, None] + self.vy[:, None] * tt
-        z = np.repeat(self.z[:, None], tt.shape[1], axis=1)
+        z = np.repeat(self.z[:, None].astype(float), tt.shape[1], axis=1)
         if len(rot):
             phi = self.phi0[rot, None] - self.omega[rot, None] * tt
             rho = self.rho[rot, None]

@@ -54,7 +54,8 @@ variants evenly. Catalogues:
 ``random-poses``, ``random-poses-near``, ``random-poses-edge`` (`POSE_CATALOGUES`) -- not env
     catalogues: one car per frame at an independent random pose before a standing sensor
     (`_random_pose_raw`), centres 4-19 m within +-52 deg, 2-7 m within +-80 deg (cars beside
-    the sensor), or 6-20 m at 48-72 deg (cars at the edge of the RDL's view), simulated directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not
+    the sensor), or 6-20 m at 48-72 deg (cars at the edge of the RDL's view), simulated
+    directly; native sensor ``rdl``. `catalogue_entry` and `get_catalogue` do not
     know them; `record`, `record_run` and `default_sensor` do.
 
 The sensor set-up is chosen separately (`record(..., sensor=...)`); `Catalogue.sensor`
@@ -226,6 +227,20 @@ class PoseCatalogue:
     min_clearance_m: float
     salt: int
     min_azimuth_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.range_m
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"range_m must be (low, high) with 0 < low <= high, got {self.range_m!r}")
+        if not 0.0 <= self.min_azimuth_rad <= self.azimuth_rad <= np.pi:
+            raise ValueError(f"need 0 <= min_azimuth_rad <= azimuth_rad <= pi, got {self.min_azimuth_rad!r}, "
+                             f"{self.azimuth_rad!r}")
+        if self.max_speed_mps < 0.0:
+            raise ValueError(f"max_speed_mps must be >= 0, got {self.max_speed_mps!r}")
+        # a car of the smallest size at the far range edge, any heading, must clear the sensor (draw terminates)
+        if not 0.0 <= self.min_clearance_m < hi - 0.5 * np.hypot(5.0, 2.0):
+            raise ValueError(f"min_clearance_m must be in [0, {hi - 0.5 * np.hypot(5.0, 2.0):.2f}) for range_m "
+                             f"{self.range_m!r}, got {self.min_clearance_m!r}")
 
     def draw(self, rng: np.random.Generator) -> VehicleTarget:
         """One car (object id 1) at a pose of this catalogue."""

@@ -38,17 +38,40 @@ def test_boxes_off_the_ghost_geometry_stay():
     assert suppress_double_bounce(boxes, np.array([0.9, 0.5, 0.5])).tolist() == [True, True, True]
 
 
+def _along(origin, bearing_deg, dist):
+    return origin[0] + dist * math.cos(math.radians(bearing_deg)), origin[1] + dist * math.sin(math.radians(bearing_deg))
+
+
 def test_ghosts_are_taken_per_mount_of_a_multi_sensor_set_up():
+    # a car 5 m from the front-left corner radar, and its ghost 10 m out on that radar's bearing: seen from
+    # the rear-axle origin the two are 11 deg apart, so only the mount's geometry drops the ghost
     m = SRR.mounts[0]
-    c, s = math.cos(m.yaw), math.sin(m.yaw)
-    car = (m.x + 6.0 * c, m.y + 6.0 * s)  # 6 m along the mount's boresight
-    ghost = (m.x + 12.0 * c, m.y + 12.0 * s)
+    car, ghost = _along((m.x, m.y), 80.0, 5.0), _along((m.x, m.y), 80.0, 10.0)
     boxes = np.array([_box(*car), _box(*ghost)])
     assert suppress_double_bounce(boxes, np.array([0.9, 0.5]), SRR).tolist() == [True, False]
+    assert suppress_double_bounce(boxes, np.array([0.9, 0.5])).tolist() == [True, True]
+
+
+def test_a_box_out_of_every_mounts_view_drops_nothing():
+    # 100 deg off the RDL's boresight (its view: +-60 deg) the front radar sees neither box
+    boxes = np.array([_box(*_along((0.0, 0.0), 100.0, 6.0)), _box(*_along((0.0, 0.0), 100.0, 12.0))])
+    assert suppress_double_bounce(boxes, np.array([0.9, 0.5]), RDL).tolist() == [True, True]
+    assert suppress_double_bounce(boxes, np.array([0.9, 0.5])).tolist() == [True, False]  # a radar seeing all round
+    # a box on the sensor has no bearing: it drops nothing
+    near = np.array([_box(0.0, 0.0), _box(0.5, 0.3)])
+    assert suppress_double_bounce(near, np.array([0.9, 0.5])).tolist() == [True, True]
+
+
+def test_only_kept_boxes_drop_others():
+    # B is A's ghost, C would be B's: with B gone, C stays
+    boxes = np.array([_box(5.0, 0.0), _box(9.0, 0.0), _box(17.0, 0.0)])
+    assert suppress_double_bounce(boxes, np.array([0.9, 0.6, 0.5])).tolist() == [True, False, True]
 
 
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="boxes"):
         suppress_double_bounce(np.zeros((2, 5)), np.zeros(3))
+    with pytest.raises(ValueError, match="boxes"):
+        suppress_double_bounce(np.zeros((2, 2)), np.zeros(2))
     with pytest.raises(ValueError, match="range_tol_m"):
         suppress_double_bounce(np.zeros((2, 5)), np.zeros(2), range_tol_m=0.0)

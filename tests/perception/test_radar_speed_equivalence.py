@@ -348,17 +348,40 @@ def test_fused_range_doppler_synthesis_equals_the_ffts_of_the_if_cube(window):
 
 
 @pytest.mark.parametrize("sensor", [SMALL_RDL, RDL])
-def test_range_doppler_power_is_the_cube_and_its_noncoherent_power(sensor):
-    """The fused path (Doppler FFT and antenna integration per block of range rows, in threads) gives the
-    same cube and the same power map, bit for bit, as the cube and `dsp.noncoherent_power` of it."""
+def test_range_doppler_power_is_the_whole_cube_doppler_fft_and_its_noncoherent_power(sensor):
+    """The fused path (Doppler FFT and antenna integration per block of range rows, in threads) gives, bit for
+    bit, the cube one Doppler FFT over the whole range-transformed cube gives, and its `noncoherent_power`."""
+    import scipy.fft
+
     from perception.radar import dsp
-    from perception.radar.cube import range_doppler_power, synthesize_range_doppler
+    from perception.radar.cube import _CubeJob, _in_view, _share, fft_weights, range_doppler_power
 
     sc = _car_scene(sensor, 4)
     rd, power = range_doppler_power(sensor, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
-    want = synthesize_range_doppler(sensor, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
+    # the former path: the same blocks of chirps, then one in-place Doppler FFT of the whole cube
+    w_r, _ = fft_weights("hann", sensor.n_samples, sensor.n_samples, False)
+    w_d, _ = fft_weights("hann", sensor.n_chirps, sensor.n_chirps, True)
+    cube = np.empty((sensor.n_samples, sensor.n_chirps, sensor.n_virtual), np.complex64)
+    job = _CubeJob(sensor, cube, _in_view(sensor, sc, LINK, 0.0, 0.3), np.random.default_rng(5),
+                   weights=np.outer(w_r, w_d).astype(np.float32))
+    _share(job.n_blocks, job.block)
+    want = scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1)
     assert np.array_equal(rd, want)
     assert power.shape == rd.shape[:2] and np.array_equal(power, dsp.noncoherent_power(want))
+
+
+def test_range_doppler_power_with_an_odd_chirp_count_shifts_after_the_fft():
+    """An odd chirp count cannot fold the fftshift into the window: the shifted spectrum still matches the
+    FFTs of the IF cube, and the power map is that cube's."""
+    from perception.radar import dsp
+    from perception.radar.cube import range_doppler_power
+
+    odd = dataclasses.replace(SMALL_RDL, n_chirps=95)
+    sc = _car_scene(odd, 4)
+    rd, power = range_doppler_power(odd, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
+    want = dsp.doppler_fft(dsp.range_fft(synthesize_cube(odd, sc, LINK, np.random.default_rng(5), sensor_z=0.3)))
+    np.testing.assert_allclose(rd, want, rtol=0, atol=2e-6 * np.abs(want).max())
+    assert np.array_equal(power, dsp.noncoherent_power(rd))
 
 
 def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
@@ -389,11 +412,13 @@ def test_group_max_is_unique_plus_the_stable_lexsort_rule():
         np.testing.assert_array_equal(best, ref)
 
 
-def test_share_runs_every_task_once_and_reraises_a_worker_error():
+def test_share_runs_every_task_once_and_reraises_a_worker_error(monkeypatch):
     import threading
 
+    from perception.radar import cube
     from perception.radar.cube import _share
 
+    monkeypatch.setattr(cube, "_THREADS", 4)  # helper threads whatever this machine's core count
     seen, lock = [], threading.Lock()
 
     def task(i, ws):
@@ -403,10 +428,19 @@ def test_share_runs_every_task_once_and_reraises_a_worker_error():
     _share(9, task)
     assert sorted(seen) == list(range(9))
 
-    def failing(i, ws):
-        if i == 2:
-            raise ValueError("block 2 failed")
+    def failing_in_a_helper(i, ws):
+        if threading.current_thread().name.startswith("radar-cube-"):
+            raise ValueError("a helper's task failed")
+        threading.Event().wait(0.01)  # the calling thread is slow: helpers take tasks too
 
-    with pytest.raises(ValueError, match="block 2 failed"):
-        _share(6, failing)
+    with pytest.raises(ValueError, match="a helper's task failed"):
+        _share(50, failing_in_a_helper)
+
+    def failing_here(i, ws):
+        if threading.current_thread() is threading.main_thread():
+            raise KeyError("the caller's task failed")
+        threading.Event().wait(0.01)
+
+    with pytest.raises(KeyError):
+        _share(50, failing_here)
     _share(0, task)  # nothing to do: no thread, no error

@@ -287,3 +287,15 @@ def test_random_pose_catalogue(tmp_path, name):
     assert max(bearings) > hi - 0.2 * (hi - lo) and min(bearings) < lo + 0.2 * (hi - lo)  # the whole interval
     assert record_run(name, 1, "rdl", "detection", seed=4).frames[3].data.tobytes() == \
         runs[1].frames[3].data.tobytes()
+
+
+def test_pose_catalogue_refuses_impossible_settings():
+    from precrash_env.recording import PoseCatalogue
+
+    good = dict(name="x", range_m=(2.0, 7.0), azimuth_rad=1.4, max_speed_mps=8.0, min_clearance_m=0.5, salt=1)
+    PoseCatalogue(**good)
+    for bad, match in ((dict(range_m=(5.0, 2.0)), "range_m"), (dict(min_azimuth_rad=2.0), "min_azimuth_rad"),
+                       (dict(max_speed_mps=-1.0), "max_speed_mps"),
+                       (dict(min_clearance_m=6.0), "min_clearance_m")):  # no 4-5 m car 7 m out clears 6 m
+        with pytest.raises(ValueError, match=match):
+            PoseCatalogue(**{**good, **bad})
