@@ -9,16 +9,7 @@ from typing import Callable
 
 def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 0) -> float:
     """Median wall-clock time of `fn()` over `repeats` calls (after `warmup` untimed ones), in ms."""
-    if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats!r}")
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return statistics.median(interleaved_ms({"fn": fn}, repeats, warmup)["fn"])
 
 
 def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1) -> dict[str, list[float]]:

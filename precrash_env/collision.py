@@ -75,6 +75,18 @@ def box_distance(a, b) -> float:
     return min(min(_point_segments(p, cb) for p in ca), min(_point_segments(p, ca) for p in cb))
 
 
+def point_box_distance(p: tuple[float, float], box) -> float:
+    """Signed distance (m) from point p to box (x, y, heading, length, width): negative inside it."""
+    x, y, h, length, width = box
+    c, s = math.cos(h), math.sin(h)
+    dx, dy = p[0] - x, p[1] - y
+    ex = abs(c * dx + s * dy) - 0.5 * length
+    ey = abs(-s * dx + c * dy) - 0.5 * width
+    if ex > 0 or ey > 0:
+        return math.hypot(max(ex, 0.0), max(ey, 0.0))
+    return max(ex, ey)
+
+
 def boxes_overlap(a, b) -> bool:
     """True when box a and box b touch or overlap."""
     return not _separated(corner_points(a), corner_points(b))

@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields, replace
 
 import pymunk
 
-from precrash_env.collision import corner_points
+from precrash_env.collision import corner_points, point_box_distance
 
 # Solver settings. DT is small so the pre-impact motion integrated during the
 # first step (which creates the overlap pymunk needs to see a contact) is
@@ -112,19 +112,12 @@ def _make_body(s: BodyState, mass: float, params: ImpactParams) -> tuple[pymunk.
     return body, shape
 
 
+def _box(s: BodyState) -> tuple[float, float, float, float, float]:
+    return s.x, s.y, s.heading, s.length, s.width
+
+
 def _corners(s: BodyState) -> list[tuple[float, float]]:
-    return corner_points((s.x, s.y, s.heading, s.length, s.width))
-
-
-def _point_box_distance(p: tuple[float, float], s: BodyState) -> float:
-    """Signed distance [m] from point p to box s (negative inside)."""
-    c, sn = math.cos(s.heading), math.sin(s.heading)
-    dx, dy = p[0] - s.x, p[1] - s.y
-    ex = abs(c * dx + sn * dy) - s.length / 2
-    ey = abs(-sn * dx + c * dy) - s.width / 2
-    if ex > 0 or ey > 0:
-        return math.hypot(max(ex, 0.0), max(ey, 0.0))
-    return max(ex, ey)
+    return corner_points(_box(s))
 
 
 def _point_velocity(s: BodyState, p: tuple[float, float]) -> tuple[float, float]:
@@ -156,8 +149,8 @@ def _contact(ego: BodyState, tgt: BodyState) -> tuple[float, tuple[float, float]
                 sign = 1.0 if d >= 0 else -1.0
                 best = (sep, (ax[0] * sign, ax[1] * sign))
     sep, n = best
-    touching = [(p, _point_box_distance(p, tgt)) for p in _corners(ego)]
-    touching += [(p, _point_box_distance(p, ego)) for p in _corners(tgt)]
+    touching = [(p, point_box_distance(p, _box(tgt))) for p in _corners(ego)]
+    touching += [(p, point_box_distance(p, _box(ego))) for p in _corners(tgt)]
     d_min = min(d for _, d in touching)
     closing = -math.inf
     for p, d in touching:

@@ -96,6 +96,7 @@ from perception.datasets.h5 import (
 from perception.radar import FIDELITIES, RadarSimulator, VehicleTarget
 from perception.sensors import get_sensor
 from perception.types import POINT_DTYPE, PointCloud, VehicleState
+from precrash_env.collision import point_box_distance
 from precrash_env.envs import ENV_IDS
 from precrash_env.scenarios import FAMILIES
 
@@ -217,7 +218,7 @@ class PoseCatalogue:
     """Random single-car poses: centre range uniform in `range_m`, bearing uniform in +-`azimuth_rad` (or, with
     `min_azimuth_rad` > 0, its magnitude uniform in [min_azimuth_rad, azimuth_rad], either side), any heading,
     speed uniform in 0..`max_speed_mps`, 4-5 m x 1.7-2 m; a pose whose box comes nearer than
-    `min_clearance_m` to the sensor (a car on the sensor) is drawn again. `salt` keeps the catalogues'
+    `min_clearance_m` to the sensor, or holds it, is drawn again. `salt` keeps the catalogues'
     random streams apart."""
 
     name: str
@@ -237,7 +238,7 @@ class PoseCatalogue:
                              f"{self.azimuth_rad!r}")
         if self.max_speed_mps < 0.0:
             raise ValueError(f"max_speed_mps must be >= 0, got {self.max_speed_mps!r}")
-        # a car of the smallest size at the far range edge, any heading, must clear the sensor (draw terminates)
+        # the largest car (5 m x 2 m) at the far range edge clears the sensor whatever its heading: draw terminates
         if not 0.0 <= self.min_clearance_m < hi - 0.5 * np.hypot(5.0, 2.0):
             raise ValueError(f"min_clearance_m must be in [0, {hi - 0.5 * np.hypot(5.0, 2.0):.2f}) for range_m "
                              f"{self.range_m!r}, got {self.min_clearance_m!r}")
@@ -253,7 +254,8 @@ class PoseCatalogue:
             car = VehicleTarget(x=r * np.cos(az), y=r * np.sin(az), heading=rng.uniform(-np.pi, np.pi),
                                 speed=rng.uniform(0.0, self.max_speed_mps), length=rng.uniform(4.0, 5.0),
                                 width=rng.uniform(1.7, 2.0), object_id=1)
-            if _box_clearance(car.x, car.y, car.heading, car.length, car.width) >= self.min_clearance_m:
+            box = (car.x, car.y, car.heading, car.length, car.width)
+            if point_box_distance((0.0, 0.0), box) >= self.min_clearance_m:
                 return car
 
 
@@ -289,13 +291,6 @@ def default_sensor(catalog: str) -> str:
 def _check_catalogue(name: str) -> None:
     if name not in POSE_CATALOGUES:
         get_catalogue(name)
-
-
-def _box_clearance(x: float, y: float, heading: float, length: float, width: float) -> float:
-    """Distance from the sensor (the origin) to the nearest point of the box (0 inside it)."""
-    c, s = np.cos(heading), np.sin(heading)
-    along, across = -(c * x + s * y), -(-s * x + c * y)  # the origin in the box frame
-    return float(np.hypot(max(abs(along) - 0.5 * length, 0.0), max(abs(across) - 0.5 * width, 0.0)))
 
 
 def _random_pose_raw(index: int, sensor: str, fidelity: str, seed: int, poses: PoseCatalogue) -> _RawRun:

@@ -11,7 +11,7 @@ tops alias first)."""
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -93,6 +93,10 @@ class VelocityTrainingSet:
     speeds: np.ndarray
     det_box: np.ndarray
     det_doppler: np.ndarray
+    det_count: np.ndarray = field(init=False, repr=False)  # detections per box, fixed: counted once
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "det_count", np.bincount(self.det_box, minlength=np.size(self.speeds)))
 
 
 def velocity_training_set(frames: Iterable[tuple[PointCloud, np.ndarray, np.ndarray]]) -> VelocityTrainingSet:
@@ -151,8 +155,7 @@ class SpeedAugmentation:
         d = data.det_doppler * scale[data.det_box]
         if np.isfinite(self.v_unambiguous):
             d = wrap_velocity(d, self.v_unambiguous)
-        count = np.bincount(data.det_box, minlength=s.size)
-        mean = np.bincount(data.det_box, weights=d, minlength=s.size) / np.maximum(count, 1)
+        mean = np.bincount(data.det_box, weights=d, minlength=s.size) / np.maximum(data.det_count, 1)
         feats = data.features.copy()
         feats[:, 4] = (mean / 10.0).astype(np.float32)
         return feats, s * scale

@@ -131,8 +131,8 @@ def synthesize_range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudg
                              t0: float = 0.0, sensor_z: float = 0.0, window: WindowSpec = "hann") -> np.ndarray:
     """(n_samples, n_chirps, n_virtual) complex64 range-Doppler cube of one frame: what
     `dsp.doppler_fft(dsp.range_fft(synthesize_cube(...), window), window)` gives for the same `rng` state
-    (to float32 rounding), in fewer passes over memory (`range_doppler_power`)."""
-    return range_doppler_power(sensor, sc, link, rng, t0, sensor_z, window)[0]
+    (to float32 rounding), in fewer passes over memory (`range_doppler_power`, without the power map)."""
+    return _range_doppler(sensor, sc, link, rng, t0, sensor_z, window, with_power=False)[0]
 
 
 def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator,
@@ -143,6 +143,11 @@ def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, r
     Each block of chirps is weighted by both windows and range-transformed while in the cache; then each
     block of range rows is Doppler-transformed in place and integrated over the antennas while in the
     cache; both stages are shared by up to `_THREADS` threads."""
+    return _range_doppler(sensor, sc, link, rng, t0, sensor_z, window, with_power=True)
+
+
+def _range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, t0: float,
+                   sensor_z: float, window: WindowSpec, with_power: bool) -> tuple[np.ndarray, np.ndarray | None]:
     ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
     w_range, _ = fft_weights(window, ns, ns, False)
     w_doppler, shift = fft_weights(window, nm, nm, True)
@@ -152,8 +157,8 @@ def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, r
     _share(job.n_blocks, job.block)
     if shift:  # an odd chirp count: the shift could not be folded into the window
         cube = np.fft.fftshift(scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1), axes=1)
-        return cube, noncoherent_power(cube)
-    power = np.empty((ns, nm), dtype=np.float32)
+        return cube, noncoherent_power(cube) if with_power else None
+    power = np.empty((ns, nm), dtype=np.float32) if with_power else None
     rows = max(1, _BLOCK_BYTES // (4 * nm * nk * 8))  # range rows per task: a quarter of a cube block
 
     def doppler_rows(i: int, ws: "_Workspace") -> None:
@@ -161,7 +166,8 @@ def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, r
         out = scipy.fft.fft(part, axis=1, overwrite_x=True, workers=1)
         if not np.shares_memory(out, part):  # pragma: no cover - scipy transforms a contiguous block in place
             part[...] = out
-        power[i * rows:(i + 1) * rows] = noncoherent_power(part)
+        if power is not None:
+            power[i * rows:(i + 1) * rows] = noncoherent_power(part)
 
     _share(-(-ns // rows), doppler_rows)
     return cube, power

@@ -135,3 +135,13 @@ def test_first_contact_finds_a_touch_inside_one_long_step():
     assert t is not None and 0.0 < t < 0.5
     # the side facing the ego is at y = -10 + 0.5 + 40 t; it reaches y = -0.9 at t = 8.6 / 40
     assert t == pytest.approx(8.6 / 40.0, abs=1e-6)
+
+
+def test_point_box_distance_is_signed_euclidean_distance():
+    from precrash_env.collision import point_box_distance
+
+    box = (1.0, 2.0, math.pi / 2, 4.0, 2.0)  # pointing along +y: 4 m along y, 2 m along x
+    assert point_box_distance((1.0, 2.0), box) == pytest.approx(-1.0)  # centre: 1 m from the long sides
+    assert point_box_distance((1.0, 5.0), box) == pytest.approx(1.0)  # 1 m beyond the front
+    assert point_box_distance((4.0, 2.0), box) == pytest.approx(2.0)  # 2 m beside it
+    assert point_box_distance((5.0, 7.0), box) == pytest.approx(math.hypot(3.0, 3.0))  # off a corner
