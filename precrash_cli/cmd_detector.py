@@ -89,7 +89,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         raise SystemExit(f"{name}: {args.data} has no runs in split {args.split!r}")
     sensor = get_sensor(info["sensor"])
     detect = None
-    if args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta or args.no_ghost_filter:
+    if (args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta or args.no_ghost_filter
+            or args.no_speed_refinement or args.no_heading_refinement):
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
             ref = (base(args.checkpoint) if base else ComplexYOLODetector.from_pretrained(args.pretrained)).detect
@@ -100,7 +101,9 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
                 ref, **({} if args.score_threshold is None else {"score_threshold": args.score_threshold}),
                 **({"resolve_heading": False} if args.no_heading_fix else {}),
                 **({"bf16": True} if args.bf16 else {}), **({"mirror_tta": True} if args.mirror_tta else {}),
-                **({"suppress_ghosts": False} if args.no_ghost_filter else {}))
+                **({"suppress_ghosts": False} if args.no_ghost_filter else {}),
+                **({"refine_speed": False} if args.no_speed_refinement else {}),
+                **({"refine_heading": False} if args.no_heading_refinement else {}))
         except ValueError as err:
             raise SystemExit(f"{name}: {err}") from None
 
@@ -295,6 +298,10 @@ def register(groups) -> None:
     e.add_argument("--bf16", action="store_true", help="network under bfloat16 autocast (DetectConfig.bf16)")
     e.add_argument("--no-ghost-filter", action="store_true",
                    help="keep boxes where a better box's double-bounce ghost falls (DetectConfig.suppress_ghosts)")
+    e.add_argument("--no-speed-refinement", action="store_true",
+                   help="report the velocity MLP's speed as it is (DetectConfig.refine_speed)")
+    e.add_argument("--no-heading-refinement", action="store_true",
+                   help="keep the network's heading (after the flip check) as it is (DetectConfig.refine_heading)")
     e.add_argument("--mirror-tta", action="store_true",
                    help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
     e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")

@@ -5,7 +5,8 @@ the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.p
 `bev.dilate` -> network (channels_last) -> E-RPN decode -> score threshold -> rotated NMS
 -> double-bounce ghost boxes dropped (`multipath.suppress_double_bounce`) -> heading direction
 from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
--> velocity MLP -> `ObjectEstimate` (sensor frame, m, rad, m/s).
+-> velocity MLP -> speed and heading refined on the chassis's Doppler (`velocity.refine_speeds`,
+`heading.refine_headings`) -> `ObjectEstimate` (sensor frame, m, rad, m/s).
 
 Sensor motion. The network, the heading fix and the velocity MLP were trained with a
 standing sensor (the paper's RDL set-up): Doppler = radial velocity over ground. Without
@@ -39,12 +40,13 @@ from perception.complexyolo.heading import (
     HeadingConfig,
     ego_compensated,
     ego_compensated_frames,
+    refine_headings,
     resolve_heading,
 )
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.multipath import suppress_double_bounce
 from perception.complexyolo.rotated import rotated_nms
-from perception.complexyolo.velocity import VelocityMLP
+from perception.complexyolo.velocity import VelocityMLP, refine_speeds
 from perception.sensors import RadarSensor
 from perception.types import ObjectEstimate, PointCloud
 
@@ -73,6 +75,8 @@ class DetectConfig:
     bf16: bool = False  # network under bfloat16 autocast: faster on CPUs with AMX / AVX512-BF16 (README)
     mirror_tta: bool = False  # also run the image mirrored about the x axis and merge both views (`merge_views`)
     suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
+    refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
+    refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -169,6 +173,10 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
             if detect.resolve_heading and boxes.shape[0]:
                 boxes, _flipped = resolve_heading(pc, boxes, sensor, heading)
             speeds = velocity.predict(pc, boxes) if boxes.shape[0] else np.zeros(0)
+            if detect.refine_speed and boxes.shape[0]:
+                speeds = refine_speeds(pc, boxes, speeds, sensor)
+            if detect.refine_heading and boxes.shape[0]:
+                boxes = refine_headings(pc, boxes, speeds, sensor)
             out.append((boxes, scores, speeds))
     return out
 

@@ -44,6 +44,7 @@ Doppler into Doppler over ground with `ego_compensated`.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,9 +53,12 @@ from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["HeadingConfig", "box_velocities", "ego_compensated", "ego_compensated_frames", "resolve_heading"]
+__all__ = ["HeadingConfig", "HeadingRefinement", "box_velocities", "ego_compensated", "ego_compensated_frames",
+           "refine_headings", "resolve_heading"]
 
 _RIDGE = 1e-6  # regularises A^T A (per detection count) when the angular spread is ~0
+_ANNEAL = 4.0  # the biweight's scale shrinks from 4 x tukey_mps to tukey_mps: a prior heading some degrees off
+# puts the body's detections tenths of a m/s off the starting profile, outside the final scale
 
 
 class HeadingConfig:
@@ -168,6 +172,93 @@ def resolve_heading(pc: PointCloud, boxes: np.ndarray, sensor: RadarSensor | Non
             & np.where(radial, radial_agrees, True))
     b[flip, 4] = np.arctan2(np.sin(b[flip, 4] + math.pi), np.cos(b[flip, 4] + math.pi))
     return b, flip
+
+
+@dataclass(frozen=True)
+class HeadingRefinement:
+    """Parameters of `refine_headings`.
+
+    tukey_mps: m/s, residual scale of the biweight (body detections fit their velocity profile within
+    ~2 RDL Doppler cells; the wheels' micro-Doppler falls outside and gets weight 0);
+    iterations: reweighted least-squares steps; min_inliers: detections within `tukey_mps` of the fit
+    it needs; min_speed: m/s, slower fits carry no direction; network_sigma_deg: the network heading's
+    assumed standard error, which weighs it against the fit's; gate_deg: fits further than this from
+    the network heading are not used (yawing cars, wheel-dominated fits). Defaults chosen on the
+    validation runs of the training recordings (sigma_net 2 / 3 / 4 deg with a 20-deg gate: heading RMSE
+    6.40 -> 5.78 / 5.84 / 5.95 deg; gates of 15 / 25 deg: 5.95 / 5.84 with sigma_net 2)."""
+
+    tukey_mps: float = 0.15
+    iterations: int = 10
+    min_inliers: int = 5
+    min_speed: float = 1.0
+    network_sigma_deg: float = 2.0
+    gate_deg: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("tukey_mps", "min_speed", "network_sigma_deg", "gate_deg"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("iterations", "min_inliers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+
+
+def refine_headings(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor: RadarSensor | None = None,
+                    config: HeadingRefinement = HeadingRefinement()) -> np.ndarray:
+    """Boxes (K, 5) with each heading moved towards the direction of the chassis's velocity.
+
+    The rigid body's detections satisfy d_i = vx cos(phi_i) + vy sin(phi_i) exactly (module
+    docstring); the wheels do not. Per box, a Tukey-biweight fit of (vx, vy), SNR-weighted, starts at
+    speeds[k] (m/s along the heading, e.g. `velocity.refine_speeds`) times the heading's unit vector,
+    so it locks on the body's profile, not on a wheel's. Its direction h_v (turned by pi where the
+    speed is negative) has the standard error sigma_v = sqrt(n^T C n) / |v| (C the inliers' least-squares
+    covariance, n normal to v). Where |v| >= min_speed and h_v lies within the gate, the heading becomes
+    the inverse-variance mean of the two: h + wrap(h_v - h) / (1 + sigma_v^2 / sigma_net^2). Boxes with
+    fewer than `min_inliers` body detections keep their heading. Velocity relative to the sensor:
+    pass Doppler over ground for a moving sensor (`ego_compensated`)."""
+    b = np.array(boxes, dtype=np.float64).reshape(-1, 5)
+    s0 = np.asarray(speeds, dtype=np.float64).reshape(-1)
+    if s0.shape != (b.shape[0],):
+        raise ValueError(f"speeds must have one value per box ({b.shape[0]},), got shape {s0.shape}")
+    if not b.shape[0] or len(pc) == 0:
+        return b
+    cfg = config
+    inside = points_in_boxes(pc, b, BOX_MARGIN_M)
+    phi = line_of_sight_angle(pc, sensor)
+    a_all = np.stack([np.cos(phi), np.sin(phi)], 1)
+    d_all = np.asarray(pc.doppler, dtype=np.float64)
+    w_all = 10.0 ** (np.asarray(pc.snr, dtype=np.float64) / 10.0)
+    var_net = math.radians(cfg.network_sigma_deg) ** 2
+    for k in np.flatnonzero(inside.sum(1) >= cfg.min_inliers):
+        a, d, w0 = a_all[inside[k]], d_all[inside[k]], w_all[inside[k]]
+        v = s0[k] * np.array([math.cos(b[k, 4]), math.sin(b[k, 4])])
+        for scale in cfg.tukey_mps * _ANNEAL ** np.linspace(1.0, 0.0, cfg.iterations):
+            u = (d - a @ v) / scale
+            w = w0 * np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+            if np.count_nonzero(w) < cfg.min_inliers:
+                break
+            v = np.linalg.solve(a.T @ (a * w[:, None]) + _RIDGE * np.eye(2), a.T @ (w * d))
+        r = d - a @ v
+        inl = np.abs(r) < cfg.tukey_mps
+        speed = math.hypot(v[0], v[1])
+        if inl.sum() < cfg.min_inliers or speed < cfg.min_speed:
+            continue
+        ai = a[inl]
+        normal = ai.T @ ai
+        if np.linalg.det(normal) <= 0:
+            continue
+        sigma = max(float(np.sqrt(np.mean(r[inl] ** 2))), 0.02)  # floor: a few exact points are not certainty
+        cov = sigma ** 2 * np.linalg.inv(normal)
+        hv = math.atan2(v[1], v[0]) + (math.pi if s0[k] < 0 else 0.0)
+        n = np.array([-v[1], v[0]]) / speed
+        var_v = float(n @ cov @ n) / speed ** 2
+        dh = (hv - b[k, 4] + math.pi) % (2 * math.pi) - math.pi
+        if abs(dh) <= math.radians(cfg.gate_deg):
+            h = b[k, 4] + dh * var_net / (var_net + var_v)
+            b[k, 4] = (h + math.pi) % (2 * math.pi) - math.pi
+    return b
 
 
 def ego_compensated(pc: PointCloud, sensor_velocity: tuple[float, float], sensor: RadarSensor | None = None

@@ -6,7 +6,17 @@ on them answers that speed whatever the Doppler says. `SpeedAugmentation` teache
 from the same detections: a rigid car's scatterers, rolling wheels included, all move in
 proportion to its speed, so a box driven at s' instead of s has every Doppler scaled by s'/s,
 wrapped into the sensor's unambiguous interval as the radar measures it (at high speed the wheel
-tops alias first)."""
+tops alias first).
+
+The mean Doppler is a noisy speed cue: ~78 % of an RDL car's detections are wheels, whose Doppler
+spreads over [0, 2v] projected and, the upper half hidden in the arch, averages 0.56-0.96 of the
+body's, with a share that changes frame by frame (signal-fidelity validation frames, radial aspect:
+mean Doppler / (v cos) = 0.89 +- 0.11, body detections alone 0.996 +- 0.026). `refine_speeds`
+therefore looks, near the MLP's answer, for the rigid chassis: every body detection i gives the same
+u_i = d_i / cos(heading - phi_i) = v, the wheels scatter. It returns the SNR-weighted mean of the
+densest u cluster within `SpeedRefinement.window` of the MLP speed, and keeps the MLP speed where
+the box offers no such cluster (across the line of sight |cos| is small and u undefined; the SRR's
+few detections rarely form one)."""
 
 from __future__ import annotations
 
@@ -17,12 +27,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from perception.microdoppler import line_of_sight_angle
 from perception.radar.detection import wrap_velocity
+from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "VelocityMLP", "VelocityTrainingSet",
-           "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "velocity_features",
-           "velocity_training_set"]
+__all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "SpeedRefinement", "VelocityMLP",
+           "VelocityTrainingSet", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "refine_speeds",
+           "velocity_features", "velocity_training_set"]
 
 BOX_MARGIN_M = 0.3  # m added to each side: radar returns scatter ~0.3 m around the contour
 MAX_AUGMENTED_SPEED_MPS = 60.0 / 3.6  # above the env's sampled target speeds (10-50 km/h)
@@ -206,3 +218,70 @@ def fit_velocity_mlp(features: np.ndarray | VelocityTrainingSet, speeds: np.ndar
     with torch.no_grad():
         rmse = float(((model(x) - y) ** 2).mean().sqrt())
     return model.eval(), rmse
+
+
+@dataclass(frozen=True)
+class SpeedRefinement:
+    """Parameters of `refine_speeds`.
+
+    window: the search interval is the MLP speed +- window * max(|MLP speed|, 1 m/s);
+    bandwidth: m/s, half width of the cluster (RDL Doppler cell 0.064 m/s: ~1.5 cells);
+    min_points: detections the cluster needs, else the MLP speed stays;
+    min_cos: detections with |cos(heading - line of sight)| below it give no candidate: u = d / cos
+    amplifies their noise, and beside the sensor, where the line of sight sweeps over the car, their
+    densest cluster is often a wheel's. Defaults chosen on the validation runs of the training
+    recordings (min_cos 0.3 / 0.5 / 0.7 / 0.85: speed RMSE 2.13 / 2.10 / 2.01 / 1.99 km/h, MLP alone 2.54)."""
+
+    window: float = 0.25
+    bandwidth: float = 0.1
+    min_points: int = 5
+    min_cos: float = 0.85
+
+    def __post_init__(self) -> None:
+        for name in ("window", "bandwidth"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if isinstance(self.min_points, bool) or not isinstance(self.min_points, (int, np.integer)) or self.min_points < 1:
+            raise ValueError(f"min_points must be an integer >= 1, got {self.min_points!r}")
+        if not (isinstance(self.min_cos, (int, float)) and 0.0 < self.min_cos <= 1.0):
+            raise ValueError(f"min_cos must be in (0, 1], got {self.min_cos!r}")
+
+
+def refine_speeds(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor: RadarSensor | None = None,
+                  config: SpeedRefinement = SpeedRefinement()) -> np.ndarray:
+    """Speeds (K,) m/s (signed along each heading) of boxes (K, 5) refined on the rigid chassis (module
+    docstring): per box, the candidates u_i = d_i / cos(heading - phi_i) of its detections (grown by
+    `BOX_MARGIN_M`) within the window around `speeds`, each weighted by its linear SNR; the candidate
+    whose +-bandwidth neighbourhood holds the most weight wins, and the weighted mean of that
+    neighbourhood is the speed. One pass of sorting per box: no loop over detections."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    s0 = np.asarray(speeds, dtype=np.float64).reshape(-1)
+    if s0.shape != (b.shape[0],):
+        raise ValueError(f"speeds must have one value per box ({b.shape[0]},), got shape {s0.shape}")
+    out = s0.copy()
+    if not b.shape[0] or len(pc) == 0:
+        return out
+    inside = points_in_boxes(pc, b)
+    phi = line_of_sight_angle(pc, sensor)
+    doppler = np.asarray(pc.doppler, dtype=np.float64)
+    weight = 10.0 ** (np.asarray(pc.snr, dtype=np.float64) / 10.0)
+    for k in np.flatnonzero(inside.sum(1) >= config.min_points):
+        c = np.cos(b[k, 4] - phi[inside[k]])
+        ok = np.abs(c) >= config.min_cos
+        u = doppler[inside[k]][ok] / c[ok]
+        w = weight[inside[k]][ok]
+        near = np.abs(u - s0[k]) <= config.window * max(abs(s0[k]), 1.0)
+        if near.sum() < config.min_points:
+            continue
+        order = np.argsort(u[near], kind="stable")
+        u, w = u[near][order], w[near][order]
+        lo = np.searchsorted(u, u - config.bandwidth, side="left")
+        hi = np.searchsorted(u, u + config.bandwidth, side="right")
+        cw = np.concatenate([[0.0], np.cumsum(w)])
+        best = int(np.argmax(cw[hi] - cw[lo]))
+        if hi[best] - lo[best] < config.min_points:
+            continue
+        sel = slice(lo[best], hi[best])
+        out[k] = float((w[sel] * u[sel]).sum() / w[sel].sum())
+    return out
