@@ -315,7 +315,9 @@ def register(groups) -> None:
 
     r = groups.top.add_parser("refit-velocity", help="refit only the velocity MLP of detector weights on recorded runs")
     r.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
-    r.add_argument("--data", required=True, help="HDF5 runs from `precrash record` (their train split is used)")
+    r.add_argument("--data", required=True, nargs="+",
+                   help="HDF5 runs from `precrash record`, one file or several of one sensor set-up (their train "
+                        "splits are used)")
     r.add_argument("--out", required=True, help="weights written (atomically) with the new velocity MLP")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--no-speed-augment", action="store_true",

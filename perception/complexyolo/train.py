@@ -191,23 +191,37 @@ def _fit_velocity(samples: list[Sample], seed: int, speed_augment: bool, sensor:
     return velocity
 
 
-def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str], out: str | os.PathLike[str],
-                   seed: int = 0, speed_augment: bool = True, log: Callable[[str], None] = print) -> Path:
+def _recorded(data, bev: BEVConfig, splits: Sequence[str]) -> tuple[list[list[Sample]], RadarSensor, list]:
+    """The samples of each split of one dataset or several of one sensor set-up (runs of all files
+    pooled), that set-up, and the paths."""
+    paths = [data] if isinstance(data, (str, os.PathLike)) else list(data)
+    if not paths:
+        raise ValueError("data must name at least one recorded dataset")
+    sensors = sorted({str(open_info(p)["sensor"]) for p in paths})
+    if len(sensors) > 1:
+        raise ValueError(f"data files must hold one sensor set-up, got {sensors}")
+    return [[x for p in paths for x in load_samples(p, split, bev)] for split in splits], get_sensor(sensors[0]), paths
+
+
+def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+                   out: str | os.PathLike[str], seed: int = 0, speed_augment: bool = True,
+                   log: Callable[[str], None] = print) -> Path:
     """Refit only the velocity MLP of `weights` (a checkpoint or exported weights) on the ground-truth
-    boxes of the training runs of `data` (with `SpeedAugmentation` for its sensor unless
-    `speed_augment` is False) and write the result to `out` atomically; everything else is kept and
-    the refit is noted under "velocity_refit". Returns the path written."""
+    boxes of the training runs of `data` (one dataset or several of one sensor set-up; with
+    `SpeedAugmentation` for that sensor unless `speed_augment` is False) and write the result to `out`
+    atomically; everything else is kept and the refit is noted under "velocity_refit". Returns the
+    path written."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an integer, got {seed!r}")
     ck = load_checkpoint(weights)
-    samples = load_samples(data, "train", bev_from_dict(ck["bev"]))
+    (samples,), sensor, paths = _recorded(data, bev_from_dict(ck["bev"]), ("train",))
+    names = "+".join(os.fspath(p) for p in paths)
     if not any(s.boxes.shape[0] for s in samples):
-        raise ValueError(f"{data}: no training frame holds a target box to fit the velocity MLP on")
-    sensor = get_sensor(str(open_info(data)["sensor"]))
+        raise ValueError(f"{names}: no training frame holds a target box to fit the velocity MLP on")
     velocity = _fit_velocity(samples, seed, bool(speed_augment), sensor, log, "refitted")
     payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
     payload["velocity"] = velocity.state_dict()
-    payload["velocity_refit"] = {"data": os.fspath(data), "seed": int(seed), "speed_augment": bool(speed_augment)}
+    payload["velocity_refit"] = {"data": names, "seed": int(seed), "speed_augment": bool(speed_augment)}
     return save_checkpoint(out, payload)
 
 
@@ -233,16 +247,8 @@ def train(data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], out: 
     """
     bev = BEVConfig(roi=(options.roi_m, options.roi_m), size=(options.image_size, options.image_size))
     sensor = None
-    paths = [data] if isinstance(data, (str, os.PathLike)) else list(data)
-    if not paths:
-        raise ValueError("data must name at least one recorded dataset")
     if samples is None:
-        train_s = [x for p in paths for x in load_samples(p, "train", bev)]
-        test_s = [x for p in paths for x in load_samples(p, "test", bev)]
-        sensors = sorted({str(open_info(p)["sensor"]) for p in paths})
-        if len(sensors) > 1:
-            raise ValueError(f"data files must hold one sensor set-up, got {sensors}")
-        sensor = get_sensor(sensors[0])
+        (train_s, test_s), sensor, paths = _recorded(data, bev, ("train", "test"))
     else:
         train_s, test_s = samples
     if not train_s:

@@ -476,6 +476,14 @@ def test_cli_refit_velocity_replaces_only_the_velocity_mlp(samples, tmp_path, ca
     assert any(not torch.equal(new["velocity"][k], old["velocity"][k]) for k in old["velocity"])
     assert new["velocity_refit"] == {"data": str(path), "seed": 0, "speed_augment": True}
     ComplexYOLODetector.from_checkpoint(out)  # loads as a detector
+    # several recordings pool their train runs: the same runs twice fit another MLP than once
+    path2 = tmp_path / "rdl2.h5"
+    write_runs(path2, [Run(1, "passing", 1, {}, "train", times, frames, truth, valid)], "rdl", "detection")
+    out2 = tmp_path / "refit2.pt"
+    assert main(["refit-velocity", "--weights", "rdl", "--data", str(path), str(path2), "--out", str(out2)]) == 0
+    both = load_checkpoint(out2)
+    assert both["velocity_refit"]["data"] == f"{path}+{path2}"
+    assert any(not torch.equal(both["velocity"][k], new["velocity"][k]) for k in new["velocity"])
     with pytest.raises(SystemExit, match="neither a file nor shipped"):
         main(["refit-velocity", "--weights", "nope", "--data", str(path), "--out", str(out)])
     with pytest.raises(SystemExit, match="refit-velocity"):
