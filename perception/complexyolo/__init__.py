@@ -2,7 +2,9 @@
 
 Modules: config (presets), model, rotated (rotated IoU / NMS in torch), encoding (E-RPN
 encode / decode), anchors (k-means on rotated IoU), loss, data (HDF5 runs, augmentation),
-velocity (MLP), heading (Doppler direction fix of 180-degree flips), train (loop),
+velocity (MLP; speed refined on the chassis's Doppler), heading (Doppler direction fix of
+180-degree flips; heading refined on the chassis's velocity profile), multipath (double-bounce ghost
+boxes), train (loop),
 checkpoint (format, export), detector (`ComplexYOLODetector`), evaluate (the paper's
 Tables II-IV on recorded runs). Shipped weights: perception/weights/<sensor>.pt.
 """

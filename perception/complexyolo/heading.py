@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.complexyolo.velocity import BOX_MARGIN_M, points_in_boxes
+from perception.complexyolo.velocity import BOX_MARGIN_M, points_in_boxes, snr_weights
 from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
@@ -206,7 +206,7 @@ class HeadingRefinement:
 
 
 def refine_headings(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor: RadarSensor | None = None,
-                    config: HeadingRefinement = HeadingRefinement()) -> np.ndarray:
+                    config: HeadingRefinement | None = None) -> np.ndarray:
     """Boxes (K, 5) with each heading moved towards the direction of the chassis's velocity.
 
     The rigid body's detections satisfy d_i = vx cos(phi_i) + vy sin(phi_i) exactly (module
@@ -215,33 +215,39 @@ def refine_headings(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, senso
     so it locks on the body's profile, not on a wheel's. Its direction h_v (turned by pi where the
     speed is negative) has the standard error sigma_v = sqrt(n^T C n) / |v| (C the inliers' least-squares
     covariance, n normal to v). Where |v| >= min_speed and h_v lies within the gate, the heading becomes
-    the inverse-variance mean of the two: h + wrap(h_v - h) / (1 + sigma_v^2 / sigma_net^2). Boxes with
-    fewer than `min_inliers` body detections keep their heading. Velocity relative to the sensor:
-    pass Doppler over ground for a moving sensor (`ego_compensated`)."""
+    the inverse-variance mean of the two: h + wrap(h_v - h) / (1 + sigma_v^2 / sigma_net^2) (C is that of
+    the unweighted inliers, an approximation of the weighted fit's). Boxes with fewer than `min_inliers`
+    body detections or without a finite speed keep their heading. The fit is the velocity relative to
+    the sensor; a heading follows the velocity over ground, so for a moving sensor pass the Doppler
+    over ground (`ego_compensated`). `config` None: `HeadingRefinement()`."""
     b = np.array(boxes, dtype=np.float64).reshape(-1, 5)
     s0 = np.asarray(speeds, dtype=np.float64).reshape(-1)
     if s0.shape != (b.shape[0],):
         raise ValueError(f"speeds must have one value per box ({b.shape[0]},), got shape {s0.shape}")
     if not b.shape[0] or len(pc) == 0:
         return b
-    cfg = config
+    cfg = HeadingRefinement() if config is None else config
+    if not isinstance(cfg, HeadingRefinement):
+        raise TypeError(f"config must be a HeadingRefinement or None, got {type(cfg).__name__}")
     inside = points_in_boxes(pc, b, BOX_MARGIN_M)
     phi = line_of_sight_angle(pc, sensor)
     a_all = np.stack([np.cos(phi), np.sin(phi)], 1)
     d_all = np.asarray(pc.doppler, dtype=np.float64)
-    w_all = 10.0 ** (np.asarray(pc.snr, dtype=np.float64) / 10.0)
+    snr = np.asarray(pc.snr, dtype=np.float64)
     var_net = math.radians(cfg.network_sigma_deg) ** 2
-    for k in np.flatnonzero(inside.sum(1) >= cfg.min_inliers):
-        a, d, w0 = a_all[inside[k]], d_all[inside[k]], w_all[inside[k]]
+    for k in np.flatnonzero((inside.sum(1) >= cfg.min_inliers) & np.isfinite(s0)):
+        a, d, w0 = a_all[inside[k]], d_all[inside[k]], snr_weights(snr[inside[k]])
+        w0 = np.where(np.isfinite(d), w0, 0.0)
+        d = np.where(np.isfinite(d), d, 0.0)
         v = s0[k] * np.array([math.cos(b[k, 4]), math.sin(b[k, 4])])
         for scale in cfg.tukey_mps * _ANNEAL ** np.linspace(1.0, 0.0, cfg.iterations):
             u = (d - a @ v) / scale
             w = w0 * np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
             if np.count_nonzero(w) < cfg.min_inliers:
                 break
-            v = np.linalg.solve(a.T @ (a * w[:, None]) + _RIDGE * np.eye(2), a.T @ (w * d))
+            v = np.linalg.solve(a.T @ (a * w[:, None]) + _RIDGE * w.sum() * np.eye(2), a.T @ (w * d))
         r = d - a @ v
-        inl = np.abs(r) < cfg.tukey_mps
+        inl = (np.abs(r) < cfg.tukey_mps) & (w0 > 0)
         speed = math.hypot(v[0], v[1])
         if inl.sum() < cfg.min_inliers or speed < cfg.min_speed:
             continue

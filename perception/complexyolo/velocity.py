@@ -34,7 +34,7 @@ from perception.types import PointCloud
 
 __all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "SpeedRefinement", "VelocityMLP",
            "VelocityTrainingSet", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "refine_speeds",
-           "velocity_features", "velocity_training_set"]
+           "snr_weights", "velocity_features", "velocity_training_set"]
 
 BOX_MARGIN_M = 0.3  # m added to each side: radar returns scatter ~0.3 m around the contour
 MAX_AUGMENTED_SPEED_MPS = 60.0 / 3.6  # above the env's sampled target speeds (10-50 km/h)
@@ -244,17 +244,32 @@ class SpeedRefinement:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         if isinstance(self.min_points, bool) or not isinstance(self.min_points, (int, np.integer)) or self.min_points < 1:
             raise ValueError(f"min_points must be an integer >= 1, got {self.min_points!r}")
-        if not (isinstance(self.min_cos, (int, float)) and 0.0 < self.min_cos <= 1.0):
-            raise ValueError(f"min_cos must be in (0, 1], got {self.min_cos!r}")
+        v = self.min_cos
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not 0.0 < v <= 1.0:
+            raise ValueError(f"min_cos must be a number in (0, 1], got {v!r}")
+
+
+def snr_weights(snr_db: np.ndarray) -> np.ndarray:
+    """Linear SNR weights of a box's detections relative to its strongest (in (0, 1]; no overflow at any
+    SNR); detections without a finite SNR get weight 0."""
+    snr = np.asarray(snr_db, dtype=np.float64)
+    finite = np.isfinite(snr)
+    if not finite.any():
+        return np.zeros(snr.shape)
+    return np.where(finite, 10.0 ** ((np.where(finite, snr, 0.0) - snr[finite].max()) / 10.0), 0.0)
 
 
 def refine_speeds(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor: RadarSensor | None = None,
-                  config: SpeedRefinement = SpeedRefinement()) -> np.ndarray:
+                  config: SpeedRefinement | None = None) -> np.ndarray:
     """Speeds (K,) m/s (signed along each heading) of boxes (K, 5) refined on the rigid chassis (module
     docstring): per box, the candidates u_i = d_i / cos(heading - phi_i) of its detections (grown by
     `BOX_MARGIN_M`) within the window around `speeds`, each weighted by its linear SNR; the candidate
     whose +-bandwidth neighbourhood holds the most weight wins, and the weighted mean of that
-    neighbourhood is the speed. One pass of sorting per box: no loop over detections."""
+    neighbourhood is the speed. Boxes without a finite MLP speed keep it. One pass of sorting per box:
+    no loop over detections. `config` None: `SpeedRefinement()`."""
+    config = SpeedRefinement() if config is None else config
+    if not isinstance(config, SpeedRefinement):
+        raise TypeError(f"config must be a SpeedRefinement or None, got {type(config).__name__}")
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
     s0 = np.asarray(speeds, dtype=np.float64).reshape(-1)
     if s0.shape != (b.shape[0],):
@@ -265,12 +280,12 @@ def refine_speeds(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor:
     inside = points_in_boxes(pc, b)
     phi = line_of_sight_angle(pc, sensor)
     doppler = np.asarray(pc.doppler, dtype=np.float64)
-    weight = 10.0 ** (np.asarray(pc.snr, dtype=np.float64) / 10.0)
-    for k in np.flatnonzero(inside.sum(1) >= config.min_points):
+    snr = np.asarray(pc.snr, dtype=np.float64)
+    for k in np.flatnonzero((inside.sum(1) >= config.min_points) & np.isfinite(s0)):
         c = np.cos(b[k, 4] - phi[inside[k]])
-        ok = np.abs(c) >= config.min_cos
+        ok = (np.abs(c) >= config.min_cos) & np.isfinite(doppler[inside[k]])
         u = doppler[inside[k]][ok] / c[ok]
-        w = weight[inside[k]][ok]
+        w = snr_weights(snr[inside[k]][ok])
         near = np.abs(u - s0[k]) <= config.window * max(abs(s0[k]), 1.0)
         if near.sum() < config.min_points:
             continue
@@ -280,7 +295,7 @@ def refine_speeds(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor:
         hi = np.searchsorted(u, u + config.bandwidth, side="right")
         cw = np.concatenate([[0.0], np.cumsum(w)])
         best = int(np.argmax(cw[hi] - cw[lo]))
-        if hi[best] - lo[best] < config.min_points:
+        if hi[best] - lo[best] < config.min_points or not cw[hi[best]] > cw[lo[best]]:
             continue
         sel = slice(lo[best], hi[best])
         out[k] = float((w[sel] * u[sel]).sum() / w[sel].sum())

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from perception.complexyolo.heading import HeadingRefinement, refine_headings
-from perception.complexyolo.velocity import SpeedRefinement, mean_doppler_in_boxes, refine_speeds
+from perception.complexyolo import ComplexYOLODetector, DetectConfig
+from perception.complexyolo.velocity import SpeedRefinement, mean_doppler_in_boxes, refine_speeds, snr_weights
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
 from perception.types import Part, PointCloud
@@ -53,7 +54,7 @@ def test_refinement_finds_the_chassis_speed_the_mean_doppler_misses():
 def test_refinement_keeps_the_mlp_speed_where_the_doppler_cannot_tell():
     rng = np.random.default_rng(1)
     prior = np.array([0.8 * V])
-    # crossing the line of sight: |cos(heading - los)| < 0.3 for every detection, u = d / cos undefined
+    # crossing the line of sight: |cos(heading - los)| below min_cos for every detection (u = d / cos undefined)
     h = math.pi / 2
     pc = _car(15.0, 0.0, h, V, rng)
     assert refine_speeds(pc, _box(15.0, 0.0, h), prior)[0] == prior[0]
@@ -97,7 +98,8 @@ def test_refinement_on_simulated_rdl_frames():
 
 
 @pytest.mark.parametrize("kw, match", [({"window": 0.0}, "window"), ({"bandwidth": float("nan")}, "bandwidth"),
-                                       ({"min_points": 0}, "min_points"), ({"min_cos": 1.5}, "min_cos")])
+                                       ({"min_points": 0}, "min_points"), ({"min_cos": 1.5}, "min_cos"),
+                                       ({"min_cos": True}, "min_cos")])
 def test_refinement_settings_are_checked(kw, match):
     with pytest.raises(ValueError, match=match):
         SpeedRefinement(**kw)
@@ -163,3 +165,57 @@ def test_heading_refinement_on_simulated_rdl_frames():
         before.append(_heading_error_deg(box, h))
         after.append(_heading_error_deg(refine_headings(pc, box, refine_speeds(pc, box, np.array([V]))), h))
     assert np.sqrt(np.mean(np.square(after))) < 0.6 * np.sqrt(np.mean(np.square(before)))
+
+
+def _with_snr(pc, snr):
+    d = pc.data.copy()
+    d["snr"] = snr
+    return PointCloud(d, pc.t)
+
+
+def test_snr_weights_are_relative_and_ignore_missing_values():
+    w = snr_weights(np.array([4000.0, 3990.0, np.nan, -np.inf]))  # 10**400 would overflow
+    np.testing.assert_allclose(w, [1.0, 0.1, 0.0, 0.0])
+    np.testing.assert_array_equal(snr_weights(np.full(3, -60.0)), np.ones(3))
+    np.testing.assert_array_equal(snr_weights(np.array([np.nan])), [0.0])
+
+
+def test_refinements_at_any_snr_scale_and_with_bad_values():
+    rng = np.random.default_rng(9)
+    x, y = 7.0, 1.5
+    h = math.atan2(y, x) + math.pi + 0.6
+    pc = _car(x, y, h, V, rng)
+    box = _box(x, y, h + math.radians(6.0))
+    ref_speed = refine_speeds(pc, box, np.array([0.85 * V]))
+    ref_box = refine_headings(pc, box, np.array([V]))
+    # the weights are relative: every SNR 80 dB lower (or higher) gives the same answers
+    for shift in (-80.0, 80.0):
+        shifted = _with_snr(pc, pc.snr + shift)
+        np.testing.assert_allclose(refine_speeds(shifted, box, np.array([0.85 * V])), ref_speed, rtol=1e-9)
+        np.testing.assert_allclose(refine_headings(shifted, box, np.array([V])), ref_box, rtol=1e-9)
+    # a detection without a finite SNR carries no weight; a box without a finite prior speed is left alone
+    snr = pc.snr.copy()
+    snr[0] = np.nan
+    assert np.isfinite(refine_speeds(_with_snr(pc, snr), box, np.array([0.85 * V]))).all()
+    assert np.isfinite(refine_headings(_with_snr(pc, snr), box, np.array([V]))).all()
+    assert np.isinf(refine_speeds(pc, box, np.array([np.inf]))[0])
+    np.testing.assert_array_equal(refine_headings(pc, box, np.array([np.nan])), box)
+    with pytest.raises(TypeError, match="config"):
+        refine_speeds(pc, box, np.array([V]), config=HeadingRefinement())
+    with pytest.raises(TypeError, match="config"):
+        refine_headings(pc, box, np.array([V]), config=SpeedRefinement())
+
+
+def test_the_detector_applies_the_refinements_unless_told_not_to():
+    # shipped RDL weights on a car driving at the sensor: with the refinements the speed is the chassis's
+    sim = RadarSimulator(RDL, fidelity="detection", seed=10)
+    car = VehicleTarget(x=10.0, y=1.0, heading=math.pi - 0.1, speed=V)
+    pc = sim.scan([car], t=0.0)
+    on = ComplexYOLODetector.from_pretrained("rdl")
+    off = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(refine_speed=False, refine_heading=False))
+    b_on, _, v_on = on.boxes(pc)
+    b_off, _, v_off = off.boxes(pc)
+    assert b_on.shape[0] == b_off.shape[0] >= 1
+    np.testing.assert_array_equal(b_on[:, :4], b_off[:, :4])  # position and size untouched
+    assert abs(v_on[0] - V) < 0.1 < abs(v_off[0] - V)
+    assert _heading_error_deg(b_on, car.heading) < 0.5 * _heading_error_deg(b_off, car.heading)
