@@ -33,6 +33,17 @@ def _car(x, y, heading, speed, rng, n_body=30, n_wheel=150):
                                   snr=snr, part=part)
 
 
+def _approaching_cars(seed, n, x_range, max_off):
+    """(pc, x, y, heading, rng) of n detection-fidelity RDL frames of one car at V, x in `x_range`, |y| <= 4 m,
+    driving at the sensor within `max_off` rad of head-on."""
+    sim = RadarSimulator(RDL, fidelity="detection", seed=seed)
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        x, y = rng.uniform(*x_range), rng.uniform(-4, 4)
+        h = math.atan2(y, x) + math.pi + rng.uniform(-max_off, max_off)
+        yield sim.scan([VehicleTarget(x=x, y=y, heading=h, speed=V)], t=0.05 * k), x, y, h, rng
+
+
 def _box(x, y, heading):
     return np.array([[x, y, 4.5, 1.8, heading]])
 
@@ -83,13 +94,8 @@ def test_each_box_is_refined_on_its_own_detections():
 def test_refinement_on_simulated_rdl_frames():
     # detection fidelity, cars at 8-16 m within 40 deg of head-on, 20 km/h, the prior 15 % low (as the
     # mean Doppler's wheel share leaves it): the chassis cluster brings the median error under 0.5 km/h
-    sim = RadarSimulator(RDL, fidelity="detection", seed=4)
-    rng = np.random.default_rng(4)
     err_prior, err_refined = [], []
-    for k in range(20):
-        x, y = rng.uniform(8, 16), rng.uniform(-4, 4)
-        h = math.atan2(y, x) + math.pi + rng.uniform(-0.7, 0.7)
-        pc = sim.scan([VehicleTarget(x=x, y=y, heading=h, speed=V)], t=0.05 * k)
+    for pc, x, y, h, _rng in _approaching_cars(4, 20, (8, 16), 0.7):
         prior = np.array([0.85 * V])
         err_prior.append(abs(prior[0] - V) * 3.6)
         err_refined.append(abs(refine_speeds(pc, _box(x, y, h), prior)[0] - V) * 3.6)
@@ -154,13 +160,8 @@ def test_heading_refinement_leaves_what_it_cannot_judge():
 def test_heading_refinement_on_simulated_rdl_frames():
     # detection fidelity, near and mid range, headings disturbed by 6 deg (the network's RMSE): the
     # refined headings are closer to the truth
-    sim = RadarSimulator(RDL, fidelity="detection", seed=8)
-    rng = np.random.default_rng(8)
     before, after = [], []
-    for k in range(20):
-        x, y = rng.uniform(4, 12), rng.uniform(-4, 4)
-        h = math.atan2(y, x) + math.pi + rng.uniform(-0.8, 0.8)
-        pc = sim.scan([VehicleTarget(x=x, y=y, heading=h, speed=V)], t=0.05 * k)
+    for pc, x, y, h, rng in _approaching_cars(8, 20, (4, 12), 0.8):
         box = _box(x, y, h + math.radians(rng.choice([-6.0, 6.0])))
         before.append(_heading_error_deg(box, h))
         after.append(_heading_error_deg(refine_headings(pc, box, refine_speeds(pc, box, np.array([V]))), h))
