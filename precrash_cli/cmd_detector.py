@@ -89,21 +89,20 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         raise SystemExit(f"{name}: {args.data} has no runs in split {args.split!r}")
     sensor = get_sensor(info["sensor"])
     detect = None
-    if (args.score_threshold is not None or args.no_heading_fix or args.bf16 or args.mirror_tta or args.no_ghost_filter
-            or args.no_speed_refinement or args.no_heading_refinement):
+    flags = ((args.no_heading_fix, "resolve_heading", False), (args.bf16, "bf16", True),
+             (args.mirror_tta, "mirror_tta", True), (args.no_ghost_filter, "suppress_ghosts", False),
+             (args.no_speed_refinement, "refine_speed", False), (args.no_heading_refinement, "refine_heading", False))
+    overrides = {field: value for given, field, value in flags if given}
+    if args.score_threshold is not None:
+        overrides["score_threshold"] = args.score_threshold
+    if overrides:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
             ref = (base(args.checkpoint) if base else ComplexYOLODetector.from_pretrained(args.pretrained)).detect
         except (FileNotFoundError, CheckpointError, ValueError) as err:
             raise SystemExit(f"{name}: {err}") from None
         try:
-            detect = dataclasses.replace(
-                ref, **({} if args.score_threshold is None else {"score_threshold": args.score_threshold}),
-                **({"resolve_heading": False} if args.no_heading_fix else {}),
-                **({"bf16": True} if args.bf16 else {}), **({"mirror_tta": True} if args.mirror_tta else {}),
-                **({"suppress_ghosts": False} if args.no_ghost_filter else {}),
-                **({"refine_speed": False} if args.no_speed_refinement else {}),
-                **({"refine_heading": False} if args.no_heading_refinement else {}))
+            detect = dataclasses.replace(ref, **overrides)
         except ValueError as err:
             raise SystemExit(f"{name}: {err}") from None
 

@@ -48,7 +48,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.complexyolo.velocity import BOX_MARGIN_M, points_in_boxes, snr_weights
+from perception.complexyolo.velocity import (
+    BOX_MARGIN_M,
+    check_settings,
+    points_in_boxes,
+    snr_weights,
+)
 from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
@@ -195,14 +200,8 @@ class HeadingRefinement:
     gate_deg: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("tukey_mps", "min_speed", "network_sigma_deg", "gate_deg"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("iterations", "min_inliers"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        check_settings(self, positive=("tukey_mps", "min_speed", "network_sigma_deg", "gate_deg"),
+                       counts=("iterations", "min_inliers"))
 
 
 def refine_headings(pc: PointCloud, boxes: np.ndarray, speeds: np.ndarray, sensor: RadarSensor | None = None,

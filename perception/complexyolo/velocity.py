@@ -20,6 +20,8 @@ few detections rarely form one)."""
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -33,7 +35,7 @@ from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
 __all__ = ["BOX_MARGIN_M", "MAX_AUGMENTED_SPEED_MPS", "SpeedAugmentation", "SpeedRefinement", "VelocityMLP",
-           "VelocityTrainingSet", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "refine_speeds",
+           "VelocityTrainingSet", "check_settings", "fit_velocity_mlp", "mean_doppler_in_boxes", "points_in_boxes", "refine_speeds",
            "snr_weights", "velocity_features", "velocity_training_set"]
 
 BOX_MARGIN_M = 0.3  # m added to each side: radar returns scatter ~0.3 m around the contour
@@ -238,15 +240,23 @@ class SpeedRefinement:
     min_cos: float = 0.85
 
     def __post_init__(self) -> None:
-        for name in ("window", "bandwidth"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if isinstance(self.min_points, bool) or not isinstance(self.min_points, (int, np.integer)) or self.min_points < 1:
-            raise ValueError(f"min_points must be an integer >= 1, got {self.min_points!r}")
+        check_settings(self, positive=("window", "bandwidth"), counts=("min_points",))
         v = self.min_cos
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not 0.0 < v <= 1.0:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0.0 < v <= 1.0:
             raise ValueError(f"min_cos must be a number in (0, 1], got {v!r}")
+
+
+def check_settings(obj: object, positive: tuple[str, ...] = (), counts: tuple[str, ...] = ()) -> None:
+    """ValueError naming the first field of `obj` in `positive` that is not a finite number > 0, or in
+    `counts` that is not an integer >= 1 (the refinements' settings)."""
+    for name in positive:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    for name in counts:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
 
 def snr_weights(snr_db: np.ndarray) -> np.ndarray:

@@ -6,9 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from perception.complexyolo.heading import HeadingRefinement, refine_headings
 from perception.complexyolo import ComplexYOLODetector, DetectConfig
-from perception.complexyolo.velocity import SpeedRefinement, mean_doppler_in_boxes, refine_speeds, snr_weights
+from perception.complexyolo.heading import HeadingRefinement, refine_headings
+from perception.complexyolo.velocity import (
+    SpeedRefinement,
+    mean_doppler_in_boxes,
+    refine_speeds,
+    snr_weights,
+)
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
 from perception.types import Part, PointCloud
