@@ -25,6 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
+from perception.jit import F8, GENERATOR, I8, compiled_calls, kernel
 from perception.types import Part
 
 
@@ -192,6 +193,8 @@ class Scatterers:
         parts = [p for p in parts if len(p)]
         if not parts:
             return empty_scatterers()
+        if len(parts) == 1:  # immutable: share it
+            return parts[0]
         return Scatterers(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in Scatterers.__dataclass_fields__})
 
 
@@ -221,86 +224,143 @@ def _swerling1(rng: np.random.Generator, n: int, rcs_each_m2: float | np.ndarray
     return np.sqrt(rng.exponential(1.0, n) * rcs_each_m2)
 
 
-# corner offsets in units of (half length, half width), counter-clockwise from front-left, and the
-# outward normals of the edges that follow each corner: left, rear, right, front
-_CORNERS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
-_NORMALS = np.array([[0.0, 1.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])
+# corner offsets in units of (half length, half width), counter-clockwise from front-left (`_vehicle_points`
+# uses the same order; the edges after each corner: left, rear, right, front)
+_CORNERS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
 
 
 def vehicle_scatterers(target: VehicleTarget, cfg: SceneConfig, rng: np.random.Generator,
                        sensor_xy: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
     """Body and wheel scatterers of one car as seen from sensor_xy (sensor frame).
 
-    All edges and wheels are drawn in one vectorised pass (no loop per edge or wheel)."""
-    c, s = math.cos(target.heading), math.sin(target.heading)
-    hl, hw = 0.5 * target.length, 0.5 * target.width
-    corners = _CORNERS * (hl, hw)
-    rot = np.array([[c, -s], [s, c]])
-    centre = np.array([target.x, target.y])
-    los_body = rot.T @ (np.asarray(sensor_xy, dtype=float) - centre)  # sensor position in the body frame
-    v_body = np.array([target.speed * c, target.speed * s])
+    One compiled pass (`_vehicle_points`), drawing from `rng` in the order of the former numpy version."""
+    with compiled_calls():
+        arrays = _vehicle_points(
+            rng, float(target.x), float(target.y), float(target.heading), float(target.speed), float(target.length),
+            float(target.width), float(target.yaw_rate), float(sensor_xy[0]), float(sensor_xy[1]),
+            *(float(v) for v in (cfg.body_points_per_m, cfg.corner_share, cfg.corner_spread_m, cfg.penetration_m,
+                                 10 ** (cfg.body_rcs_dbsm / 10), cfg.body_height_m, cfg.wheel_radius_m,
+                                 cfg.wheelbase_fraction, cfg.wheel_inset_m)),
+            int(cfg.wheel_points), float(10 ** (cfg.wheel_rcs_dbsm / 10)), float(cfg.wheel_arch_attenuation),
+            float(cfg.end_on_wheel_visibility))
+    x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index = arrays
+    n = len(x)
+    return Scatterers(x=x, y=y, z=z, vx=vx, vy=vy, ux=ux, uy=uy, rho=rho, phi0=phi0, omega=omega,
+                      amplitude=amplitude, phase=phase, object_id=np.full(n, target.object_id, np.int32),
+                      part=part, wheel_index=wheel_index, path_factor=np.ones(n))
 
-    # --- body: edges whose outward normal faces the sensor ---
-    p0, p1 = corners, np.roll(corners, -1, axis=0)
-    mid = 0.5 * (p0 + p1)
-    facing = np.einsum("ij,ij->i", _NORMALS, los_body[None] - mid)
-    edges = np.nonzero(facing > 0.0)[0]
-    edge_len = np.linalg.norm(p1 - p0, axis=1)[edges]
-    counts = np.maximum(1, rng.poisson(cfg.body_points_per_m * edge_len))
-    e = np.repeat(edges, counts)
-    length_e = np.repeat(edge_len, counts)
-    n = len(e)
-    # position along the edge: a uniform share plus a share concentrated near both corners
-    near_corner = rng.random(n) < cfg.corner_share
+
+@kernel(GENERATOR, *(F8,) * 18, I8, F8, F8, F8)
+def _vehicle_points(rng, cx, cy, heading, speed, length, width, yaw_rate, sx, sy, points_per_m, corner_share,
+                    corner_spread, penetration, body_rcs_m2, body_height, wheel_radius, wheelbase_fraction,
+                    wheel_inset, wheel_points, wheel_rcs_m2, arch_attenuation, end_on_visibility):
+    """The arrays of `vehicle_scatterers` (x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part,
+    wheel_index), body points first.
+
+    Body: on the edges whose outward normal faces the sensor, Poisson-many per edge (at least one), along
+    the edge uniformly or (a `corner_share`) within an exponential distance of either corner, up to
+    `penetration` inside; Swerling-1 amplitudes of the edge's share of the body RCS times the cosine of
+    incidence. Wheels: near-side wheels (and all four, faintly, seen end-on through the gap under the
+    bumper), points uniform over the disc, rotating without slip; the upper half attenuated in the arch."""
+    c, s = np.cos(heading), np.sin(heading)
+    hl, hw = 0.5 * length, 0.5 * width
+    dx, dy = sx - cx, sy - cy
+    lbx, lby = c * dx + s * dy, -s * dx + c * dy  # the sensor in the body frame
+    # corners counter-clockwise from front-left (`_CORNERS`); the edge after corner k and its outward normal
+    kx = np.array([1.0, -1.0, -1.0, 1.0]) * hl
+    ky = np.array([1.0, 1.0, -1.0, -1.0]) * hw
+    nx = np.array([0.0, -1.0, 0.0, 1.0])
+    ny = np.array([1.0, 0.0, -1.0, 0.0])
+    counts = np.zeros(4, np.int64)
+    facing = np.zeros(4)
+    edge_len = np.zeros(4)
+    for k in range(4):
+        ex, ey = kx[(k + 1) % 4] - kx[k], ky[(k + 1) % 4] - ky[k]
+        facing[k] = nx[k] * (lbx - 0.5 * (kx[k] + kx[(k + 1) % 4])) + ny[k] * (lby - 0.5 * (ky[k] + ky[(k + 1) % 4]))
+        edge_len[k] = np.sqrt(ex * ex + ey * ey)
+    for k in range(4):  # one Poisson draw per facing edge, in edge order
+        if facing[k] > 0.0:
+            counts[k] = max(1, rng.poisson(points_per_m * edge_len[k]))
+    n = counts.sum()
+    e = np.empty(n, np.int64)
+    i = 0
+    for k in range(4):
+        e[i:i + counts[k]] = k
+        i += counts[k]
+    near_corner = rng.random(n) < corner_share
     u = rng.random(n)
-    d = np.minimum(rng.exponential(cfg.corner_spread_m, n) / length_e, 1.0)
-    u = np.where(near_corner, np.where(rng.random(n) < 0.5, d, 1.0 - d), u)
-    depth = np.minimum(rng.exponential(cfg.penetration_m / 3.0, n), cfg.penetration_m)
-    pts = p0[e] + u[:, None] * (p1 - p0)[e] - depth[:, None] * _NORMALS[e]
-    r = pts @ rot.T  # offsets from the centre in the sensor frame
-    cos_inc = facing[edges] / np.maximum(np.linalg.norm(los_body[None] - mid[edges], axis=1), 1e-9)
-    rcs_each = (10 ** (cfg.body_rcs_dbsm / 10) * np.repeat(cos_inc, counts)
-                / max(cfg.body_points_per_m * (target.length + target.width), 1.0))
-    body_amp = _swerling1(rng, n, rcs_each)
+    d = rng.exponential(corner_spread, n)
+    first_corner = rng.random(n) < 0.5
+    depth = rng.exponential(penetration / 3.0, n)
+    per_point = max(points_per_m * (length + width), 1.0)
+    power = rng.exponential(1.0, n)
     body_phase = rng.uniform(0, 2 * np.pi, n)
-
-    # --- wheels: near-side wheels face the sensor; end-on views see them faintly ---
-    half_base = 0.5 * cfg.wheelbase_fraction * target.length
-    hubs_body = np.array([[half_base, 1.0], [-half_base, 1.0], [-half_base, -1.0], [half_base, -1.0]])
-    hubs_body[:, 1] *= hw - cfg.wheel_inset_m
-    rng_dist = max(float(np.linalg.norm(los_body)), 1e-9)
-    side_facing = np.sign(hubs_body[:, 1]) * los_body[1] / rng_dist  # cosine of side normal and line of sight
-    visibility = np.maximum(side_facing, 0.0)
-    if abs(los_body[0]) / rng_dist > 0.97:  # seen through the gap under the bumper
-        visibility = np.where(visibility <= 0.0, cfg.end_on_wheel_visibility, visibility)
-    wheels = np.nonzero(visibility > 0.0)[0]
-    m = cfg.wheel_points * len(wheels)
-    w = np.repeat(wheels, cfg.wheel_points)
-    rho = cfg.wheel_radius_m * np.sqrt(rng.uniform(0.05, 1.0, m))  # uniform over the wheel disc
-    phi0 = rng.uniform(-np.pi, np.pi, m)
-    hubs = centre + hubs_body @ rot.T
-    atten = np.where(np.sin(phi0) > 0.5, cfg.wheel_arch_attenuation, 1.0)
-    wheel_amp = atten * _swerling1(rng, m, 10 ** (cfg.wheel_rcs_dbsm / 10) * visibility[w] / cfg.wheel_points)
+    # wheels: hubs front-left, rear-left, rear-right, front-right
+    half_base = 0.5 * wheelbase_fraction * length
+    hub_x = np.array([half_base, -half_base, -half_base, half_base])
+    hub_y = np.array([1.0, 1.0, -1.0, -1.0]) * (hw - wheel_inset)
+    dist = max(np.sqrt(lbx * lbx + lby * lby), 1e-9)
+    visibility = np.zeros(4)
+    for k in range(4):
+        visibility[k] = max(np.sign(hub_y[k]) * lby / dist, 0.0)  # cosine of the side normal and the line of sight
+        if abs(lbx) / dist > 0.97 and visibility[k] <= 0.0:  # seen through the gap under the bumper
+            visibility[k] = end_on_visibility
+    n_wheels = 0
+    for k in range(4):
+        n_wheels += visibility[k] > 0.0
+    m = wheel_points * n_wheels
+    w = np.empty(m, np.int64)
+    i = 0
+    for k in range(4):
+        if visibility[k] > 0.0:
+            w[i:i + wheel_points] = k
+            i += wheel_points
+    rho_w = wheel_radius * np.sqrt(rng.uniform(0.05, 1.0, m))  # uniform over the wheel disc
+    phi_w = rng.uniform(-np.pi, np.pi, m)
+    wheel_power = rng.exponential(1.0, m)
     wheel_phase = rng.uniform(0, 2 * np.pi, m)
 
-    # points rotate with the body's yaw rate: v = v_body + omega x r (hubs move with the body too)
-    hub_r = hubs[w] - centre
-    x = np.concatenate([centre[0] + r[:, 0], hubs[w, 0]])
-    y = np.concatenate([centre[1] + r[:, 1], hubs[w, 1]])
-    rx, ry = np.concatenate([r[:, 0], hub_r[:, 0]]), np.concatenate([r[:, 1], hub_r[:, 1]])
-    wheel = np.concatenate([np.zeros(n, bool), np.ones(m, bool)])
-    yaw = np.where(wheel, 0.0, target.yaw_rate)  # wheel hubs keep the former model: body velocity only
-    return Scatterers(
-        x=x, y=y, z=np.where(wheel, cfg.wheel_radius_m, cfg.body_height_m),
-        vx=v_body[0] - yaw * ry, vy=v_body[1] + yaw * rx,
-        ux=np.where(wheel, c, 0.0), uy=np.where(wheel, s, 0.0),
-        rho=np.concatenate([np.zeros(n), rho]), phi0=np.concatenate([np.zeros(n), phi0]),
-        omega=np.where(wheel, target.speed / cfg.wheel_radius_m, 0.0),  # rolling without slip
-        amplitude=np.concatenate([body_amp, wheel_amp]), phase=np.concatenate([body_phase, wheel_phase]),
-        object_id=np.full(n + m, target.object_id, np.int32),
-        part=np.where(wheel, int(Part.WHEEL), int(Part.BODY)).astype(np.int8),
-        wheel_index=np.concatenate([np.full(n, -1), w]).astype(np.int8),
-        path_factor=np.ones(n + m))
+    total = n + m
+    x, y, z = np.empty(total), np.empty(total), np.empty(total)
+    vx, vy, ux, uy = np.empty(total), np.empty(total), np.zeros(total), np.zeros(total)
+    rho, phi0, omega = np.zeros(total), np.zeros(total), np.zeros(total)
+    amplitude, phase = np.empty(total), np.empty(total)
+    part = np.empty(total, np.int8)
+    wheel_index = np.full(total, -1, np.int8)
+    vbx, vby = speed * c, speed * s
+    for j in range(n):
+        k = e[j]
+        ex, ey = kx[(k + 1) % 4] - kx[k], ky[(k + 1) % 4] - ky[k]
+        t = u[j]
+        if near_corner[j]:
+            dd = min(d[j] / edge_len[k], 1.0)
+            t = dd if first_corner[j] else 1.0 - dd
+        dep = min(depth[j], penetration)
+        px = kx[k] + t * ex - dep * nx[k]
+        py = ky[k] + t * ey - dep * ny[k]
+        rx, ry = px * c - py * s, px * s + py * c  # offset from the centre in the sensor frame
+        mx, my = lbx - 0.5 * (kx[k] + kx[(k + 1) % 4]), lby - 0.5 * (ky[k] + ky[(k + 1) % 4])
+        cos_inc = facing[k] / max(np.sqrt(mx * mx + my * my), 1e-9)
+        x[j], y[j], z[j] = cx + rx, cy + ry, body_height
+        vx[j], vy[j] = vbx - yaw_rate * ry, vby + yaw_rate * rx  # the body's yaw: v + omega x r
+        amplitude[j] = np.sqrt(power[j] * (body_rcs_m2 * cos_inc / per_point))
+        phase[j] = body_phase[j]
+        part[j] = 0
+    for q in range(m):
+        j, k = n + q, w[q]
+        x[j] = cx + (hub_x[k] * c - hub_y[k] * s)
+        y[j] = cy + (hub_x[k] * s + hub_y[k] * c)
+        z[j] = wheel_radius
+        vx[j], vy[j] = vbx, vby  # hubs move with the body (no yaw term)
+        ux[j], uy[j] = c, s  # rotation in the wheel plane
+        rho[j], phi0[j] = rho_w[q], phi_w[q]
+        omega[j] = speed / wheel_radius  # rolling without slip
+        atten = arch_attenuation if np.sin(phi_w[q]) > 0.5 else 1.0
+        amplitude[j] = atten * np.sqrt(wheel_power[q] * (wheel_rcs_m2 * visibility[k] / wheel_points))
+        phase[j] = wheel_phase[q]
+        part[j] = 1
+        wheel_index[j] = k
+    return x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index
 
 
 def point_scatterers(target: PointTarget, rng: np.random.Generator, z: float = 0.5) -> Scatterers:
@@ -326,10 +386,10 @@ def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
 def double_bounce_ghosts(sc: Scatterers, n_points: int, loss_db: float) -> Scatterers:
     """Sensor -> target -> ego -> target -> sensor: the strongest direct body returns reappear at twice
     the range and twice the radial velocity, same azimuth, attenuated by `loss_db` (the ego's reflection)."""
-    body = sc.select((sc.part == int(Part.BODY)) & (sc.path_factor == 1.0))
+    body = np.flatnonzero((sc.part == int(Part.BODY)) & (sc.path_factor == 1.0))
     if not len(body) or n_points == 0:
         return empty_scatterers()
-    g = body.select(np.argsort(-body.amplitude)[:n_points])
+    g = sc.select(body[np.argsort(-sc.amplitude[body])[:n_points]])
     k = 10 ** (loss_db / 20)  # the longer path's spreading comes from the radar equation at 2R
     return Scatterers(x=g.x, y=g.y, z=g.z, vx=g.vx, vy=g.vy, ux=g.ux, uy=g.uy, rho=g.rho, phi0=g.phi0,
                       omega=g.omega, amplitude=g.amplitude * k, phase=g.phase, object_id=g.object_id,
@@ -363,6 +423,8 @@ def occluded(sc: Scatterers, boxes: np.ndarray, box_ids: np.ndarray, sensor_xy: 
         return hidden
     sx, sy = sensor_xy
     for (bx, by, bh, bl, bw), bid in zip(boxes, box_ids):
+        if not np.any(sc.object_id != bid):  # every point is the box's own (a lone car)
+            continue
         c, s = math.cos(bh), math.sin(bh)
         # segment sensor -> point, in the box frame
         ox, oy = c * (sx - bx) + s * (sy - by), -s * (sx - bx) + c * (sy - by)
@@ -395,11 +457,15 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
             return True
     if half_angle_rad > 0.5 * math.pi:  # a view wider than a half-plane is not convex: no angular test
         return False
-    cx = target.x + c * hl * _CORNERS[:, 0] - s * hw * _CORNERS[:, 1]
-    cy = target.y + s * hl * _CORNERS[:, 0] + c * hw * _CORNERS[:, 1]
     ca, sa = math.cos(half_angle_rad), math.sin(half_angle_rad)
+    left = right = True  # every corner beyond the view's left / right edge
+    for kx, ky in _CORNERS:  # (plain floats: four corners are cheaper than array calls)
+        cx = target.x + c * hl * kx - s * hw * ky
+        cy = target.y + s * hl * kx + c * hw * ky
+        left &= cy * ca - cx * sa > 0.0
+        right &= -cy * ca - cx * sa > 0.0
     # the view is the intersection of two half-planes; a convex box outside one of them is outside it
-    return bool(np.all(cy * ca - cx * sa > 0.0) or np.all(-cy * ca - cx * sa > 0.0))
+    return bool(left or right)
 
 
 def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
@@ -430,7 +496,9 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
             raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
     sc = Scatterers.concat(direct)
     if len(sc):
-        sc = sc.select(~occluded(sc, np.array(boxes).reshape(-1, 5), np.array(ids, dtype=np.int32)))
+        hidden = occluded(sc, np.array(boxes).reshape(-1, 5), np.array(ids, dtype=np.int32))
+        if hidden.any():
+            sc = sc.select(~hidden)
     ghosts = [double_bounce_ghosts(sc, cfg.double_bounce_points, cfg.double_bounce_db)]
     if cfg.mirror_line_y is not None:
         ghosts.append(mirror_ghosts(sc, cfg.mirror_line_y, cfg.mirror_reflection_db))

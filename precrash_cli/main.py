@@ -10,14 +10,23 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import pkgutil
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
 import precrash_env
-from policies.evaluate import format_summary, results_payload, run_episodes, summarise, write_json_atomic
+from perception.jit import in_compiled_calls
+from policies.evaluate import (
+    format_summary,
+    results_payload,
+    run_episodes,
+    summarise,
+    write_json_atomic,
+)
 from policies.rules import IDLE, TTCThresholdPolicy
 from precrash_env.perceivers import perceiver_names
 
@@ -272,19 +281,61 @@ def command_modules() -> list:
     return [importlib.import_module(f"precrash_cli.{name}") for name in names]
 
 
-def _terminate(signum: int, frame: object) -> None:
-    raise SystemExit(128 + signum)
+_UNSAFE_DIRS = tuple(f"{os.sep}{name}{os.sep}" for name in ("numba", "llvmlite"))
+
+
+def _unsafe_to_raise(frame) -> bool:
+    """True while `frame` runs where an exception raised by a signal handler is lost or corrupts the call:
+    in a finalizer (`__del__`, a weakref callback), or in numba's or llvmlite's Python code (callbacks of the
+    compiler, the boxing of a kernel's results)."""
+    while frame is not None:
+        code = frame.f_code
+        if code.co_name == "__del__" or code.co_filename.endswith("weakref.py") or any(
+                d in code.co_filename for d in _UNSAFE_DIRS):
+            return True
+        frame = frame.f_back
+    return False
+
+
+class _Termination:
+    """SIGTERM (a job killed by its scheduler) unwinds like Ctrl-C, so the atomic writers remove their
+    temporary files instead of leaving them behind.
+
+    Where raising is unsafe (`_unsafe_to_raise`, `perception.jit.in_compiled_calls`) the handler only arranges a new delivery after `retry_s`,
+    until one lands in ordinary code; a delivery that finds the exit already unwinding (being handled: the
+    clean-up runs) or the command finished does nothing. Installed by `main` for the command's duration."""
+
+    retry_s = 0.05
+
+    def __init__(self) -> None:
+        self.done = self.requested = False
+
+    def handle(self, signum: int, frame) -> None:
+        if self.done or isinstance(sys.exc_info()[1], SystemExit):
+            return
+        if _unsafe_to_raise(frame) or in_compiled_calls():
+            timer = threading.Timer(self.retry_s, self._again, (signum,))
+            timer.daemon = True
+            timer.start()
+            return
+        self.requested = True
+        raise SystemExit(128 + signum)
+
+    def _again(self, signum: int) -> None:
+        if not self.done:
+            signal.raise_signal(signum)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # SIGTERM (a job killed by its scheduler) unwinds like Ctrl-C, so the atomic writers remove their
-    # temporary files instead of leaving them behind
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    termination = _Termination()
+    previous = signal.signal(signal.SIGTERM, termination.handle)
     try:
         return args.func(args)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        termination.done = True
+        if not termination.requested:  # (else a late retry must not meet the default action: keep ours)
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

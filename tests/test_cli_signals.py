@@ -19,3 +19,29 @@ def test_sigterm_during_record_leaves_no_file_behind(tmp_path):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 128 + signal.SIGTERM
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_inside_compiled_calls_is_delivered_after_them():
+    """Raising inside a kernel call corrupts numba's dispatcher (SystemError, crashes): the handler waits
+    for the end of the `compiled_calls()` block, then unwinds."""
+    import pytest
+
+    from perception.jit import compiled_calls
+    from precrash_cli.main import _Termination
+
+    term = _Termination()
+    previous = signal.signal(signal.SIGTERM, term.handle)
+    try:
+        with compiled_calls():
+            signal.raise_signal(signal.SIGTERM)
+            for _ in range(1000):  # bytecodes run: the handler has run and did not raise
+                pass
+            assert not term.requested
+        with pytest.raises(SystemExit) as exc:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:  # the retry lands here
+                time.sleep(0.01)
+        assert exc.value.code == 128 + signal.SIGTERM and term.requested
+    finally:
+        term.done = True
+        signal.signal(signal.SIGTERM, previous)

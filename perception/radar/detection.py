@@ -31,12 +31,13 @@ import threading
 
 import numpy as np
 
+from perception.jit import compiled_calls
+from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget
 from perception.scene import Scatterers
 from perception.sensors import RadarSensor
 from perception.types import Part
-
 
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
 _OFF3 = np.arange(-1, 2)
@@ -57,6 +58,20 @@ def _zeros(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
     if (n_r, n_d) not in maps:
         maps[(n_r, n_d)] = (np.zeros((n_r + 2) * n_d), np.zeros((n_r + 2) * n_d))
     return maps[(n_r, n_d)]
+
+
+def _scratch_maps(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The detection model's per-thread scratch for `kernels`: an (n_r * n_d, 4) float64 map (any content), its
+    touched flags (uint8, all 0, in whole 8-byte words: the kernels scan them a word at a time) and the ring
+    mean's integral-image buffer."""
+    dense = getattr(_scratch, "dense", None)
+    if dense is None:
+        dense = _scratch.dense = {}
+    if (n_r, n_d) not in dense:
+        n = n_r * n_d
+        dense[(n_r, n_d)] = (np.zeros((n, 4)), np.zeros(-(-n // 8) * 8, np.uint8),
+                             np.zeros((n_r + 2 * _OUTER + 1) * (n_d + 2 * _OUTER + 1)))
+    return dense[(n_r, n_d)]
 
 
 def _smeared_peaks(occupied: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
@@ -207,7 +222,9 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     snr = peak_power[is_peak]
     # the CFAR ring over the smeared map: the smear keeps the ring's total power times
     # (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits
-    ring = _ring_mean(occupied, power, n_r, n_d)[is_peak] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
+    with compiled_calls():
+        ring = kernels.ring_mean(occupied, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
+    ring = ring[is_peak] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
     hit_sel, snr_rep = _cfar_decision(rng, snr, ring, pfa, sensor.n_virtual)
     hit, snr, snr_rep = cand[hit_sel], snr[hit_sel], snr_rep[hit_sel]
     # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor
@@ -240,149 +257,39 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     }
 
 
-def _group_max(keys: np.ndarray, values: np.ndarray, payload: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unique keys ascending, inverse index, per key the payload of its largest value): np.unique's first two
-    answers, and for ties the entry that comes first, what a stable lexsort on (-value, key) picks; one
-    stable sort instead of a two-key lexsort."""
-    order = np.argsort(keys, kind="stable")
-    sk = keys[order]
-    start = np.ones(len(sk), bool)
-    start[1:] = sk[1:] != sk[:-1]
-    starts = np.flatnonzero(start)
-    group = np.cumsum(start) - 1
-    inv = np.empty(len(keys), np.intp)
-    inv[order] = group
-    sv = values[order]
-    best = np.maximum.reduceat(sv, starts)
-    # the first (in the original order, which the stable sort keeps inside a group) entry holding the maximum
-    pos = np.where(sv == best[group], np.arange(len(sv)), len(sv))
-    first = np.minimum.reduceat(pos, starts)
-    return sk[starts], inv, payload[order[first]]
-
-
-def _circular_span(cols: np.ndarray, n: int) -> tuple[int, int]:
-    """(start, length) of the shortest circular arc of 0..n-1 that holds every value of `cols`."""
-    u = np.flatnonzero(np.bincount(cols, minlength=n))  # the occupied columns, ascending
-    gaps = np.diff(np.append(u, u[0] + n))  # gap after each occupied column, the last one wrapping
-    k = int(np.argmax(gaps))
-    return int(u[(k + 1) % len(u)]), int(n - gaps[k] + 1)
-
-
-def _ring_mean(cells: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> np.ndarray:
-    """Mean power over the CA-CFAR training ring around each cell (zero beyond the range axis, circular in
-    Doppler), by box sums on an integral image of the window that holds the cells plus the ring margin:
-    the same sums a dense map's uniform filters give, at the cost of the occupied patch only."""
-    if len(cells) == 0:
-        return np.zeros(0)
-    rows, cols = cells // n_d, cells % n_d
-    r0 = int(rows.min()) - _OUTER
-    c0, span = _circular_span(cols, n_d)
-    c0 -= _OUTER
-    h = int(rows.max()) + _OUTER + 1 - r0
-    w = min(span + 2 * _OUTER, n_d)
-    # the patch is zero-padded by the margin, so box sums inside it never reach past its border
-    patch = np.zeros((h + 1, w + 2 * _OUTER + 1)) if w == n_d else np.zeros((h + 1, w + 1))
-    pc = (cols - c0) % n_d
-    if w == n_d:  # occupied all round the Doppler axis: unroll the wrap by copying the margins
-        dense = np.zeros((h, n_d))
-        dense[rows - r0, pc] = power
-        patch[1:, 1:] = np.concatenate([dense[:, -_OUTER:], dense, dense[:, :_OUTER]], axis=1)
-        pc = pc + _OUTER
-    else:
-        patch[rows - r0 + 1, pc + 1] = power
-    sat = patch.cumsum(0).cumsum(1)
-    pr = rows - r0
-
-    def box(half: int) -> np.ndarray:
-        a, b = np.clip(pr - half, 0, h), np.clip(pr + half + 1, 0, h)
-        c, d = pc - half, pc + half + 1
-        return sat[b, d] - sat[a, d] - sat[b, c] + sat[a, c]
-
-    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
-    return (box(_OUTER) - box(_GUARD)) / (big * big - small * small)
-
-
-# main-lobe spread over the 3x3 neighbourhood (Hann: power 0.25 at +-1 bin per axis)
-_OFFSETS = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)])
-_OFFSET_WEIGHT = np.array([(1.0 if a == 0 else _SIDE_LOBE) * (1.0 if b == 0 else _SIDE_LOBE) for a, b in _OFFSETS])
-
-
 def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
                   t0: float, sensor_z: float, window_loss_db: float) -> dict[str, np.ndarray]:
     """Every cell whose main-lobe-smeared power passes the CA-CFAR decision becomes a detection at the
-    cell centre (FFT bin i sits at i cells); labels and azimuth come from its strongest contribution."""
+    cell centre (FFT bin i sits at i cells); labels and azimuth come from its strongest contribution.
+    The cell arithmetic and the draws run compiled (`kernels`); numpy keeps the transcendental functions
+    whose SIMD roundings libm does not reproduce (arctan2, the complex modulus, log10)."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    tm = t0 + 0.5 * sensor.cpi_s
-    hits = {"range": np.zeros(0), "azimuth": np.zeros(0), "doppler": np.zeros(0), "snr_lin": np.zeros(0),
-            "power_lin": np.zeros(0),
-            "object_id": np.zeros(0, np.int32), "part": np.zeros(0, np.int8), "wheel_index": np.zeros(0, np.int8)}
-    if len(sc):
-        r = sc.ranges(tm, sensor_z)
-        v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
-        az = sc.azimuth(tm)
+    scratch, touched, buf = _scratch_maps(n_r, n_d)
+    # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the
+    # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
+    # (the Hann window weights the middle of the CPI: count the sweep over its central half)
+    with compiled_calls():  # (signal handlers wait for its end)
+        fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
+        r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
+                                           t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, float(sensor_z))
+        v = wrap_velocity(vr[:, 0], vmax)
+        az = np.arctan2(py, px)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-        inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
-        idx = np.nonzero(inside)[0]
-        # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the
-        # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
-        # (the Hann window weights the middle of the CPI: count the sweep over its central half)
-        v0 = sc.radial_velocity(t0 + 0.25 * sensor.cpi_s, sensor_z)[idx]
-        v1 = sc.radial_velocity(t0 + 0.75 * sensor.cpi_s, sensor_z)[idx]
-        n_sweep = np.maximum(1, np.ceil(np.abs(v1 - v0) / dv).astype(np.int64))
-        rep = np.repeat(np.arange(len(idx)), n_sweep)
-        step = np.arange(len(rep)) - np.repeat(np.cumsum(n_sweep) - n_sweep, n_sweep)
-        v_rep = np.where(n_sweep[rep] > 1, np.minimum(v0, v1)[rep] + (step + 0.5) * dv, v[idx][rep])
-        src_rep = idx[rep]
-        ri = np.minimum(np.rint(r[src_rep] / dr).astype(np.int64), n_r - 1)
-        di = np.rint((wrap_velocity(v_rep, vmax) + vmax) / dv).astype(np.int64) % n_d
-        cell = ri * n_d + di
-        amp_rep = amp[src_rep] / np.sqrt(n_sweep[rep])
-        # coherent sum per cell
-        occ, member = np.unique(cell, return_inverse=True)
-        z = amp_rep * np.exp(1j * sc.phase[src_rep])
-        power = np.abs(np.bincount(member, z.real, len(occ)) + 1j * np.bincount(member, z.imag, len(occ))) ** 2
-        best = np.full(len(occ), -1, np.int64)
-        idx = src_rep
-        order = np.lexsort((-amp_rep, member))
-        first = np.ones(len(order), bool)
-        first[1:] = member[order][1:] != member[order][:-1]
-        best[member[order][first]] = idx[order][first]  # strongest scatterer of each occupied cell
-        # spread each cell over its 3x3 neighbourhood with the main-lobe weights
-        orow, ocol = occ // n_d, occ % n_d
-        nr = orow[:, None] + _OFFSETS[None, :, 0]
-        nd = (ocol[:, None] + _OFFSETS[None, :, 1]) % n_d
-        contrib = power[:, None] * _OFFSET_WEIGHT[None, :]
-        valid = (nr >= 0) & (nr < n_r)
-        ncell = (nr * n_d + nd)[valid]
-        contrib = contrib[valid]
-        source = np.broadcast_to(best[:, None], nr.shape)[valid]
-        cells, inv, label_src = _group_max(ncell, contrib, source)
-        smeared = np.bincount(inv, contrib, len(cells))
-        # CA-CFAR on every cell: strong returns in the training ring raise the noise estimate
-        hit, snr_rep = _cfar_decision(rng, smeared, _ring_mean(cells, smeared, n_r, n_d), pfa, sensor.n_virtual)
-        cells, snr, src, snr_rep = cells[hit], smeared[hit], label_src[hit], snr_rep[hit]
-        az_sigma = np.hypot(sensor.beamwidth_rad / (1.6 * np.sqrt(2.0 * np.maximum(snr, 1.0))),
-                            math.radians(sensor.azimuth_accuracy_deg))
-        hits = {"range": (cells // n_d) * dr, "azimuth": az[src] + rng.normal(0, 1, len(src)) * az_sigma,
-                "doppler": (cells % n_d) * dv - vmax,
-                "snr_lin": snr_rep,
-                "power_lin": snr,
-                "object_id": sc.object_id[src],
-                "part": sc.part[src], "wheel_index": sc.wheel_index[src]}
-    n_fa = int(rng.poisson(pfa * n_r * n_d))
-    fa_snr = _false_alarm_snr(rng, n_fa, pfa, sensor.n_virtual)
-    all_r = np.concatenate([hits["range"], rng.integers(0, n_r, n_fa) * dr])
-    all_az = np.concatenate([hits["azimuth"], rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)])
-    snr_db = 10 * np.log10(np.maximum(np.concatenate([hits["snr_lin"], fa_snr]), 1e-12))
-    return {
-        "power_db": 10 * np.log10(np.maximum(np.concatenate([hits["power_lin"], fa_snr]), 1e-12)),
-        "range": all_r,
-        "azimuth": all_az,
-        "doppler": np.concatenate([hits["doppler"], rng.integers(0, n_d, n_fa) * dv - vmax]),
-        "rcs": rcs_estimate(snr_db, all_r, all_az, sensor, link),
-        "snr": snr_db,
-        "object_id": np.concatenate([hits["object_id"], np.full(n_fa, -1, np.int32)]),
-        "part": np.concatenate([hits["part"], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
-        "wheel_index": np.concatenate([hits["wheel_index"], np.full(n_fa, -1, np.int8)]),
-    }
+        idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
+        e = np.exp(1j * sc.phase[idx])
+        occ, f_re, f_im, best = kernels.sweep_cells(r[idx], v[idx], vr[idx, 1], vr[idx, 2], amp[idx], e.real.copy(),
+                                                    e.imag.copy(), n_r, n_d, float(dr), float(dv), float(vmax),
+                                                    scratch, touched)
+        power = np.abs(f_re + 1j * f_im) ** 2  # coherent sum per cell
+        # smear, CA-CFAR on every smeared cell (strong returns in the training ring raise the noise estimate),
+        # azimuth noise, false alarms
+        rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.dense_detections(
+            rng, occ, power, idx[best], az, np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8),
+            np.asarray(sc.wheel_index, np.int8), n_r, n_d, _SIDE_LOBE, _GUARD,
+            _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
+            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, scratch, touched, buf)
+    snr_db = 10 * np.log10(np.maximum(snr_lin, 1e-12))
+    return {"power_db": 10 * np.log10(np.maximum(power_lin, 1e-12)), "range": rng_m, "azimuth": az_m, "doppler": dop,
+            "rcs": rcs_estimate(snr_db, rng_m, az_m, sensor, link), "snr": snr_db,
+            "object_id": oid, "part": part, "wheel_index": wheel}

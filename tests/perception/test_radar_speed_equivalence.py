@@ -20,8 +20,19 @@ from scipy.ndimage import convolve1d, maximum_filter, uniform_filter
 from perception.radar import cube as cube_mod
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget, circular_gaussian_noise, synthesize_cube
-from perception.radar.detection import _smeared_peaks, coherent_gain_db, detect, wrap_velocity
-from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
+from perception.radar.detection import (
+    _smeared_peaks,
+    coherent_gain_db,
+    detect,
+    wrap_velocity,
+)
+from perception.scene import (
+    PointTarget,
+    Scatterers,
+    SceneConfig,
+    VehicleTarget,
+    build_scene,
+)
 from perception.sensors import RDL, SRR, RadarSensor
 from perception.types import Part
 
@@ -305,33 +316,6 @@ def test_bad_method():
         synthesize_cube(RDL, _car_scene(RDL, 0), LINK, np.random.default_rng(0), method="fast")
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_ring_mean_on_the_occupied_patch_equals_the_dense_uniform_filters(seed):
-    """The CA-CFAR ring mean of the dense model, from an integral image of the occupied patch, equals the
-    dense map's box filters (zero beyond the range axis, circular in Doppler), also when the cells wrap."""
-    from scipy.ndimage import uniform_filter
-
-    from perception.radar.detection import _GUARD, _OUTER, _ring_mean
-
-    rng = np.random.default_rng(seed)
-    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
-    for trial in range(100):
-        n_r, n_d = int(rng.choice([20, 64, 256])), int(rng.choice([16, 40, 512]))
-        k = int(rng.integers(1, 200))
-        if trial % 3 == 0:  # anywhere
-            cells = rng.choice(n_r * n_d, size=min(k, n_r * n_d), replace=False)
-        else:  # a patch, across the Doppler wrap on every third trial
-            start = n_d - 4 if trial % 3 == 1 else int(rng.integers(0, n_d))
-            cells = np.unique(rng.integers(0, n_r, k) * n_d + (rng.integers(0, 8, k) + start) % n_d)
-        power = rng.random(len(cells))
-        dense = np.zeros((n_r, n_d))
-        dense.reshape(-1)[cells] = power
-        want = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
-                - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small).reshape(-1)[cells]
-        np.testing.assert_allclose(_ring_mean(cells, power, n_r, n_d), want / (big * big - small * small),
-                                   rtol=1e-9, atol=1e-12)
-
-
 @pytest.mark.parametrize("window", ["hann", "rect"])
 def test_fused_range_doppler_synthesis_equals_the_ffts_of_the_if_cube(window):
     """synthesize_range_doppler (both windows and the range FFT per block, one Doppler FFT in place) is
@@ -354,7 +338,13 @@ def test_range_doppler_power_is_the_whole_cube_doppler_fft_and_its_noncoherent_p
     import scipy.fft
 
     from perception.radar import dsp
-    from perception.radar.cube import _CubeJob, _in_view, _share, fft_weights, range_doppler_power
+    from perception.radar.cube import (
+        _CubeJob,
+        _in_view,
+        _share,
+        fft_weights,
+        range_doppler_power,
+    )
 
     sc = _car_scene(sensor, 4)
     rd, power = range_doppler_power(sensor, sc, LINK, np.random.default_rng(5), sensor_z=0.3)
@@ -390,26 +380,6 @@ def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
 
     pc = RadarSimulator(RDL, "detection", seed=0).scan([VehicleTarget(-8.0, 0.0, 0.0, 5.0)])
     assert np.all(pc.part == int(Part.CLUTTER))
-
-
-def test_group_max_is_unique_plus_the_stable_lexsort_rule():
-    from perception.radar.detection import _group_max
-
-    rng = np.random.default_rng(3)
-    for n in (1, 2, 17, 500):
-        keys = rng.integers(0, max(2, n // 3), n)
-        values = rng.integers(0, 4, n).astype(float)  # many ties
-        payload = rng.integers(0, 10**6, n)
-        cells, inv, best = _group_max(keys, values, payload)
-        ref_cells, ref_inv = np.unique(keys, return_inverse=True)
-        order = np.lexsort((-values, ref_inv))
-        first = np.ones(n, bool)
-        first[1:] = ref_inv[order][1:] != ref_inv[order][:-1]
-        ref = np.empty(len(ref_cells), payload.dtype)
-        ref[ref_inv[order][first]] = payload[order][first]
-        np.testing.assert_array_equal(cells, ref_cells)
-        np.testing.assert_array_equal(inv, ref_inv)
-        np.testing.assert_array_equal(best, ref)
 
 
 def test_share_runs_every_task_once_and_reraises_a_worker_error(monkeypatch):

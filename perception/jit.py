@@ -1,0 +1,77 @@
+"""Compiled kernels (numba): one decorator for the whole package.
+
+`kernel(*arg_types)` compiles the function for exactly those argument types when its module is imported
+(or loads it from numba's cache in __pycache__, a fraction of a second), never later: a kernel called with
+other types raises TypeError instead of compiling. Compiling at a random moment of a job would be unsafe:
+an exception raised by a signal handler while numba's compiler is inside one of its callbacks is dropped by
+Python and leaves the compiler broken (observed with SIGTERM during `precrash record`). So SIGINT and SIGTERM
+are held back while a kernel compiles and delivered once it is done, and Python code that calls kernels
+does so inside `compiled_calls()`, which signal handlers respect (`precrash_cli.main`).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+
+import numba
+import numpy as np
+from numba import types
+
+#: numba's type of `np.random.Generator` (kernels draw from the caller's generator, as numpy would)
+GENERATOR = numba.typeof(np.random.default_rng(0))
+F8, I8 = types.float64, types.int64
+F8_1D, F8_2D = types.float64[:], types.float64[:, :]
+I8_1D, I4_1D, I1_1D = types.int64[:], types.int32[:], types.int8[:]
+#: C-contiguous (scratch buffers the kernels reshape or view)
+F8_1D_C, F8_2D_C, U1_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1]
+
+_HELD = {signal.SIGINT, signal.SIGTERM}
+
+
+def kernel(*arg_types) -> Callable:
+    """numba.njit for `arg_types` (numba types), no-GIL, cached on disk, compiled now with SIGINT and SIGTERM
+    held back (in the main thread; another thread's mask does not stop their delivery to the main one)."""
+
+    def compile_now(fn: Callable) -> Callable:
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD) if main else None
+        try:
+            return numba.njit(tuple(arg_types), cache=True, nogil=True)(fn)
+        finally:
+            if main:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+    return compile_now
+
+
+class _Calls:
+    """Depth of `compiled_calls()` blocks in the main thread (the only thread that runs signal handlers)."""
+
+    def __init__(self) -> None:
+        self.depth = 0
+        self.main = threading.main_thread().ident
+
+    def __enter__(self) -> None:
+        if threading.get_ident() == self.main:
+            self.depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        if threading.get_ident() == self.main:
+            self.depth -= 1
+
+
+_CALLS = _Calls()
+
+
+def compiled_calls() -> _Calls:
+    """Context manager around calls of kernels from Python. A signal handler must not raise inside a kernel
+    call (numba's dispatcher does not expect an exception set while it unboxes or boxes: observed as
+    SystemError and as a crash); handlers ask `in_compiled_calls()` and deliver later."""
+    return _CALLS
+
+
+def in_compiled_calls() -> bool:
+    """True while the main thread is inside a `compiled_calls()` block."""
+    return _CALLS.depth > 0
