@@ -23,7 +23,7 @@ from numba import types
 GENERATOR = numba.typeof(np.random.default_rng(0))
 F8, I8 = types.float64, types.int64
 F8_1D, F8_2D = types.float64[:], types.float64[:, :]
-I8_1D, I4_1D, I1_1D = types.int64[:], types.int32[:], types.int8[:]
+I8_1D, I8_2D, I4_1D, I1_1D = types.int64[:], types.int64[:, :], types.int32[:], types.int8[:]
 #: C-contiguous (scratch buffers the kernels reshape or view)
 F8_1D_C, F8_2D_C, U1_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1]
 

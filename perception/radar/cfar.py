@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
@@ -48,6 +49,9 @@ import scipy.stats
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 from scipy import integrate
+
+from perception.jit import compiled_calls
+from perception.radar import kernels
 
 __all__ = [
     "ca_cfar_2d",
@@ -233,24 +237,23 @@ def os_noise_scale(n_train: int, k: int, n_integrated: int = 1) -> float:
 
 
 # --------------------------------------------------------------------------- detectors
+_scratch = threading.local()  # the integral image's buffer, per thread
+
+
 def box_sums(p: NDArray[np.floating], sizes: tuple[tuple[int, int], ...]) -> tuple[NDArray[np.float64], ...]:
     """Sum of `p` over a centred (odd rows x odd cols) box around every cell, one map per size: zero beyond
     the first (range) axis, circular along the second (Doppler). All sizes from one float64 integral image
-    of the map padded by the largest half-size (two cumulative sums, then four gathers per size)."""
+    of the map padded by the largest half-size (`kernels.box_sums`, compiled)."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
     n_r, n_d = p.shape
-    hr = max(sz[0] for sz in sizes) // 2
-    hd = max(sz[1] for sz in sizes) // 2
-    cols = np.arange(-hd, n_d + hd) % n_d  # the circular Doppler margin
-    sat = np.zeros((n_r + 2 * hr + 1, len(cols) + 1))
-    sat[1 + hr:1 + hr + n_r, 1:] = p[:, cols]
-    np.cumsum(sat, axis=0, out=sat)
-    np.cumsum(sat, axis=1, out=sat)
-    out = []
-    for rows_, cols_ in sizes:
-        a, b = rows_ // 2, cols_ // 2
-        r0, r1 = slice(hr - a, hr - a + n_r), slice(hr + a + 1, hr + a + 1 + n_r)
-        c0, c1 = slice(hd - b, hd - b + n_d), slice(hd + b + 1, hd + b + 1 + n_d)
-        out.append(sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0])
+    table = np.array(sizes, dtype=np.int64).reshape(-1, 2)
+    hr, hd = int(table[:, 0].max()) // 2, int(table[:, 1].max()) // 2
+    need = (n_r + 2 * hr + 1) * (n_d + 2 * hd + 1)
+    buf = getattr(_scratch, "buf", None)
+    if buf is None or buf.size < need:
+        buf = _scratch.buf = np.zeros(need)
+    with compiled_calls():
+        out = kernels.box_sums(p, table, buf)
     return tuple(out)
 
 

@@ -174,6 +174,16 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
     return (v + v_max) % (2 * v_max) - v_max
 
 
+def _scatterer_state(sc: Scatterers, times: np.ndarray, sensor_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(path range and azimuth at times[0], radial velocity (N, T) at `times`) of every scatterer: the
+    Scatterers methods' values bit for bit, in one compiled pass."""
+    fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
+    with compiled_calls():
+        r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
+                                           np.asarray(times, np.float64), float(sensor_z))
+    return r, np.arctan2(py, px), vr
+
+
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
            t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76,
            peaks: str = "local-max") -> dict[str, np.ndarray]:
@@ -189,9 +199,8 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
     tm = t0 + 0.5 * sensor.cpi_s
     if len(sc):
-        r = sc.ranges(tm, sensor_z)
-        v = wrap_velocity(sc.radial_velocity(tm, sensor_z), vmax)
-        az = sc.azimuth(tm)
+        r, az, vr = _scatterer_state(sc, np.array([tm]), sensor_z)
+        v = wrap_velocity(vr[:, 0], vmax)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
         r, v, az, amp = r[inside], v[inside], az[inside], amp[inside]
@@ -270,11 +279,8 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
     # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
     # (the Hann window weights the middle of the CPI: count the sweep over its central half)
     with compiled_calls():  # (signal handlers wait for its end)
-        fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
-        r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
-                                           t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, float(sensor_z))
+        r, az, vr = _scatterer_state(sc, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, sensor_z)
         v = wrap_velocity(vr[:, 0], vmax)
-        az = np.arctan2(py, px)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
         e = np.exp(1j * sc.phase[idx])

@@ -16,19 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.jit import (
-    F8,
-    F8_1D,
-    F8_1D_C,
-    F8_2D_C,
-    GENERATOR,
-    I1_1D,
-    I4_1D,
-    I8,
-    I8_1D,
-    U1_1D_C,
-    kernel,
-)
+from perception.jit import F8, F8_1D, F8_1D_C, F8_2D_C, GENERATOR, I1_1D, I4_1D, I8, I8_1D, I8_2D, U1_1D_C, kernel
 
 
 @kernel(I8_1D, U1_1D_C)
@@ -324,3 +312,39 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
         dop[i] = fa_cols[q] * dv - vmax
         i += 1
     return rng_m, az_m, dop, snr_out, power_out, oid, prt, whl
+
+
+@kernel(F8_2D_C, I8_2D, F8_1D_C)
+def box_sums(p, sizes, buf):
+    """Sum of `p` over a centred (odd rows x odd cols) box around every cell, one map per row of `sizes`:
+    zero beyond the first (range) axis, circular along the second (Doppler). One integral image of the map
+    padded by the largest half-sizes (`cfar.box_sums`, whose numpy version it replaced: the same sums in the
+    same order). buf: float64 scratch of at least (n_r + 2 hr + 1) * (n_d + 2 hd + 1) elements, any content."""
+    n_r, n_d = p.shape
+    hr, hd = 0, 0
+    for q in range(sizes.shape[0]):
+        hr, hd = max(hr, sizes[q, 0] // 2), max(hd, sizes[q, 1] // 2)
+    rows, cols = n_r + 2 * hr + 1, n_d + 2 * hd + 1
+    sat = buf[:rows * cols].reshape((rows, cols))
+    sat[:] = 0.0
+    for i in range(n_r):
+        row = sat[1 + hr + i]
+        row[1 + hd:1 + hd + n_d] = p[i]
+        for j in range(hd):  # the circular margins
+            row[1 + j] = p[i, (j - hd) % n_d]
+            row[1 + hd + n_d + j] = p[i, j % n_d]
+    for i in range(1, rows):  # cumulative sums down the rows, then along them
+        for j in range(cols):
+            sat[i, j] += sat[i - 1, j]
+    for j in range(1, cols):
+        for i in range(rows):
+            sat[i, j] += sat[i, j - 1]
+    out = np.empty((sizes.shape[0], n_r, n_d))
+    for q in range(sizes.shape[0]):
+        a, b = sizes[q, 0] // 2, sizes[q, 1] // 2
+        for i in range(n_r):
+            r0, r1 = hr - a + i, hr + a + 1 + i
+            for j in range(n_d):
+                c0, c1 = hd - b + j, hd + b + 1 + j
+                out[q, i, j] = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
+    return out
