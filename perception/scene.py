@@ -211,7 +211,11 @@ def _column(value: np.ndarray | float, n: int, dtype: type) -> np.ndarray:
 
 def _make(n: int, **arrays: np.ndarray | float) -> Scatterers:
     """Scatterers from per-point arrays or scalars (broadcast); missing float fields are 0."""
-    out = {k: _column(arrays.get(k, 0.0), n, float) for k in _FIELDS}
+    floats = np.zeros((len(_FIELDS), n))  # one allocation: the fields are its rows (contiguous views)
+    for row, k in zip(floats, _FIELDS):
+        if k in arrays:
+            row[:] = arrays[k]
+    out = dict(zip(_FIELDS, floats))
     return Scatterers(**out,
                       object_id=np.full(n, int(arrays.get("object_id", 0)), dtype=np.int32),
                       part=_column(arrays.get("part", int(Part.BODY)), n, np.int8),

@@ -17,10 +17,12 @@ accuracy floor; false alarms are Poisson with Pfa times the number of cells.
 Labels come from the cell's strongest scatterer.
 
 The power map, its main-lobe smear and the peak test are evaluated on the
-occupied cells and their neighbours only (`_smeared_peaks`), with the same
+occupied cells and their neighbours only (`kernels.smeared_peaks`), with the same
 floating-point operations as the dense-map filters, so a frame costs
 O(scatterers) and the results equal the dense computation bit for bit
-(tests/perception/test_radar_speed_equivalence.py).
+(tests/perception/test_radar_speed_equivalence.py). The cell arithmetic and the
+draws run compiled (`perception.radar.kernels`, numba), in the order and with the
+roundings of the numpy version they replaced (tests/perception/test_radar_kernels.py).
 """
 
 from __future__ import annotations
@@ -37,27 +39,13 @@ from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget
 from perception.scene import Scatterers
 from perception.sensors import RadarSensor
-from perception.types import Part
 
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
-_OFF3 = np.arange(-1, 2)
-_OFF5 = np.arange(-2, 3)
 # CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
 _GUARD, _OUTER = 2, 8
 
 
 _scratch = threading.local()
-
-
-def _zeros(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
-    """Two all-zero (n_r + 2) * n_d float64 maps (one zero row above and below), reused between calls
-    (per thread): the caller writes a sparse set of cells and must zero them again."""
-    maps = getattr(_scratch, "maps", None)
-    if maps is None:
-        maps = _scratch.maps = {}
-    if (n_r, n_d) not in maps:
-        maps[(n_r, n_d)] = (np.zeros((n_r + 2) * n_d), np.zeros((n_r + 2) * n_d))
-    return maps[(n_r, n_d)]
 
 
 def _scratch_maps(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -72,45 +60,6 @@ def _scratch_maps(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
         dense[(n_r, n_d)] = (np.zeros((n, 4)), np.zeros(-(-n // 8) * 8, np.uint8),
                              np.zeros((n_r + 2 * _OUTER + 1) * (n_d + 2 * _OUTER + 1)))
     return dense[(n_r, n_d)]
-
-
-def _smeared_peaks(occupied: np.ndarray, power: np.ndarray, n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray]:
-    """The main-lobe smear and the 3x3 peak test of a sparse range-Doppler power map.
-
-    `occupied`: unique cell ids (range bin * n_d + Doppler bin) holding `power`; every other cell is 0.
-    Returns, at the occupied cells, the smeared power (the map convolved with [0.25, 1, 0.25] along range,
-    zero outside, then along Doppler, wrapping) and whether it is a positive local maximum of the smeared map
-    over its 3x3 neighbourhood (range neighbours clipped at the edges, Doppler neighbours wrapping): the dense
-    `convolve1d(convolve1d(p, k, 0, mode="constant"), k, 1, mode="wrap")` and
-    `maximum_filter(size=3, mode=("nearest", "wrap"))`, evaluated only where they can differ from 0, with the
-    same floating-point operations (x * 1 + (x[-1] + x[+1]) * 0.25 per axis), so the results are identical.
-    The cost is O(occupied cells), independent of the map size.
-    """
-    n = len(occupied)
-    if n == 0:
-        return np.zeros(0), np.zeros(0, dtype=bool)
-    p_map, q_map = _zeros(n_r, n_d)  # padded by one zero row on each side: range neighbours need no test
-    row, col = occupied // n_d + 1, occupied % n_d
-    at = row * n_d + col
-    # rows of the 3x3 neighbourhoods, clipped to the map: a range neighbour beyond the edge is the edge cell
-    # itself (mode "nearest", which cannot change a maximum); Doppler columns -2..2, wrapping
-    rows = np.minimum(np.maximum(row[:, None] + _OFF3[None, :], 1), n_r) * n_d  # (n, 3)
-    cols = (col[:, None] + _OFF5[None, :]) % n_d  # (n, 5)
-    # the cells within +-1 range bin of an occupied cell: the only ones the range smear makes non-zero
-    a = (rows + cols[:, 2:3]).reshape(-1)
-    try:
-        p_map[at] = power
-        q_map[a] = p_map[a] * 1.0 + (p_map[a - n_d] + p_map[a + n_d]) * _SIDE_LOBE
-        # Doppler smear on the 3x3 neighbourhood of every occupied cell, from the range-smeared map on the
-        # 3 x 5 cells around it
-        q = q_map[rows[:, :, None] + cols[:, None, :]]  # (n, 3, 5)
-    finally:
-        p_map[at] = 0.0
-        q_map[a] = 0.0
-    smeared = q[:, :, 1:4] * 1.0 + (q[:, :, 0:3] + q[:, :, 2:5]) * _SIDE_LOBE
-    smeared = smeared.reshape(n, 9)
-    here = smeared[:, 4]
-    return here, (here == smeared.max(axis=1)) & (here > 0)
 
 
 def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float:
@@ -197,73 +146,38 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         return _detect_dense(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db)
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    tm = t0 + 0.5 * sensor.cpi_s
-    if len(sc):
-        r, az, vr = _scatterer_state(sc, np.array([tm]), sensor_z)
+    scratch, touched, buf = _scratch_maps(n_r, n_d)
+    with compiled_calls():  # (signal handlers wait for its end)
+        r, az, vr = _scatterer_state(sc, np.array([t0 + 0.5 * sensor.cpi_s]), sensor_z)
         v = wrap_velocity(vr[:, 0], vmax)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-        inside = (amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad)
-        r, v, az, amp = r[inside], v[inside], az[inside], amp[inside]
-        phase = sc.phase[inside]
-        labels = (sc.object_id[inside], sc.part[inside], sc.wheel_index[inside], sc.amplitude[inside])
-    else:
-        r = v = az = amp = phase = np.zeros(0)
-        labels = (np.zeros(0, np.int32), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0))
-    ri = np.minimum(np.floor(r / dr).astype(np.int64), n_r - 1)  # r < max range: the clip only catches rounding
-    di = np.floor((v + vmax) / dv).astype(np.int64) % n_d
-    cell = ri * n_d + di
-    # coherent sum per cell, and the strongest member for labels and azimuth
-    order = np.lexsort((-amp, cell))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = cell[order][1:] != cell[order][:-1]
-    strongest = order[first]  # index of the strongest scatterer of each occupied cell, cells ascending
-    occupied = cell[strongest]  # the sorted occupied cells
-    # (bincount sums every cell's members in scatterer order, as a dense np.add.at would)
-    member = np.empty(len(cell), dtype=np.intp)
-    member[order] = np.cumsum(first) - 1
-    z = amp * np.exp(1j * phase)
-    field = np.empty(len(occupied), dtype=np.complex128)
-    field.real = np.bincount(member, z.real, len(occupied))
-    field.imag = np.bincount(member, z.imag, len(occupied))
-    power = np.abs(field) ** 2  # relative to the noise power of one cell
-    peak_power, is_peak = _smeared_peaks(occupied, power, n_r, n_d)
-    cand = strongest[is_peak]
-    snr = peak_power[is_peak]
-    # the CFAR ring over the smeared map: the smear keeps the ring's total power times
-    # (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits
-    with compiled_calls():
-        ring = kernels.ring_mean(occupied, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
-    ring = ring[is_peak] * (1.0 + 2.0 * _SIDE_LOBE) ** 2
-    hit_sel, snr_rep = _cfar_decision(rng, snr, ring, pfa, sensor.n_virtual)
-    hit, snr, snr_rep = cand[hit_sel], snr[hit_sel], snr_rep[hit_sel]
-    # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor
-    s = 1.0 / np.sqrt(2.0 * np.maximum(snr, 1.0))
-    rng_meas = r[hit] + rng.normal(0, 1, len(hit)) * dr * s / 1.8
-    dop_meas = wrap_velocity(v[hit] + rng.normal(0, 1, len(hit)) * dv * s / 1.8, vmax)
-    az_sigma = np.hypot(sensor.beamwidth_rad * s / 1.6, math.radians(sensor.azimuth_accuracy_deg))
-    az_meas = az[hit] + rng.normal(0, 1, len(hit)) * az_sigma
-    # false alarms: noise above the CFAR threshold, anywhere in the map
-    n_fa = int(rng.poisson(pfa * n_r * n_d))
-    fa_r = (rng.integers(0, n_r, n_fa) + rng.random(n_fa)) * dr
-    fa_v = (rng.integers(0, n_d, n_fa) + rng.random(n_fa)) * dv - vmax
-    fa_az = rng.uniform(-sensor.fov_half_rad, sensor.fov_half_rad, n_fa)
-    fa_snr = _false_alarm_snr(rng, n_fa, pfa, sensor.n_virtual)
-    all_r = np.concatenate([rng_meas, fa_r])
-    all_az = np.concatenate([az_meas, fa_az])
-    snr_db = 10 * np.log10(np.maximum(np.concatenate([snr_rep, fa_snr]), 1e-12))
-    power_db = 10 * np.log10(np.maximum(np.concatenate([snr, fa_snr]), 1e-12))
-    oid, part, wheel, _ = labels
-    return {
-        "power_db": power_db,
-        "range": all_r,
-        "azimuth": all_az,
-        "doppler": np.concatenate([dop_meas, fa_v]),
-        "rcs": rcs_estimate(snr_db, all_r, all_az, sensor, link),
-        "snr": snr_db,
-        "object_id": np.concatenate([oid[hit], np.full(n_fa, -1, np.int32)]),
-        "part": np.concatenate([part[hit], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
-        "wheel_index": np.concatenate([wheel[hit], np.full(n_fa, -1, np.int8)]),
-    }
+        idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
+        r, v, az, amp = r[idx], v[idx], az[idx], amp[idx]
+        e = np.exp(1j * sc.phase[idx])
+        # coherent sum per cell, and the strongest member for labels and azimuth
+        occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e.real.copy(), e.imag.copy(), n_r, n_d, float(dr),
+                                                    float(dv), float(vmax), scratch, touched)
+        power = np.abs(f_re + 1j * f_im) ** 2  # relative to the noise power of one cell
+        # 3x3 peaks of the smeared map; the CFAR ring over the smeared map: the smear keeps the ring's total
+        # power times (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits;
+        # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor;
+        # false alarms: noise above the CFAR threshold, anywhere in the map
+        rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.peak_detections(
+            rng, occ, power, best, r, v, az, np.asarray(sc.object_id[idx], np.int32),
+            np.asarray(sc.part[idx], np.int8), np.asarray(sc.wheel_index[idx], np.int8), n_r, n_d, _SIDE_LOBE,
+            _GUARD, _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax,
+            sensor.beamwidth_rad, math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d,
+            scratch, touched, buf)
+    return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)
+
+
+def _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor: RadarSensor,
+                   link: LinkBudget) -> dict[str, np.ndarray]:
+    """The kernels' outputs as `detect`'s dict (SNR and power in dB, the RCS estimate)."""
+    snr_db = 10 * np.log10(np.maximum(snr_lin, 1e-12))
+    return {"power_db": 10 * np.log10(np.maximum(power_lin, 1e-12)), "range": rng_m, "azimuth": az_m, "doppler": dop,
+            "rcs": rcs_estimate(snr_db, rng_m, az_m, sensor, link), "snr": snr_db,
+            "object_id": oid, "part": part, "wheel_index": wheel}
 
 
 def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
@@ -295,7 +209,4 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
             np.asarray(sc.wheel_index, np.int8), n_r, n_d, _SIDE_LOBE, _GUARD,
             _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
             math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, scratch, touched, buf)
-    snr_db = 10 * np.log10(np.maximum(snr_lin, 1e-12))
-    return {"power_db": 10 * np.log10(np.maximum(power_lin, 1e-12)), "range": rng_m, "azimuth": az_m, "doppler": dop,
-            "rcs": rcs_estimate(snr_db, rng_m, az_m, sensor, link), "snr": snr_db,
-            "object_id": oid, "part": part, "wheel_index": wheel}
+    return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)

@@ -16,7 +16,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.jit import F8, F8_1D, F8_1D_C, F8_2D_C, GENERATOR, I1_1D, I4_1D, I8, I8_1D, I8_2D, U1_1D_C, kernel
+from perception.jit import (
+    F8,
+    F8_1D,
+    F8_1D_C,
+    F8_2D_C,
+    GENERATOR,
+    I1_1D,
+    I4_1D,
+    I8,
+    I8_1D,
+    I8_2D,
+    U1_1D_C,
+    kernel,
+)
 
 
 @kernel(I8_1D, U1_1D_C)
@@ -348,3 +361,146 @@ def box_sums(p, sizes, buf):
                 c0, c1 = hd - b + j, hd + b + 1 + j
                 out[q, i, j] = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
     return out
+
+
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, F8_2D_C, U1_1D_C)
+def point_cells(r, v, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, touched):
+    """Coherent sum per range-Doppler cell (the cell each scatterer's mid-CPI range and aliased radial velocity
+    fall in; FFT bin i covers [i, i + 1) cells): (cells ascending, field real, field imag, index of the
+    strongest scatterer per cell, ties to the first). Scratch and touched as in `sweep_cells`."""
+    n_cells = 0
+    order = np.empty(len(r) + 1, np.int64)
+    for j in range(len(r)):
+        ri = min(int(np.floor(r[j] / dr)), n_r - 1)
+        di = int(np.floor((v[j] + vmax) / dv)) % n_d
+        c = ri * n_d + di
+        zr, zi = amp[j] * e_re[j], amp[j] * e_im[j]
+        if touched[c] == 0:
+            touched[c] = 1
+            order[n_cells] = c
+            n_cells += 1
+            scratch[c, 0] = 0.0 + zr
+            scratch[c, 1] = 0.0 + zi
+            scratch[c, 2] = amp[j]
+            scratch[c, 3] = j
+        else:
+            scratch[c, 0] += zr
+            scratch[c, 1] += zi
+            if amp[j] > scratch[c, 2]:
+                scratch[c, 2] = amp[j]
+                scratch[c, 3] = j
+    cells = _ascending(order[:n_cells], touched)
+    f_re = np.empty(n_cells)
+    f_im = np.empty(n_cells)
+    best = np.empty(n_cells, np.int64)
+    for k in range(n_cells):
+        c = cells[k]
+        f_re[k], f_im[k], best[k] = scratch[c, 0], scratch[c, 1], int(scratch[c, 3])
+        touched[c] = 0
+    return cells, f_re, f_im, best
+
+
+@kernel(F8_2D_C, U1_1D_C, I8, I8, I8, I8, F8)
+def _smeared(scratch, touched, n_r, n_d, row, col, side_lobe):
+    """The main-lobe-smeared power at (row, col) of the map held in scratch[:, 0] where `touched` (0
+    elsewhere): along range (zero beyond the map) then along Doppler (wrapping), as x * 1 + (x[-1] + x[+1])
+    * side_lobe per axis."""
+    q = np.empty(3)
+    for k in range(3):
+        c = (col + k - 1) % n_d
+        here = scratch[row * n_d + c, 0] if touched[row * n_d + c] else 0.0
+        below = scratch[(row - 1) * n_d + c, 0] if row > 0 and touched[(row - 1) * n_d + c] else 0.0
+        above = scratch[(row + 1) * n_d + c, 0] if row < n_r - 1 and touched[(row + 1) * n_d + c] else 0.0
+        q[k] = here * 1.0 + (below + above) * side_lobe
+    return q[1] * 1.0 + (q[0] + q[2]) * side_lobe
+
+
+@kernel(I8_1D, F8_1D, I8, I8, F8, F8_2D_C, U1_1D_C)
+def smeared_peaks(occ, power, n_r, n_d, side_lobe, scratch, touched):
+    """At the occupied cells (ascending) of a sparse power map: the main-lobe-smeared power (`_smeared`) and
+    whether it is a positive maximum of the smeared map over the 3x3 neighbourhood (range neighbours clipped
+    at the map's edges, Doppler ones wrapping; ties count as maxima), as the dense maps'
+    `convolve1d` / `maximum_filter(mode=("nearest", "wrap"))` give. Scratch and touched as in `sweep_cells`."""
+    n = len(occ)
+    for k in range(n):
+        scratch[occ[k], 0] = power[k]
+        touched[occ[k]] = 1
+    is_peak = np.zeros(n, np.bool_)
+    here = np.empty(n)
+    for k in range(n):
+        row, col = occ[k] // n_d, occ[k] % n_d
+        here[k] = _smeared(scratch, touched, n_r, n_d, row, col, side_lobe)
+        top = here[k]
+        for a in range(-1, 2):
+            rr = min(max(row + a, 0), n_r - 1)
+            for b in range(-1, 2):
+                if a != 0 or b != 0:
+                    top = max(top, _smeared(scratch, touched, n_r, n_d, rr, (col + b) % n_d, side_lobe))
+        is_peak[k] = here[k] == top and here[k] > 0
+    for k in range(n):
+        touched[occ[k]] = 0
+    return here, is_peak
+
+
+@kernel(GENERATOR, I8_1D, F8_1D, I8_1D, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, I8, I8, F8, I8, I8, I8, F8, F8, F8,
+        F8, F8, F8, F8, F8, F8_2D_C, U1_1D_C, F8_1D_C)
+def peak_detections(rng, occ, power, best, r, v, az, object_id, part, wheel_index, n_r, n_d, side_lobe, guard, outer,
+                    n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, scratch, touched,
+                    buf):
+    """The peak model's decisions and measurements (`detection.detect`, peaks="local-max"), drawing from `rng`
+    in the order of the former numpy version: candidates are the occupied cells that are 3x3 maxima of the
+    smeared map (range neighbours clipped at the edges, Doppler ones wrapping); the CA-CFAR decision on the
+    ring mean of the unsmeared map times the smear's gain; then range, Doppler and azimuth noise
+    (Cramér-Rao form plus the azimuth floor) and the false alarms (uniform within their cells).
+
+    occ, power, best: the occupied cells ascending, their coherent power, their strongest scatterer; r, v, az
+    and the labels per scatterer. Returns what `dense_detections` returns."""
+    n = len(occ)
+    snr, is_peak = smeared_peaks(occ, power, n_r, n_d, side_lobe, scratch, touched)
+    ring_all = ring_mean(occ, power, n_r, n_d, guard, outer, buf)
+    g = np.sqrt(n_virtual)
+    dof = 2 * n_virtual
+    gain = (1.0 + 2.0 * side_lobe) ** 2  # the smear keeps the ring's total power times this
+    hit = np.zeros(n, np.bool_)
+    snr_rep = np.empty(n)
+    for k in range(n):
+        if is_peak[k]:
+            measured = rng.noncentral_chisquare(dof, dof * snr[k] / g) / dof
+            noise = 1.0 + ring_all[k] * gain / g
+            hit[k] = measured > threshold * noise
+            snr_rep[k] = measured / noise
+    n_hit = hit.sum()
+    noise_r = rng.normal(0.0, 1.0, n_hit)
+    noise_d = rng.normal(0.0, 1.0, n_hit)
+    noise_a = rng.normal(0.0, 1.0, n_hit)
+    n_fa = rng.poisson(fa_mean)
+    fa_rows = rng.integers(0, n_r, n_fa)
+    fa_r_frac = rng.random(n_fa)
+    fa_cols = rng.integers(0, n_d, n_fa)
+    fa_d_frac = rng.random(n_fa)
+    fa_az = rng.uniform(-fov_half, fov_half, n_fa)
+    fa_excess = rng.exponential(1.0 / n_virtual, n_fa)
+    total = n_hit + n_fa
+    rng_m, az_m, dop = np.empty(total), np.empty(total), np.empty(total)
+    snr_out, power_out = np.empty(total), np.empty(total)
+    oid = np.full(total, -1, np.int32)
+    prt = np.full(total, 3, np.int8)  # Part.CLUTTER
+    whl = np.full(total, -1, np.int8)
+    i = 0
+    for k in range(n):
+        if hit[k]:
+            s = best[k]
+            u = 1.0 / np.sqrt(2.0 * max(snr[k], 1.0))
+            rng_m[i] = r[s] + noise_r[i] * dr * u / 1.8
+            dop[i] = _wrap(v[s] + noise_d[i] * dv * u / 1.8, vmax)
+            az_m[i] = az[s] + noise_a[i] * np.hypot(beamwidth * u / 1.6, azimuth_floor)
+            snr_out[i], power_out[i] = snr_rep[k], snr[k]
+            oid[i], prt[i], whl[i] = object_id[s], part[s], wheel_index[s]
+            i += 1
+    for q in range(n_fa):
+        rng_m[i] = (fa_rows[q] + fa_r_frac[q]) * dr
+        dop[i] = (fa_cols[q] + fa_d_frac[q]) * dv - vmax
+        az_m[i] = fa_az[q]
+        snr_out[i] = power_out[i] = threshold + fa_excess[q]
+        i += 1
+    return rng_m, az_m, dop, snr_out, power_out, oid, prt, whl

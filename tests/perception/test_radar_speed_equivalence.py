@@ -18,10 +18,12 @@ import pytest
 from scipy.ndimage import convolve1d, maximum_filter, uniform_filter
 
 from perception.radar import cube as cube_mod
+from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget, circular_gaussian_noise, synthesize_cube
 from perception.radar.detection import (
-    _smeared_peaks,
+    _SIDE_LOBE,
+    _scratch_maps,
     coherent_gain_db,
     detect,
     wrap_velocity,
@@ -157,6 +159,12 @@ def test_sparse_detect_on_an_empty_scene_and_a_small_sensor():
                      _dense_detect(sensor, sc, LINK, np.random.default_rng(1), 1e-3))
 
 
+def _smeared_peaks(occupied, power, n_r, n_d):
+    scratch, touched, _ = _scratch_maps(n_r, n_d)
+    return kernels.smeared_peaks(np.asarray(occupied, np.int64), np.asarray(power, np.float64), n_r, n_d, _SIDE_LOBE,
+                                 scratch, touched)
+
+
 def _dense_smeared_peaks(occupied, power, n_r, n_d):
     dense = np.zeros(n_r * n_d)
     dense[occupied] = power
@@ -177,7 +185,7 @@ def test_sparse_smear_and_peak_test_equal_the_dense_filters_at_the_map_edges(see
     occupied = np.unique(ri * n_d + di)
     power = rs.exponential(1.0, len(occupied)) * rs.choice([1.0, 1e-3, 1e3], len(occupied))
     power[rs.random(len(occupied)) < 0.1] = 0.0  # cells whose returns cancelled exactly
-    got = _smeared_peaks(occupied, power, n_r, n_d)
+    got = _smeared_peaks(occupied, power, n_r, n_d)  # the compiled kernel
     want = _dense_smeared_peaks(occupied, power, n_r, n_d)
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
@@ -186,7 +194,7 @@ def test_sparse_smear_and_peak_test_equal_the_dense_filters_at_the_map_edges(see
 def test_sparse_smear_of_equal_neighbours_keeps_the_plateau_rule():
     # two equal cells side by side: both are maxima of the smeared map (ties count as peaks), as densely
     occupied = np.array([5 * 8 + 3, 5 * 8 + 4])
-    got = _smeared_peaks(occupied, np.array([2.0, 2.0]), 10, 8)
+    got = _smeared_peaks(occupied, np.array([2.0, 2.0]), 10, 8)  # the compiled kernel
     want = _dense_smeared_peaks(occupied, np.array([2.0, 2.0]), 10, 8)
     np.testing.assert_array_equal(got[1], want[1])
     np.testing.assert_array_equal(got[0], want[0])
