@@ -47,11 +47,13 @@ def kernel(*arg_types) -> Callable:
 
 
 class _Calls:
-    """Depth of `compiled_calls()` blocks in the main thread (the only thread that runs signal handlers)."""
+    """Depth of `compiled_calls()` blocks in the main thread (the only thread that runs signal handlers), and
+    the signals deferred until the outermost block ends."""
 
     def __init__(self) -> None:
         self.depth = 0
         self.main = threading.main_thread().ident
+        self.deferred: list[int] = []
 
     def __enter__(self) -> None:
         if threading.get_ident() == self.main:
@@ -60,6 +62,10 @@ class _Calls:
     def __exit__(self, *exc: object) -> None:
         if threading.get_ident() == self.main:
             self.depth -= 1
+            if self.depth == 0 and self.deferred:
+                pending, self.deferred = self.deferred, []
+                for signum in pending:  # handled at the next bytecode, outside the block
+                    signal.raise_signal(signum)
 
 
 _CALLS = _Calls()
@@ -68,10 +74,17 @@ _CALLS = _Calls()
 def compiled_calls() -> _Calls:
     """Context manager around calls of kernels from Python. A signal handler must not raise inside a kernel
     call (numba's dispatcher does not expect an exception set while it unboxes or boxes: observed as
-    SystemError and as a crash); handlers ask `in_compiled_calls()` and deliver later."""
+    SystemError and as a crash): a handler that finds `in_compiled_calls()` calls `defer_signal`, and the
+    signal is raised again when the outermost block ends."""
     return _CALLS
 
 
 def in_compiled_calls() -> bool:
     """True while the main thread is inside a `compiled_calls()` block."""
     return _CALLS.depth > 0
+
+
+def defer_signal(signum: int) -> None:
+    """Raise `signum` again when the main thread's outermost `compiled_calls()` block ends (once per signal)."""
+    if signum not in _CALLS.deferred:
+        _CALLS.deferred.append(signum)

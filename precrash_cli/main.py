@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 import precrash_env
-from perception.jit import in_compiled_calls
+from perception.jit import defer_signal, in_compiled_calls
 from policies.evaluate import (
     format_summary,
     results_payload,
@@ -301,8 +301,9 @@ class _Termination:
     """SIGTERM (a job killed by its scheduler) unwinds like Ctrl-C, so the atomic writers remove their
     temporary files instead of leaving them behind.
 
-    Where raising is unsafe (`_unsafe_to_raise`, `perception.jit.in_compiled_calls`) the handler only arranges a new delivery after `retry_s`,
-    until one lands in ordinary code; a delivery that finds the exit already unwinding (being handled: the
+    Inside `perception.jit.compiled_calls()` the signal is raised again when the block ends; where raising is
+    otherwise unsafe (`_unsafe_to_raise`) the handler arranges a new delivery after `retry_s`, until one lands
+    in ordinary code; a delivery that finds the exit already unwinding (being handled: the
     clean-up runs) or the command finished does nothing. Installed by `main` for the command's duration."""
 
     retry_s = 0.05
@@ -313,7 +314,10 @@ class _Termination:
     def handle(self, signum: int, frame) -> None:
         if self.done or isinstance(sys.exc_info()[1], SystemExit):
             return
-        if _unsafe_to_raise(frame) or in_compiled_calls():
+        if in_compiled_calls():  # raised again as the block ends
+            defer_signal(signum)
+            return
+        if _unsafe_to_raise(frame):
             timer = threading.Timer(self.retry_s, self._again, (signum,))
             timer.daemon = True
             timer.start()

@@ -22,8 +22,8 @@ def test_sigterm_during_record_leaves_no_file_behind(tmp_path):
 
 
 def test_sigterm_inside_compiled_calls_is_delivered_after_them():
-    """Raising inside a kernel call corrupts numba's dispatcher (SystemError, crashes): the handler waits
-    for the end of the `compiled_calls()` block, then unwinds."""
+    """Raising inside a kernel call corrupts numba's dispatcher (SystemError, crashes): the handler defers the
+    signal to the end of the `compiled_calls()` block, where it unwinds."""
     import pytest
 
     from perception.jit import compiled_calls
@@ -31,16 +31,17 @@ def test_sigterm_inside_compiled_calls_is_delivered_after_them():
 
     term = _Termination()
     previous = signal.signal(signal.SIGTERM, term.handle)
+    reached = []
     try:
-        with compiled_calls():
-            signal.raise_signal(signal.SIGTERM)
-            for _ in range(1000):  # bytecodes run: the handler has run and did not raise
-                pass
-            assert not term.requested
         with pytest.raises(SystemExit) as exc:
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline:  # the retry lands here
-                time.sleep(0.01)
+            with compiled_calls():
+                with compiled_calls():  # nested: only the outermost end delivers
+                    signal.raise_signal(signal.SIGTERM)
+                    for _ in range(1000):  # bytecodes run: the handler has run and did not raise
+                        pass
+                reached.append(term.requested)
+            reached.append("after the block")  # not reached: the exit comes as the block ends
+        assert reached == [False]
         assert exc.value.code == 128 + signal.SIGTERM and term.requested
     finally:
         term.done = True
