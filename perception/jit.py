@@ -1,8 +1,8 @@
 """Compiled kernels (numba): one decorator for the whole package.
 
 `kernel(*arg_types)` compiles the function for exactly those argument types when its module is imported
-(or loads it from numba's cache in __pycache__, a fraction of a second), never later: a kernel called with
-other types raises TypeError instead of compiling. Compiling at a random moment of a job would be unsafe:
+(or loads it from numba's cache in __pycache__: ~1 s for all of them; ~20 s to compile them on a fresh
+clone), never later: a kernel called with other array or scalar kinds raises TypeError instead of compiling. Compiling at a random moment of a job would be unsafe:
 an exception raised by a signal handler while numba's compiler is inside one of its callbacks is dropped by
 Python and leaves the compiler broken (observed with SIGTERM during `precrash record`). So SIGINT and SIGTERM
 are held back while a kernel compiles and delivered once it is done, and Python code that calls kernels
@@ -22,7 +22,7 @@ from numba import types
 #: numba's type of `np.random.Generator` (kernels draw from the caller's generator, as numpy would)
 GENERATOR = numba.typeof(np.random.default_rng(0))
 F8, I8 = types.float64, types.int64
-F8_1D, F8_2D = types.float64[:], types.float64[:, :]
+F8_1D = types.float64[:]
 I8_1D, I8_2D, I4_1D, I1_1D = types.int64[:], types.int64[:, :], types.int32[:], types.int8[:]
 #: C-contiguous (scratch buffers the kernels reshape or view)
 F8_1D_C, F8_2D_C, U1_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1]
@@ -31,17 +31,22 @@ _HELD = {signal.SIGINT, signal.SIGTERM}
 
 
 def kernel(*arg_types) -> Callable:
-    """numba.njit for `arg_types` (numba types), no-GIL, cached on disk, compiled now with SIGINT and SIGTERM
-    held back (in the main thread; another thread's mask does not stop their delivery to the main one)."""
+    """numba.njit for `arg_types` (numba types), no-GIL, cached on disk, compiled now, with SIGINT and SIGTERM
+    held back meanwhile (in the main thread, where Python runs signal handlers: their handlers are swapped
+    for one that only records the signal, re-raised once the kernel is compiled)."""
 
     def compile_now(fn: Callable) -> Callable:
-        main = threading.current_thread() is threading.main_thread()
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD) if main else None
+        if threading.current_thread() is not threading.main_thread():
+            return numba.njit(tuple(arg_types), cache=True, nogil=True)(fn)
+        caught: list[int] = []
+        previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in _HELD}
         try:
             return numba.njit(tuple(arg_types), cache=True, nogil=True)(fn)
         finally:
-            if main:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+            for s, handler in previous.items():
+                signal.signal(s, signal.SIG_DFL if handler is None else handler)
+            for s in dict.fromkeys(caught):
+                signal.raise_signal(s)
 
     return compile_now
 
@@ -58,6 +63,9 @@ class _Calls:
     def __enter__(self) -> None:
         if threading.get_ident() == self.main:
             self.depth += 1
+
+    def reset(self) -> None:
+        self.depth, self.deferred = 0, []
 
     def __exit__(self, *exc: object) -> None:
         if threading.get_ident() == self.main:
@@ -82,6 +90,12 @@ def compiled_calls() -> _Calls:
 def in_compiled_calls() -> bool:
     """True while the main thread is inside a `compiled_calls()` block."""
     return _CALLS.depth > 0
+
+
+def reset_compiled_calls() -> None:
+    """Forget any block left open: a signal handler's exception raised between a block's enter and exit
+    bookkeeping (Python's default SIGINT handler may) would leave it counted as open for good."""
+    _CALLS.reset()
 
 
 def defer_signal(signum: int) -> None:

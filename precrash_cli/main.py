@@ -16,10 +16,11 @@ import signal
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 
 import precrash_env
-from perception.jit import defer_signal, in_compiled_calls
+from perception.jit import defer_signal, in_compiled_calls, reset_compiled_calls
 from policies.evaluate import (
     format_summary,
     results_payload,
@@ -281,7 +282,11 @@ def command_modules() -> list:
     return [importlib.import_module(f"precrash_cli.{name}") for name in names]
 
 
-_UNSAFE_DIRS = tuple(f"{os.sep}{name}{os.sep}" for name in ("numba", "llvmlite"))
+def _package_dir(name: str) -> str:
+    return os.path.dirname(importlib.import_module(name).__file__) + os.sep
+
+
+_UNSAFE_DIRS = tuple(_package_dir(name) for name in ("numba", "llvmlite"))
 
 
 def _unsafe_to_raise(frame) -> bool:
@@ -290,29 +295,30 @@ def _unsafe_to_raise(frame) -> bool:
     compiler, the boxing of a kernel's results)."""
     while frame is not None:
         code = frame.f_code
-        if code.co_name == "__del__" or code.co_filename.endswith("weakref.py") or any(
-                d in code.co_filename for d in _UNSAFE_DIRS):
+        if code.co_name == "__del__" or code.co_filename == weakref.__file__ or code.co_filename.startswith(
+                _UNSAFE_DIRS):
             return True
         frame = frame.f_back
     return False
 
 
 class _Termination:
-    """SIGTERM (a job killed by its scheduler) unwinds like Ctrl-C, so the atomic writers remove their
-    temporary files instead of leaving them behind.
+    """SIGTERM (a job killed by its scheduler) and SIGINT (Ctrl-C) unwind the command (SystemExit(128 + 15),
+    KeyboardInterrupt), so the atomic writers remove their temporary files instead of leaving them behind.
 
     Inside `perception.jit.compiled_calls()` the signal is raised again when the block ends; where raising is
     otherwise unsafe (`_unsafe_to_raise`) the handler arranges a new delivery after `retry_s`, until one lands
-    in ordinary code; a delivery that finds the exit already unwinding (being handled: the
-    clean-up runs) or the command finished does nothing. Installed by `main` for the command's duration."""
+    in ordinary code; a delivery that finds the exit already unwinding (being handled: the clean-up runs) or
+    the command finished does nothing. Installed by `main` for the command's duration."""
 
     retry_s = 0.05
+    signals = (signal.SIGTERM, signal.SIGINT)
 
     def __init__(self) -> None:
         self.done = self.requested = False
 
     def handle(self, signum: int, frame) -> None:
-        if self.done or isinstance(sys.exc_info()[1], SystemExit):
+        if self.done or isinstance(sys.exc_info()[1], (SystemExit, KeyboardInterrupt)):
             return
         if in_compiled_calls():  # raised again as the block ends
             defer_signal(signum)
@@ -323,6 +329,8 @@ class _Termination:
             timer.start()
             return
         self.requested = True
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise SystemExit(128 + signum)
 
     def _again(self, signum: int) -> None:
@@ -333,13 +341,15 @@ class _Termination:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     termination = _Termination()
-    previous = signal.signal(signal.SIGTERM, termination.handle)
+    reset_compiled_calls()
+    previous = {s: signal.signal(s, termination.handle) for s in termination.signals}
     try:
         return args.func(args)
     finally:
         termination.done = True
         if not termination.requested:  # (else a late retry must not meet the default action: keep ours)
-            signal.signal(signal.SIGTERM, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ the scatterers that share a range-Doppler cell (random phases interfere);
 cells that are local maxima of the range-Doppler power map (the signal chain's
 3x3 peak search), or every cell of the smeared map in the dense mode, become
 candidates. A candidate is decided as the signal chain's CA-CFAR on the
-non-coherent power map decides it (`_cfar_decision`): its antenna-mean power
+non-coherent power map decides it (`kernels.dense_detections`, `kernels.peak_detections`): its antenna-mean power
 is drawn from the non-central chi-square of L antennas' signal plus unit
 noise and compared with alpha (the design threshold factor) times the noise
 estimate, unit noise plus the mean signal power of the training ring (so a
@@ -66,7 +66,7 @@ def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float
     """SNR gain of the model's power map: coherent over samples and chirps (minus the Hann processing
     loss of both FFTs) for one antenna, plus sqrt(n_virtual) for the antennas, the effective gain the
     interpolation noise is calibrated with. The CFAR decision divides that antenna term out again
-    (`_cfar_decision` works on the per-antenna power, as the signal chain's antenna-mean map)."""
+    (the CFAR decision works on the per-antenna power, as the signal chain's antenna-mean map)."""
     return (10 * math.log10(sensor.n_samples * sensor.n_chirps) - 2 * window_loss_db
             + 5 * math.log10(sensor.n_virtual))
 
@@ -89,33 +89,11 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
     return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
 
 
-def _cfar_decision(rng: np.random.Generator, power: np.ndarray, ring_mean: np.ndarray, pfa: float,
-                   n_virtual: int) -> tuple[np.ndarray, np.ndarray]:
-    """(detected, reported SNR) of cells with the model's signal power `power` and training-ring mean
-    `ring_mean` (both in the map's units: per-antenna SNR times sqrt(n_virtual)).
-
-    The signal chain averages |X|^2 over L = n_virtual antennas: signal power S plus unit noise per
-    antenna gives 1/(2L) times a non-central chi-square with 2L degrees of freedom and non-centrality
-    2 L S (mean 1 + S). CA-CFAR detects it above alpha times its noise estimate, 1 plus the ring's mean
-    signal power per antenna (264 cells: its own noise barely fluctuates); the SNR it reports is the
-    ratio. A Swerling law is not applied again: the scatterer amplitudes already fluctuate."""
-    g = math.sqrt(n_virtual)
-    measured = rng.noncentral_chisquare(2 * n_virtual, 2 * n_virtual * power / g) / (2 * n_virtual)
-    noise = 1.0 + ring_mean / g
-    return measured > _false_alarm_floor(pfa, n_virtual) * noise, measured / noise
-
-
 @functools.lru_cache(maxsize=16)
 def _false_alarm_floor(pfa: float, n_virtual: int) -> float:
     """CA-CFAR threshold factor of the default window: the least SNR a false alarm reports."""
     big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
     return pfa_threshold_factor(big * big - small * small, pfa, n_virtual)
-
-
-def _false_alarm_snr(rng: np.random.Generator, n: int, pfa: float, n_virtual: int) -> np.ndarray:
-    """Reported SNR of noise cells that crossed the threshold: the threshold factor plus the exceedance
-    of a mean of n_virtual exponentials (scale 1 / n_virtual)."""
-    return _false_alarm_floor(pfa, n_virtual) + rng.exponential(1.0 / n_virtual, n)
 
 
 def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
@@ -153,7 +131,7 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
         r, v, az, amp = r[idx], v[idx], az[idx], amp[idx]
-        e = np.exp(1j * sc.phase[idx])
+        e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
         # coherent sum per cell, and the strongest member for labels and azimuth
         occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e.real.copy(), e.imag.copy(), n_r, n_d, float(dr),
                                                     float(dv), float(vmax), scratch, touched)
@@ -197,7 +175,7 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         v = wrap_velocity(vr[:, 0], vmax)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
-        e = np.exp(1j * sc.phase[idx])
+        e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
         occ, f_re, f_im, best = kernels.sweep_cells(r[idx], v[idx], vr[idx, 1], vr[idx, 2], amp[idx], e.real.copy(),
                                                     e.imag.copy(), n_r, n_d, float(dr), float(dv), float(vmax),
                                                     scratch, touched)

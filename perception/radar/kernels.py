@@ -4,8 +4,9 @@ The dense model's cost is a few thousand scatterer-cell entries per frame; as nu
 was ~100 small calls (sorts, unique, bincount, integral images), ~2 ms a frame. These loops do the same
 floating-point operations in the same order (sums in scatterer order, ties to the first entry, the same
 integral image), so the model's output is unchanged bit for bit (tests/perception/test_radar_speed_equivalence.py
-keeps the numpy version as the reference). Transcendental functions stay in numpy, whose SIMD versions
-may round differently from libm.
+keeps the numpy version as the reference). arctan2, the complex modulus and log10 stay in numpy, whose
+SIMD versions round differently from libm's; the kernels' cos, sin, exp and hypot give numpy's values here
+(the equivalence tests would show a machine where they do not).
 
 The range-Doppler scratch map (four float64 per cell, interleaved: one cache line per cell) and its
 touched flags are allocated once per thread and map size (`detection._scratch_maps`); the flags are
@@ -215,9 +216,9 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
         for k in range(n):
             patch[pr[k] + 1, pc[k] + outer + 1] = power[k]
         for i in range(1, h + 1):
-            for j in range(outer):
-                patch[i, 1 + j] = patch[i, 1 + n_d + j]  # the last `outer` columns, before the first
-                patch[i, 1 + outer + n_d + j] = patch[i, 1 + outer + j]  # the first ones, after the last
+            for j in range(outer):  # the columns before the first and after the last, circularly
+                patch[i, 1 + j] = patch[i, 1 + outer + (j - outer) % n_d]
+                patch[i, 1 + outer + n_d + j] = patch[i, 1 + outer + j % n_d]
         pc = pc + outer
     else:
         patch = buf[:(h + 1) * (w + 1)].reshape((h + 1, w + 1))
@@ -274,7 +275,7 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
                      buf):
     """The dense model's decisions and measurements, drawing from `rng` in the order of the former numpy
     version: the main-lobe smear of the cells (`smear_cells`), the CA-CFAR decision of every smeared cell
-    (`detection._cfar_decision`: antenna-mean power from the non-central chi-square, against `threshold`
+    (the antenna-mean power from the non-central chi-square of L antennas' signal plus unit noise, against `threshold`
     times the noise estimate, unit noise plus the training ring's mean, `ring_mean`), the azimuth noise of
     the detections, then the false alarms (Poisson with mean `fa_mean`; SNR `threshold` plus the excess of a
     mean of n_virtual exponentials; uniform over the cells and the field of view).

@@ -23,8 +23,7 @@ from perception.radar.detection import (
     _OUTER,
     _SIDE_LOBE,
     _amplitude_gain,
-    _cfar_decision,
-    _false_alarm_snr,
+    _false_alarm_floor,
     _scratch_maps,
     detect,
     rcs_estimate,
@@ -45,6 +44,29 @@ LINK = LinkBudget()
 
 
 # --------------------------------------------------------------------------- the numpy dense model (frozen)
+def _cfar_decision(rng: np.random.Generator, power: np.ndarray, ring_mean: np.ndarray, pfa: float,
+                   n_virtual: int) -> tuple[np.ndarray, np.ndarray]:
+    """(detected, reported SNR) of cells with the model's signal power `power` and training-ring mean
+    `ring_mean` (both in the map's units: per-antenna SNR times sqrt(n_virtual)).
+
+    The signal chain averages |X|^2 over L = n_virtual antennas: signal power S plus unit noise per
+    antenna gives 1/(2L) times a non-central chi-square with 2L degrees of freedom and non-centrality
+    2 L S (mean 1 + S). CA-CFAR detects it above alpha times its noise estimate, 1 plus the ring's mean
+    signal power per antenna (264 cells: its own noise barely fluctuates); the SNR it reports is the
+    ratio. A Swerling law is not applied again: the scatterer amplitudes already fluctuate."""
+    g = math.sqrt(n_virtual)
+    measured = rng.noncentral_chisquare(2 * n_virtual, 2 * n_virtual * power / g) / (2 * n_virtual)
+    noise = 1.0 + ring_mean / g
+    return measured > _false_alarm_floor(pfa, n_virtual) * noise, measured / noise
+
+
+
+def _false_alarm_snr(rng: np.random.Generator, n: int, pfa: float, n_virtual: int) -> np.ndarray:
+    """Reported SNR of noise cells that crossed the threshold: the threshold factor plus the exceedance
+    of a mean of n_virtual exponentials (scale 1 / n_virtual)."""
+    return _false_alarm_floor(pfa, n_virtual) + rng.exponential(1.0 / n_virtual, n)
+
+
 def _group_max(keys: np.ndarray, values: np.ndarray, payload: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(unique keys ascending, inverse index, per key the payload of its largest value): np.unique's first two
     answers, and for ties the entry that comes first, what a stable lexsort on (-value, key) picks; one
@@ -381,6 +403,25 @@ def test_ring_mean_on_the_occupied_patch_equals_the_dense_uniform_filters(seed):
         got = kernels.ring_mean(cells, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
         np.testing.assert_allclose(got, want / (big * big - small * small), rtol=1e-9, atol=1e-12)
         np.testing.assert_array_equal(got, _numpy_ring_mean(cells, power, n_r, n_d))  # the former integral image
+
+
+def test_ring_mean_wraps_a_doppler_axis_shorter_than_the_ring():
+    """Fewer Doppler bins than the ring is wide: the ring goes round the axis more than once, as the dense
+    map's circular box filters do (the numpy version it replaced could not take such a map)."""
+    from scipy.ndimage import uniform_filter
+
+    rng = np.random.default_rng(7)
+    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
+    for n_d in (1, 3, 5, 7, 8):
+        n_r = 30
+        cells = np.sort(rng.choice(n_r * n_d, size=min(12, n_r * n_d), replace=False)).astype(np.int64)
+        power = rng.random(len(cells))
+        dense = np.zeros((n_r, n_d))
+        dense.reshape(-1)[cells] = power
+        want = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
+                - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small).reshape(-1)[cells]
+        got = kernels.ring_mean(cells, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
+        np.testing.assert_allclose(got, want / (big * big - small * small), rtol=1e-9, atol=1e-12, err_msg=str(n_d))
 
 
 def _random_car(rs: np.random.Generator) -> VehicleTarget:
