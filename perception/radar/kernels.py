@@ -72,6 +72,40 @@ def _wrap(v: float, vmax: float) -> float:
     return m - vmax
 
 
+@kernel(F8_2D_C, U1_1D_C, I8, F8, F8, F8, I8)
+def _add(scratch, touched, c, zr, zi, a, j):
+    """Add entry j (field zr + j zi, amplitude a) to cell c's coherent sum, keeping the strongest entry (ties to
+    the first); True when it is the cell's first entry."""
+    if touched[c] == 0:
+        touched[c] = 1
+        scratch[c, 0] = 0.0 + zr  # as a sum from 0, bit for bit
+        scratch[c, 1] = 0.0 + zi
+        scratch[c, 2] = a
+        scratch[c, 3] = j
+        return True
+    scratch[c, 0] += zr
+    scratch[c, 1] += zi
+    if a > scratch[c, 2]:
+        scratch[c, 2] = a
+        scratch[c, 3] = j
+    return False
+
+
+@kernel(I8_1D, F8_2D_C, U1_1D_C)
+def _collect(order, scratch, touched):
+    """(cells ascending, field real, field imag, strongest entry) of the cells in `order`; clears their flags."""
+    cells = _ascending(order, touched)
+    n = len(cells)
+    f_re = np.empty(n)
+    f_im = np.empty(n)
+    best = np.empty(n, np.int64)
+    for k in range(n):
+        c = cells[k]
+        f_re[k], f_im[k], best[k] = scratch[c, 0], scratch[c, 1], int(scratch[c, 3])
+        touched[c] = 0
+    return cells, f_re, f_im, best
+
+
 @kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, F8_2D_C, U1_1D_C)
 def sweep_cells(r, v, v0, v1, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, touched):
     """Coherent sum per range-Doppler cell of the scatterers, each spread over the Doppler cells its
@@ -93,33 +127,14 @@ def sweep_cells(r, v, v0, v1, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, 
             vs = lo + (s + 0.5) * dv if n > 1 else v[j]
             di = int(np.rint((_wrap(vs, vmax) + vmax) / dv)) % n_d
             c = ri * n_d + di
-            if touched[c] == 0:
-                touched[c] = 1
+            if _add(scratch, touched, c, zr, zi, a, j):
                 if n_cells == len(order):
                     grown = np.empty(2 * len(order), np.int64)
                     grown[:n_cells] = order[:n_cells]
                     order = grown
                 order[n_cells] = c
                 n_cells += 1
-                scratch[c, 0] = 0.0 + zr  # as a sum from 0, bit for bit
-                scratch[c, 1] = 0.0 + zi
-                scratch[c, 2] = a
-                scratch[c, 3] = j
-            else:
-                scratch[c, 0] += zr
-                scratch[c, 1] += zi
-                if a > scratch[c, 2]:
-                    scratch[c, 2] = a
-                    scratch[c, 3] = j
-    cells = _ascending(order[:n_cells], touched)
-    f_re = np.empty(n_cells)
-    f_im = np.empty(n_cells)
-    best = np.empty(n_cells, np.int64)
-    for k in range(n_cells):
-        c = cells[k]
-        f_re[k], f_im[k], best[k] = scratch[c, 0], scratch[c, 1], int(scratch[c, 3])
-        touched[c] = 0
-    return cells, f_re, f_im, best
+    return _collect(order[:n_cells], scratch, touched)
 
 
 @kernel(I8_1D, F8_1D, I8_1D, I8, I8, F8, F8_2D_C, U1_1D_C)
@@ -375,30 +390,10 @@ def point_cells(r, v, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, touched)
         ri = min(int(np.floor(r[j] / dr)), n_r - 1)
         di = int(np.floor((v[j] + vmax) / dv)) % n_d
         c = ri * n_d + di
-        zr, zi = amp[j] * e_re[j], amp[j] * e_im[j]
-        if touched[c] == 0:
-            touched[c] = 1
+        if _add(scratch, touched, c, amp[j] * e_re[j], amp[j] * e_im[j], amp[j], j):
             order[n_cells] = c
             n_cells += 1
-            scratch[c, 0] = 0.0 + zr
-            scratch[c, 1] = 0.0 + zi
-            scratch[c, 2] = amp[j]
-            scratch[c, 3] = j
-        else:
-            scratch[c, 0] += zr
-            scratch[c, 1] += zi
-            if amp[j] > scratch[c, 2]:
-                scratch[c, 2] = amp[j]
-                scratch[c, 3] = j
-    cells = _ascending(order[:n_cells], touched)
-    f_re = np.empty(n_cells)
-    f_im = np.empty(n_cells)
-    best = np.empty(n_cells, np.int64)
-    for k in range(n_cells):
-        c = cells[k]
-        f_re[k], f_im[k], best[k] = scratch[c, 0], scratch[c, 1], int(scratch[c, 3])
-        touched[c] = 0
-    return cells, f_re, f_im, best
+    return _collect(order[:n_cells], scratch, touched)
 
 
 @kernel(F8_2D_C, U1_1D_C, I8, I8, I8, I8, F8)

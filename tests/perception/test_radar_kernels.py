@@ -378,14 +378,24 @@ def test_ascending_lists_the_flagged_cells_in_order(spread):
     np.testing.assert_array_equal(kernels._ascending(cells.astype(np.int64), touched), np.sort(cells))
 
 
+def _filtered_ring_mean(cells, power, n_r, n_d):
+    """The CA-CFAR ring mean of a sparse map at its cells, from the dense map's box filters (zero beyond the
+    range axis, circular in Doppler)."""
+    from scipy.ndimage import uniform_filter
+
+    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
+    dense = np.zeros((n_r, n_d))
+    dense.reshape(-1)[cells] = power
+    ring = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
+            - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small)
+    return ring.reshape(-1)[cells] / (big * big - small * small)
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_ring_mean_on_the_occupied_patch_equals_the_dense_uniform_filters(seed):
     """The CA-CFAR ring mean of the dense model, from an integral image of the occupied patch, equals the
     dense map's box filters (zero beyond the range axis, circular in Doppler), also when the cells wrap."""
-    from scipy.ndimage import uniform_filter
-
     rng = np.random.default_rng(seed)
-    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
     for trial in range(100):
         n_r, n_d = int(rng.choice([20, 64, 256])), int(rng.choice([16, 40, 512]))
         k = int(rng.integers(1, 200))
@@ -396,32 +406,22 @@ def test_ring_mean_on_the_occupied_patch_equals_the_dense_uniform_filters(seed):
             cells = np.unique(rng.integers(0, n_r, k) * n_d + (rng.integers(0, 8, k) + start) % n_d)
         cells = np.sort(cells).astype(np.int64)
         power = rng.random(len(cells))
-        dense = np.zeros((n_r, n_d))
-        dense.reshape(-1)[cells] = power
-        want = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
-                - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small).reshape(-1)[cells]
         got = kernels.ring_mean(cells, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
-        np.testing.assert_allclose(got, want / (big * big - small * small), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got, _filtered_ring_mean(cells, power, n_r, n_d), rtol=1e-9, atol=1e-12)
         np.testing.assert_array_equal(got, _numpy_ring_mean(cells, power, n_r, n_d))  # the former integral image
 
 
 def test_ring_mean_wraps_a_doppler_axis_shorter_than_the_ring():
     """Fewer Doppler bins than the ring is wide: the ring goes round the axis more than once, as the dense
     map's circular box filters do (the numpy version it replaced could not take such a map)."""
-    from scipy.ndimage import uniform_filter
-
     rng = np.random.default_rng(7)
-    big, small = 2 * _OUTER + 1, 2 * _GUARD + 1
     for n_d in (1, 3, 5, 7, 8):
         n_r = 30
         cells = np.sort(rng.choice(n_r * n_d, size=min(12, n_r * n_d), replace=False)).astype(np.int64)
         power = rng.random(len(cells))
-        dense = np.zeros((n_r, n_d))
-        dense.reshape(-1)[cells] = power
-        want = (uniform_filter(dense, big, mode=("constant", "wrap")) * big * big
-                - uniform_filter(dense, small, mode=("constant", "wrap")) * small * small).reshape(-1)[cells]
         got = kernels.ring_mean(cells, power, n_r, n_d, _GUARD, _OUTER, _scratch_maps(n_r, n_d)[2])
-        np.testing.assert_allclose(got, want / (big * big - small * small), rtol=1e-9, atol=1e-12, err_msg=str(n_d))
+        np.testing.assert_allclose(got, _filtered_ring_mean(cells, power, n_r, n_d), rtol=1e-9, atol=1e-12,
+                                   err_msg=str(n_d))
 
 
 def _random_car(rs: np.random.Generator) -> VehicleTarget:
