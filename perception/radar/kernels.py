@@ -283,6 +283,14 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     return rng, hx, hy, vr
 
 
+@kernel(I8)
+def _outputs(total):
+    """The detection arrays of `dense_detections` / `peak_detections`: range, azimuth, Doppler, SNR, power
+    (uninitialised), object_id, part, wheel_index (those of a false alarm)."""
+    return (np.empty(total), np.empty(total), np.empty(total), np.empty(total), np.empty(total),
+            np.full(total, -1, np.int32), np.full(total, 3, np.int8), np.full(total, -1, np.int8))  # 3: Part.CLUTTER
+
+
 @kernel(GENERATOR, I8_1D, F8_1D, I8_1D, F8_1D, I4_1D, I1_1D, I1_1D, I8, I8, F8, I8, I8, I8, F8, F8, F8, F8, F8, F8,
         F8, F8, F8_2D_C, U1_1D_C, F8_1D_C)
 def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, side_lobe, guard, outer,
@@ -318,11 +326,7 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     fa_az = rng.uniform(-fov_half, fov_half, n_fa)
     fa_cols = rng.integers(0, n_d, n_fa)
     total = n_hit + n_fa
-    rng_m, az_m, dop = np.empty(total), np.empty(total), np.empty(total)
-    snr_out, power_out = np.empty(total), np.empty(total)
-    oid = np.full(total, -1, np.int32)
-    prt = np.full(total, 3, np.int8)  # Part.CLUTTER
-    whl = np.full(total, -1, np.int8)
+    rng_m, az_m, dop, snr_out, power_out, oid, prt, whl = _outputs(total)
     i = 0
     for k in range(n):
         if hit[k]:
@@ -477,11 +481,7 @@ def peak_detections(rng, occ, power, best, r, v, az, object_id, part, wheel_inde
     fa_az = rng.uniform(-fov_half, fov_half, n_fa)
     fa_excess = rng.exponential(1.0 / n_virtual, n_fa)
     total = n_hit + n_fa
-    rng_m, az_m, dop = np.empty(total), np.empty(total), np.empty(total)
-    snr_out, power_out = np.empty(total), np.empty(total)
-    oid = np.full(total, -1, np.int32)
-    prt = np.full(total, 3, np.int8)  # Part.CLUTTER
-    whl = np.full(total, -1, np.int8)
+    rng_m, az_m, dop, snr_out, power_out, oid, prt, whl = _outputs(total)
     i = 0
     for k in range(n):
         if hit[k]:
