@@ -101,14 +101,22 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
     return (v + v_max) % (2 * v_max) - v_max
 
 
-def _scatterer_state(sc: Scatterers, times: np.ndarray, sensor_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(path range and azimuth at times[0], radial velocity (N, T) at `times`) of every scatterer: the
-    Scatterers methods' values bit for bit, in one compiled pass."""
+def _in_view(sc: Scatterers, sensor: RadarSensor, link: LinkBudget, times: np.ndarray, sensor_z: float,
+             window_loss_db: float):
+    """The scatterers the model sees, at times[0] (mid-CPI): (indices into `sc`, path range, aliased radial
+    velocity, azimuth, amplitude in the map's units, exp(j phase) as real and imaginary parts) and the radial
+    velocity (N, T) at every one of `times`, all scatterers. The kinematics are the Scatterers methods'
+    values bit for bit, from one compiled pass."""
     fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
     with compiled_calls():
         r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
                                            np.asarray(times, np.float64), float(sensor_z))
-    return r, np.arctan2(py, px), vr
+    az = np.arctan2(py, px)
+    amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
+    idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
+    e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
+    v = wrap_velocity(vr[idx, 0], sensor.max_unambiguous_velocity_mps)
+    return idx, r[idx], v, az[idx], amp[idx], e.real, e.imag, vr
 
 
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
@@ -126,15 +134,11 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
     scratch, touched, buf = _scratch_maps(n_r, n_d)
     with compiled_calls():  # (signal handlers wait for its end)
-        r, az, vr = _scatterer_state(sc, np.array([t0 + 0.5 * sensor.cpi_s]), sensor_z)
-        v = wrap_velocity(vr[:, 0], vmax)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-        idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
-        r, v, az, amp = r[idx], v[idx], az[idx], amp[idx]
-        e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
+        idx, r, v, az, amp, e_re, e_im, _ = _in_view(sc, sensor, link, np.array([t0 + 0.5 * sensor.cpi_s]),
+                                                     sensor_z, window_loss_db)
         # coherent sum per cell, and the strongest member for labels and azimuth
-        occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e.real.copy(), e.imag.copy(), n_r, n_d, float(dr),
-                                                    float(dv), float(vmax), scratch, touched)
+        occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e_re, e_im, n_r, n_d, float(dr), float(dv),
+                                                    float(vmax), scratch, touched)
         power = np.abs(f_re + 1j * f_im) ** 2  # relative to the noise power of one cell
         # 3x3 peaks of the smeared map; the CFAR ring over the smeared map: the smear keeps the ring's total
         # power times (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits;
@@ -171,20 +175,16 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
     # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
     # (the Hann window weights the middle of the CPI: count the sweep over its central half)
     with compiled_calls():  # (signal handlers wait for its end)
-        r, az, vr = _scatterer_state(sc, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, sensor_z)
-        v = wrap_velocity(vr[:, 0], vmax)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-        idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
-        e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
-        occ, f_re, f_im, best = kernels.sweep_cells(r[idx], v[idx], vr[idx, 1], vr[idx, 2], amp[idx], e.real.copy(),
-                                                    e.imag.copy(), n_r, n_d, float(dr), float(dv), float(vmax),
-                                                    scratch, touched)
+        idx, r, v, az, amp, e_re, e_im, vr = _in_view(sc, sensor, link, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s,
+                                                      sensor_z, window_loss_db)
+        occ, f_re, f_im, best = kernels.sweep_cells(r, v, vr[idx, 1], vr[idx, 2], amp, e_re, e_im, n_r, n_d,
+                                                    float(dr), float(dv), float(vmax), scratch, touched)
         power = np.abs(f_re + 1j * f_im) ** 2  # coherent sum per cell
         # smear, CA-CFAR on every smeared cell (strong returns in the training ring raise the noise estimate),
         # azimuth noise, false alarms
         rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.dense_detections(
-            rng, occ, power, idx[best], az, np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8),
-            np.asarray(sc.wheel_index, np.int8), n_r, n_d, _SIDE_LOBE, _GUARD,
+            rng, occ, power, best, az, np.asarray(sc.object_id[idx], np.int32), np.asarray(sc.part[idx], np.int8),
+            np.asarray(sc.wheel_index[idx], np.int8), n_r, n_d, _SIDE_LOBE, _GUARD,
             _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
             math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, scratch, touched, buf)
     return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)
