@@ -25,7 +25,10 @@ F8, I8 = types.float64, types.int64
 F8_1D = types.float64[:]
 I8_1D, I8_2D, I4_1D, I1_1D = types.int64[:], types.int64[:, :], types.int32[:], types.int8[:]
 #: C-contiguous (scratch buffers the kernels reshape or view)
-F8_1D_C, F8_2D_C, U1_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1]
+F8_1D_C, F8_2D_C, U1_1D_C, I4_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1], types.int32[::1]
+#: read-only (a PointCloud's fields; kernels also take writable arrays for them)
+F8_1D_RO, I4_1D_RO = (types.Array(types.float64, 1, "A", readonly=True),
+                      types.Array(types.int32, 1, "A", readonly=True))
 
 _HELD = {signal.SIGINT, signal.SIGTERM}
 
@@ -33,15 +36,20 @@ _HELD = {signal.SIGINT, signal.SIGTERM}
 def kernel(*arg_types) -> Callable:
     """numba.njit for `arg_types` (numba types), no-GIL, cached on disk, compiled now, with SIGINT and SIGTERM
     held back meanwhile (in the main thread, where Python runs signal handlers: their handlers are swapped
-    for one that only records the signal, re-raised once the kernel is compiled)."""
+    for one that only records the signal, re-raised once the kernel is compiled).
+
+    A kernel may call others; in an inner loop only those that take scalars: a call that passes arrays
+    costs their reference counting, more than a small helper's work (measured: twice the time of the
+    cell-table loop, with numba's inline="always" as well)."""
+    options = dict(cache=True, nogil=True)
 
     def compile_now(fn: Callable) -> Callable:
         if threading.current_thread() is not threading.main_thread():
-            return numba.njit(tuple(arg_types), cache=True, nogil=True)(fn)
+            return numba.njit(tuple(arg_types), **options)(fn)
         caught: list[int] = []
         previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in _HELD}
         try:
-            return numba.njit(tuple(arg_types), cache=True, nogil=True)(fn)
+            return numba.njit(tuple(arg_types), **options)(fn)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, signal.SIG_DFL if handler is None else handler)

@@ -25,7 +25,20 @@ from typing import Sequence
 
 import numpy as np
 
-from perception.jit import F8, GENERATOR, I8, compiled_calls, kernel
+from perception.jit import (
+    F8,
+    F8_1D,
+    F8_1D_RO,
+    F8_2D_C,
+    GENERATOR,
+    I1_1D,
+    I4_1D,
+    I4_1D_RO,
+    I8,
+    I8_1D,
+    compiled_calls,
+    kernel,
+)
 from perception.types import Part
 
 
@@ -102,6 +115,8 @@ class SceneConfig:
 
 
 _FIELDS = ("x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "amplitude", "phase")
+# the part codes as plain ints, constants in the kernels
+_BODY, _WHEEL, _GHOST, _CLUTTER = int(Part.BODY), int(Part.WHEEL), int(Part.GHOST), int(Part.CLUTTER)
 
 
 @dataclass(frozen=True)
@@ -199,33 +214,24 @@ class Scatterers:
 
 
 def empty_scatterers() -> Scatterers:
-    z = np.zeros(0)
-    zi = np.zeros(0, dtype=np.int32)
-    return Scatterers(*(z,) * len(_FIELDS), zi, zi.astype(np.int8), zi.astype(np.int8), z)
+    return _unpack(np.zeros((len(_FIELDS), 0)), np.zeros(0, np.int32), np.zeros(0, np.int8), np.zeros(0, np.int8),
+                   np.zeros(0))
 
 
-def _column(value: np.ndarray | float, n: int, dtype: type) -> np.ndarray:
-    value = np.asarray(value, dtype=dtype)
-    return np.full(n, value, dtype=dtype) if value.ndim == 0 else value.copy()
+# A scatterer set inside the kernels: the float fields as the rows of one (12, N) array (in `_FIELDS` order),
+# then object_id, part, wheel_index, path_factor.
+_SET = (F8_2D_C, I4_1D, I1_1D, I1_1D, F8_1D)
 
 
-def _make(n: int, **arrays: np.ndarray | float) -> Scatterers:
-    """Scatterers from per-point arrays or scalars (broadcast); missing float fields are 0."""
-    floats = np.zeros((len(_FIELDS), n))  # one allocation: the fields are its rows (contiguous views)
-    for row, k in zip(floats, _FIELDS):
-        if k in arrays:
-            row[:] = arrays[k]
-    out = dict(zip(_FIELDS, floats))
-    return Scatterers(**out,
-                      object_id=np.full(n, int(arrays.get("object_id", 0)), dtype=np.int32),
-                      part=_column(arrays.get("part", int(Part.BODY)), n, np.int8),
-                      wheel_index=_column(arrays.get("wheel_index", -1), n, np.int8),
-                      path_factor=_column(arrays.get("path_factor", 1.0), n, float))
+def _pack(sc: Scatterers) -> tuple[np.ndarray, ...]:
+    return (np.stack([np.asarray(getattr(sc, k), np.float64) for k in _FIELDS]),
+            np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
+            np.asarray(sc.path_factor, np.float64))
 
 
-def _swerling1(rng: np.random.Generator, n: int, rcs_each_m2: float | np.ndarray) -> np.ndarray:
-    """Amplitudes with exponentially distributed power of mean rcs_each (Swerling 1)."""
-    return np.sqrt(rng.exponential(1.0, n) * rcs_each_m2)
+def _unpack(floats: np.ndarray, object_id: np.ndarray, part: np.ndarray, wheel_index: np.ndarray,
+            path_factor: np.ndarray) -> Scatterers:
+    return Scatterers(*floats, object_id=object_id, part=part, wheel_index=wheel_index, path_factor=path_factor)
 
 
 # corner offsets in units of (half length, half width), counter-clockwise from front-left (`_vehicle_points`
@@ -238,15 +244,12 @@ def vehicle_scatterers(target: VehicleTarget, cfg: SceneConfig, rng: np.random.G
     """Body and wheel scatterers of one car as seen from sensor_xy (sensor frame).
 
     One compiled pass (`_vehicle_points`), drawing from `rng` in the order of the former numpy version."""
+    v, wheel_points = _vehicle_params(cfg)
     with compiled_calls():
         arrays = _vehicle_points(
             rng, float(target.x), float(target.y), float(target.heading), float(target.speed), float(target.length),
-            float(target.width), float(target.yaw_rate), float(sensor_xy[0]), float(sensor_xy[1]),
-            *(float(v) for v in (cfg.body_points_per_m, cfg.corner_share, cfg.corner_spread_m, cfg.penetration_m,
-                                 10 ** (cfg.body_rcs_dbsm / 10), cfg.body_height_m, cfg.wheel_radius_m,
-                                 cfg.wheelbase_fraction, cfg.wheel_inset_m)),
-            int(cfg.wheel_points), float(10 ** (cfg.wheel_rcs_dbsm / 10)), float(cfg.wheel_arch_attenuation),
-            float(cfg.end_on_wheel_visibility))
+            float(target.width), float(target.yaw_rate), float(sensor_xy[0]), float(sensor_xy[1]), *v[:9],
+            wheel_points, *v[9:])
     x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index = arrays
     n = len(x)
     return Scatterers(x=x, y=y, z=z, vx=vx, vy=vy, ux=ux, uy=uy, rho=rho, phi0=phi0, omega=omega,
@@ -349,7 +352,7 @@ def _vehicle_points(rng, cx, cy, heading, speed, length, width, yaw_rate, sx, sy
         vx[j], vy[j] = vbx - yaw_rate * ry, vby + yaw_rate * rx  # the body's yaw: v + omega x r
         amplitude[j] = np.sqrt(power[j] * (body_rcs_m2 * cos_inc / per_point))
         phase[j] = body_phase[j]
-        part[j] = 0
+        part[j] = _BODY
     for q in range(m):
         j, k = n + q, w[q]
         x[j] = cx + (hub_x[k] * c - hub_y[k] * s)
@@ -362,15 +365,80 @@ def _vehicle_points(rng, cx, cy, heading, speed, length, width, yaw_rate, sx, sy
         atten = arch_attenuation if np.sin(phi_w[q]) > 0.5 else 1.0
         amplitude[j] = atten * np.sqrt(wheel_power[q] * (wheel_rcs_m2 * visibility[k] / wheel_points))
         phase[j] = wheel_phase[q]
-        part[j] = 1
+        part[j] = _WHEEL
         wheel_index[j] = k
     return x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index
 
 
+def _vehicle_params(cfg: SceneConfig) -> tuple:
+    """`_vehicle_points`'s scene parameters, after the sensor position: (floats (12,), wheel_points)."""
+    return (np.array([cfg.body_points_per_m, cfg.corner_share, cfg.corner_spread_m, cfg.penetration_m,
+                      10 ** (cfg.body_rcs_dbsm / 10), cfg.body_height_m, cfg.wheel_radius_m, cfg.wheelbase_fraction,
+                      cfg.wheel_inset_m, 10 ** (cfg.wheel_rcs_dbsm / 10), cfg.wheel_arch_attenuation,
+                      cfg.end_on_wheel_visibility], np.float64), int(cfg.wheel_points))
+
+
+@kernel(I8)
+def _new_set(n):
+    """An uninitialised set of n scatterers, zero rotation (ux, uy, rho, phi0, omega), path factor 1."""
+    floats = np.empty((12, n))
+    floats[5:10] = 0.0
+    return floats, np.empty(n, np.int32), np.empty(n, np.int8), np.full(n, -1, np.int8), np.ones(n)
+
+
+@kernel(*_SET, I8_1D)
+def _take(floats, object_id, part, wheel_index, path_factor, idx):
+    """The scatterers at `idx`, in that order."""
+    n = len(idx)
+    f, o, p, w, pf = _new_set(n)
+    for j in range(n):
+        k = idx[j]
+        for row in range(12):
+            f[row, j] = floats[row, k]
+        o[j], p[j], w[j], pf[j] = object_id[k], part[k], wheel_index[k], path_factor[k]
+    return f, o, p, w, pf
+
+
+@kernel(*_SET, *_SET)
+def _join(f1, o1, p1, w1, pf1, f2, o2, p2, w2, pf2):
+    """The first set, then the second."""
+    n1, n2 = len(o1), len(o2)
+    f, o, p, w, pf = _new_set(n1 + n2)
+    f[:, :n1], f[:, n1:] = f1, f2
+    o[:n1], o[n1:], p[:n1], p[n1:] = o1, o2, p1, p2
+    w[:n1], w[n1:], pf[:n1], pf[n1:] = w1, w2, pf1, pf2
+    return f, o, p, w, pf
+
+
+@kernel(GENERATOR, F8, F8, F8, F8, F8, F8, I8)
+def _point(rng, x, y, z, vx, vy, amplitude, object_id):
+    """One point scatterer (a corner reflector), its phase drawn from `rng`."""
+    f, o, p, w, pf = _new_set(1)
+    f[0, 0], f[1, 0], f[2, 0], f[3, 0], f[4, 0] = x, y, z, vx, vy
+    f[10, 0], f[11, 0] = amplitude, rng.uniform(0, 2 * np.pi)
+    o[0], p[0] = object_id, _BODY
+    return f, o, p, w, pf
+
+
 def point_scatterers(target: PointTarget, rng: np.random.Generator, z: float = 0.5) -> Scatterers:
-    return _make(1, x=target.x, y=target.y, z=z, vx=target.vx, vy=target.vy,
-                 amplitude=math.sqrt(10 ** (target.rcs_dbsm / 10)), phase=rng.uniform(0, 2 * np.pi),
-                 object_id=target.object_id, part=int(Part.BODY))
+    with compiled_calls():
+        return _unpack(*_point(rng, float(target.x), float(target.y), float(z), float(target.vx), float(target.vy),
+                               math.sqrt(10 ** (target.rcs_dbsm / 10)), int(target.object_id)))
+
+
+@kernel(*_SET, F8, F8)
+def _mirror(floats, object_id, part, wheel_index, path_factor, line_y, gain):
+    """`mirror_ghosts`: the images of the non-ghost points on the sensor's side of y = line_y."""
+    side = np.sign(0.0 - line_y)
+    idx = np.flatnonzero((np.sign(floats[1] - line_y) == side) & (part != _GHOST))
+    f, o, p, w, pf = _take(floats, object_id, part, wheel_index, path_factor, idx)
+    f[1] = 2 * line_y - f[1]
+    f[4] = -f[4]
+    f[6] = -f[6]
+    f[10] = f[10] * gain
+    p[:] = _GHOST
+    w[:] = -1
+    return f, o, p, w, pf
 
 
 def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
@@ -378,74 +446,101 @@ def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
     for the out-and-back image path: the sensor sees the image through the mirror)."""
     if not len(sc):
         return sc
-    same_side = np.sign(sc.y - line_y) == np.sign(0.0 - line_y)  # only points on the sensor's side reflect
-    g = sc.select(same_side & (sc.part != int(Part.GHOST)))
-    k = 10 ** (loss_db / 20)
-    return Scatterers(x=g.x, y=2 * line_y - g.y, z=g.z, vx=g.vx, vy=-g.vy, ux=g.ux, uy=-g.uy, rho=g.rho,
-                      phi0=g.phi0, omega=g.omega, amplitude=g.amplitude * k, phase=g.phase,
-                      object_id=g.object_id, part=np.full(len(g), int(Part.GHOST), np.int8),
-                      wheel_index=np.full(len(g), -1, np.int8), path_factor=g.path_factor)
+    with compiled_calls():
+        return _unpack(*_mirror(*_pack(sc), float(line_y), 10 ** (loss_db / 20)))
+
+
+@kernel(*_SET, I8, F8)
+def _double_bounce(floats, object_id, part, wheel_index, path_factor, n_points, gain):
+    """`double_bounce_ghosts`: the n_points strongest direct body returns, at twice the path."""
+    body = np.flatnonzero((part == _BODY) & (path_factor == 1.0))
+    if n_points == 0:
+        body = body[:0]
+    top = body[np.argsort(-floats[10][body], kind="mergesort")[:n_points]]
+    f, o, p, w, pf = _take(floats, object_id, part, wheel_index, path_factor, top)
+    f[10] = f[10] * gain  # the longer path's spreading comes from the radar equation at 2R
+    p[:] = _GHOST
+    w[:] = -1
+    pf[:] = 2.0
+    return f, o, p, w, pf
 
 
 def double_bounce_ghosts(sc: Scatterers, n_points: int, loss_db: float) -> Scatterers:
     """Sensor -> target -> ego -> target -> sensor: the strongest direct body returns reappear at twice
     the range and twice the radial velocity, same azimuth, attenuated by `loss_db` (the ego's reflection)."""
-    body = np.flatnonzero((sc.part == int(Part.BODY)) & (sc.path_factor == 1.0))
-    if not len(body) or n_points == 0:
-        return empty_scatterers()
-    g = sc.select(body[np.argsort(-sc.amplitude[body])[:n_points]])
-    k = 10 ** (loss_db / 20)  # the longer path's spreading comes from the radar equation at 2R
-    return Scatterers(x=g.x, y=g.y, z=g.z, vx=g.vx, vy=g.vy, ux=g.ux, uy=g.uy, rho=g.rho, phi0=g.phi0,
-                      omega=g.omega, amplitude=g.amplitude * k, phase=g.phase, object_id=g.object_id,
-                      part=np.full(len(g), int(Part.GHOST), np.int8), wheel_index=np.full(len(g), -1, np.int8),
-                      path_factor=np.full(len(g), 2.0))
+    with compiled_calls():
+        return _unpack(*_double_bounce(*_pack(sc), int(n_points), 10 ** (loss_db / 20)))
+
+
+@kernel(GENERATOR, F8, F8, F8, F8, F8, F8)
+def _clutter(rng, mean_count, max_range, rcs_each_m2, fov_half, ego_vx, ego_vy):
+    """`clutter_scatterers`: Poisson-many points uniform over the sector, Swerling-1 amplitudes."""
+    n = rng.poisson(mean_count)
+    f, o, p, w, pf = _new_set(n)
+    if n == 0:
+        return f, o, p, w, pf
+    r = max_range * np.sqrt(rng.random(n))
+    a = rng.uniform(-fov_half, fov_half, n)
+    f[10] = np.sqrt(rng.exponential(1.0, n) * rcs_each_m2)
+    f[11] = rng.uniform(0, 2 * np.pi, n)
+    f[0], f[1], f[2] = r * np.cos(a), r * np.sin(a), 0.0
+    f[3], f[4] = -ego_vx, -ego_vy
+    o[:], p[:] = -1, _CLUTTER
+    return f, o, p, w, pf
+
+
+def _clutter_args(cfg: SceneConfig, fov_half_rad: float, ego_velocity: tuple[float, float]) -> tuple:
+    area = fov_half_rad * cfg.clutter_range_m ** 2
+    return (float(cfg.clutter_density_per_m2 * area), float(cfg.clutter_range_m), 10 ** (cfg.clutter_rcs_dbsm / 10),
+            float(fov_half_rad), float(ego_velocity[0]), float(ego_velocity[1]))
 
 
 def clutter_scatterers(cfg: SceneConfig, rng: np.random.Generator, fov_half_rad: float,
                        ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
     """Static ground clutter inside the field of view (moves at minus the ego velocity in the sensor frame)."""
-    area = fov_half_rad * cfg.clutter_range_m ** 2
-    n = int(rng.poisson(cfg.clutter_density_per_m2 * area))
-    if n == 0:
-        return empty_scatterers()
-    r = cfg.clutter_range_m * np.sqrt(rng.random(n))
-    a = rng.uniform(-fov_half_rad, fov_half_rad, n)
-    return _make(n, x=r * np.cos(a), y=r * np.sin(a), z=0.0, vx=-ego_velocity[0], vy=-ego_velocity[1],
-                 amplitude=_swerling1(rng, n, 10 ** (cfg.clutter_rcs_dbsm / 10)),
-                 phase=rng.uniform(0, 2 * np.pi, n), object_id=-1, part=int(Part.CLUTTER))
+    with compiled_calls():
+        return _unpack(*_clutter(rng, *_clutter_args(cfg, fov_half_rad, ego_velocity)))
+
+
+@kernel(F8_1D_RO, F8_1D_RO, I4_1D_RO, F8_2D_C, I4_1D, F8, F8)
+def _occluded_mask(x, y, object_id, boxes, box_ids, sx, sy):
+    """`occluded` on the points' positions and ids: a slab test of each sensor-to-point segment in each box's
+    frame, for the points that are not the box's own."""
+    n = len(x)
+    hidden = np.zeros(n, np.bool_)
+    for b in range(boxes.shape[0]):
+        bx, by, bh, bl, bw = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3], boxes[b, 4]
+        bid = box_ids[b]
+        c, s = np.cos(bh), np.sin(bh)
+        ox, oy = c * (sx - bx) + s * (sy - by), -s * (sx - bx) + c * (sy - by)
+        for i in range(n):
+            if object_id[i] == bid:
+                continue
+            px, py = c * (x[i] - bx) + s * (y[i] - by), -s * (x[i] - bx) + c * (y[i] - by)
+            t0, t1 = 0.0, 1.0 - 1e-6
+            for axis in range(2):
+                o, d, h = (ox, px - ox, 0.5 * bl) if axis == 0 else (oy, py - oy, 0.5 * bw)
+                if abs(d) < 1e-12:  # parallel to the slab: inside it for good, or never
+                    lo, hi = (-np.inf, np.inf) if abs(o) <= h else (np.inf, -np.inf)
+                else:
+                    ta, tb = (-h - o) / d, (h - o) / d
+                    lo, hi = min(ta, tb), max(ta, tb)
+                t0, t1 = max(t0, lo), min(t1, hi)
+            hidden[i] |= t0 < t1
+    return hidden
 
 
 def occluded(sc: Scatterers, boxes: np.ndarray, box_ids: np.ndarray, sensor_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """True for scatterers whose line of sight from the sensor crosses another object's box.
 
     boxes: (B, 5) [x, y, heading, length, width]; box_ids: (B,) object ids (a point never hides behind its
-    own box: self-occlusion is handled by the edge selection). Slab test in each box frame, vectorised.
+    own box: self-occlusion is handled by the edge selection). Slab test in each box frame, compiled.
     """
-    n = len(sc)
-    hidden = np.zeros(n, dtype=bool)
-    if n == 0 or len(boxes) == 0:
-        return hidden
-    sx, sy = sensor_xy
-    for (bx, by, bh, bl, bw), bid in zip(boxes, box_ids):
-        if not np.any(sc.object_id != bid):  # every point is the box's own (a lone car)
-            continue
-        c, s = math.cos(bh), math.sin(bh)
-        # segment sensor -> point, in the box frame
-        ox, oy = c * (sx - bx) + s * (sy - by), -s * (sx - bx) + c * (sy - by)
-        px, py = c * (sc.x - bx) + s * (sc.y - by), -s * (sc.x - bx) + c * (sc.y - by)
-        dx, dy = px - ox, py - oy
-        t0, t1 = np.zeros(n), np.ones(n) * (1.0 - 1e-6)
-        for o, d, h in ((ox, dx, 0.5 * bl), (oy, dy, 0.5 * bw)):
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ta, tb = (-h - o) / d, (h - o) / d
-            lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
-            parallel = np.abs(d) < 1e-12
-            inside = np.abs(o) <= h
-            lo = np.where(parallel, np.where(inside, -np.inf, np.inf), lo)
-            hi = np.where(parallel, np.where(inside, np.inf, -np.inf), hi)
-            t0, t1 = np.maximum(t0, lo), np.minimum(t1, hi)
-        hidden |= (t0 < t1) & (sc.object_id != bid)
-    return hidden
+    boxes = np.ascontiguousarray(np.asarray(boxes, np.float64).reshape(-1, 5))
+    with compiled_calls():
+        return _occluded_mask(np.asarray(sc.x, np.float64), np.asarray(sc.y, np.float64),
+                              np.asarray(sc.object_id, np.int32), boxes, np.asarray(box_ids, np.int32).reshape(-1),
+                              float(sensor_xy[0]), float(sensor_xy[1]))
 
 
 def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float | None = None,
@@ -472,6 +567,65 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
     return bool(left or right)
 
 
+# columns of `_scene`'s target rows: kind, x, y, then per kind (vehicle: heading, speed, length, width, yaw rate;
+# point: z, vx, vy, amplitude), object id
+_VEHICLE, _VEHICLE_CULLED, _POINT = 0, 1, 2
+
+
+@kernel(GENERATOR, F8_2D_C, F8_1D, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8, F8, F8)
+def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, mirror_y, mirror_gain, clutter_mean,
+           clutter_range, clutter_rcs_m2, fov_half, ego_vx, ego_vy):
+    """`build_scene` on target rows: the direct returns of the targets in order (culled cars have none, but
+    their boxes occlude), minus the occluded ones; their double-bounce (and, if `mirror`, mirror) ghosts;
+    the clutter; the ego's velocity taken off the moving points. Draws in that order."""
+    n_t = targets.shape[0]
+    f, o, p, w, pf = _new_set(0)
+    n_boxes = 0
+    for i in range(n_t):
+        t = targets[i]
+        kind = int(t[0])
+        if kind == _VEHICLE:
+            x, y, z, vx, vy, ux, uy, rho, phi0, omega, amp, phase, part, wheel = _vehicle_points(
+                rng, t[1], t[2], t[3], t[4], t[5], t[6], t[7], 0.0, 0.0, vehicle[0], vehicle[1], vehicle[2],
+                vehicle[3], vehicle[4], vehicle[5], vehicle[6], vehicle[7], vehicle[8], wheel_points, vehicle[9],
+                vehicle[10], vehicle[11])
+            g, go, gp, gw, gpf = _new_set(len(x))
+            g[0], g[1], g[2], g[3], g[4], g[5], g[6] = x, y, z, vx, vy, ux, uy
+            g[7], g[8], g[9], g[10], g[11] = rho, phi0, omega, amp, phase
+            go[:], gp[:], gw[:] = int(t[8]), part, wheel
+        elif kind == _POINT:
+            g, go, gp, gw, gpf = _point(rng, t[1], t[2], t[3], t[4], t[5], t[6], int(t[8]))
+        if kind != _VEHICLE_CULLED:
+            f, o, p, w, pf = _join(f, o, p, w, pf, g, go, gp, gw, gpf)
+        if kind != _POINT:
+            n_boxes += 1
+    if len(o):
+        boxes = np.empty((n_boxes, 5))
+        ids = np.empty(n_boxes, np.int32)
+        j = 0
+        for i in range(n_t):
+            if targets[i, 0] != _POINT:
+                boxes[j, 0], boxes[j, 1], boxes[j, 2] = targets[i, 1], targets[i, 2], targets[i, 3]
+                boxes[j, 3], boxes[j, 4] = targets[i, 5], targets[i, 6]  # (length, width)
+                ids[j] = int(targets[i, 8])
+                j += 1
+        hidden = _occluded_mask(f[0], f[1], o, boxes, ids, 0.0, 0.0)
+        if hidden.any():
+            f, o, p, w, pf = _take(f, o, p, w, pf, np.flatnonzero(~hidden))
+    direct = (f, o, p, w, pf)
+    f, o, p, w, pf = _join(f, o, p, w, pf, *_double_bounce(*direct, n_bounce, bounce_gain))
+    if mirror and len(direct[1]):
+        f, o, p, w, pf = _join(f, o, p, w, pf, *_mirror(*direct, mirror_y, mirror_gain))
+    f, o, p, w, pf = _join(f, o, p, w, pf, *_clutter(rng, clutter_mean, clutter_range, clutter_rcs_m2, fov_half,
+                                                      ego_vx, ego_vy))
+    if ego_vx != 0.0 or ego_vy != 0.0:
+        for j in range(len(o)):
+            if p[j] != _CLUTTER:  # static
+                f[3, j] -= ego_vx
+                f[4, j] -= ego_vy
+    return f, o, p, w, pf
+
+
 def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
                 fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
                 ego_velocity: tuple[float, float] = (0.0, 0.0), cull_half_angle_rad: float | None = None,
@@ -482,34 +636,26 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     cull_half_angle_rad / cull_range_m: cars wholly outside that view (`out_of_view`) get no scatterers
     (they still occlude); for a sensor that cannot see there, it saves their cost. The box is grown by what
     the car moves relative to the sensor in cull_horizon_s (at least the coherent interval the scatterers are
-    evaluated over). Not with mirror ghosts, whose images may fall in view."""
+    evaluated over). Not with mirror ghosts, whose images may fall in view. One compiled pass (`_scene`)."""
     cull = (cull_half_angle_rad is not None or cull_range_m is not None) and cfg.mirror_line_y is None
     half = math.pi if cull_half_angle_rad is None else cull_half_angle_rad
-    direct = []
-    boxes, ids = [], []
-    for tgt in targets:
+    ego_speed = math.hypot(*ego_velocity)
+    rows = np.zeros((len(targets), 9))
+    for row, tgt in zip(rows, targets):
         if isinstance(tgt, VehicleTarget):
-            if not (cull and out_of_view(tgt, half, cull_range_m, 0.1 + cull_horizon_s * (
-                    abs(tgt.speed) + math.hypot(*ego_velocity) + abs(tgt.yaw_rate) * tgt.length))):
-                direct.append(vehicle_scatterers(tgt, cfg, rng))
-            boxes.append((tgt.x, tgt.y, tgt.heading, tgt.length, tgt.width))
-            ids.append(tgt.object_id)
+            culled = cull and out_of_view(tgt, half, cull_range_m, 0.1 + cull_horizon_s * (
+                abs(tgt.speed) + ego_speed + abs(tgt.yaw_rate) * tgt.length))
+            row[:] = (_VEHICLE_CULLED if culled else _VEHICLE, tgt.x, tgt.y, tgt.heading, tgt.speed, tgt.length,
+                      tgt.width, tgt.yaw_rate, tgt.object_id)
         elif isinstance(tgt, PointTarget):
-            direct.append(point_scatterers(tgt, rng))
+            row[:] = (_POINT, tgt.x, tgt.y, 0.5, tgt.vx, tgt.vy, math.sqrt(10 ** (tgt.rcs_dbsm / 10)), 0.0,
+                      tgt.object_id)
         else:
             raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
-    sc = Scatterers.concat(direct)
-    if len(sc):
-        hidden = occluded(sc, np.array(boxes).reshape(-1, 5), np.array(ids, dtype=np.int32))
-        if hidden.any():
-            sc = sc.select(~hidden)
-    ghosts = [double_bounce_ghosts(sc, cfg.double_bounce_points, cfg.double_bounce_db)]
-    if cfg.mirror_line_y is not None:
-        ghosts.append(mirror_ghosts(sc, cfg.mirror_line_y, cfg.mirror_reflection_db))
-    sc = Scatterers.concat([sc, *ghosts, clutter_scatterers(cfg, rng, fov_half_rad, ego_velocity)])
-    if ego_velocity != (0.0, 0.0) and len(sc):
-        moving = sc.part != int(Part.CLUTTER)
-        sc = Scatterers(**{**{k: getattr(sc, k) for k in sc.__dataclass_fields__},
-                           "vx": np.where(moving, sc.vx - ego_velocity[0], sc.vx),
-                           "vy": np.where(moving, sc.vy - ego_velocity[1], sc.vy)})
-    return sc
+    vehicle, wheel_points = _vehicle_params(cfg)
+    mirror = cfg.mirror_line_y is not None
+    with compiled_calls():
+        return _unpack(*_scene(rng, rows, vehicle, wheel_points, int(cfg.double_bounce_points),
+                               10 ** (cfg.double_bounce_db / 20), int(mirror), float(cfg.mirror_line_y or 0.0),
+                               10 ** (cfg.mirror_reflection_db / 20),
+                               *_clutter_args(cfg, fov_half_rad, ego_velocity)))

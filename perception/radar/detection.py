@@ -49,15 +49,15 @@ _scratch = threading.local()
 
 
 def _scratch_maps(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The detection model's per-thread scratch for `kernels`: an (n_r * n_d, 4) float64 map (any content), its
-    touched flags (uint8, all 0, in whole 8-byte words: the kernels scan them a word at a time) and the ring
-    mean's integral-image buffer."""
+    """The detection model's per-thread scratch for `kernels`: the cell table's int32 slots and uint8 touched
+    flags (all 0; the flags in whole 8-byte words: the kernels scan them a word at a time) and the ring
+    mean's integral-image buffer (any content)."""
     dense = getattr(_scratch, "dense", None)
     if dense is None:
         dense = _scratch.dense = {}
     if (n_r, n_d) not in dense:
         n = n_r * n_d
-        dense[(n_r, n_d)] = (np.zeros((n, 4)), np.zeros(-(-n // 8) * 8, np.uint8),
+        dense[(n_r, n_d)] = (np.zeros(n, np.int32), np.zeros(-(-n // 8) * 8, np.uint8),
                              np.zeros((n_r + 2 * _OUTER + 1) * (n_d + 2 * _OUTER + 1)))
     return dense[(n_r, n_d)]
 
@@ -103,20 +103,20 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
 
 def _in_view(sc: Scatterers, sensor: RadarSensor, link: LinkBudget, times: np.ndarray, sensor_z: float,
              window_loss_db: float):
-    """The scatterers the model sees, at times[0] (mid-CPI): (indices into `sc`, path range, aliased radial
-    velocity, azimuth, amplitude in the map's units, exp(j phase) as real and imaginary parts) and the radial
-    velocity (N, T) at every one of `times`, all scatterers. The kinematics are the Scatterers methods'
-    values bit for bit, from one compiled pass."""
+    """The scatterers the model sees, at times[0] (mid-CPI): (path range, aliased radial velocity, azimuth,
+    amplitude in the map's units, exp(j phase) as real and imaginary parts, radial velocity (N, T) at every
+    one of `times`, object_id, part, wheel_index). The kinematics are the Scatterers methods' values bit for
+    bit, from one compiled pass."""
     fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
     with compiled_calls():
         r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
                                            np.asarray(times, np.float64), float(sensor_z))
-    az = np.arctan2(py, px)
-    amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-    idx = np.flatnonzero((amp > 0) & (r < sensor.max_range_m) & (np.abs(az) <= sensor.fov_half_rad))
-    e = np.exp(1j * np.asarray(sc.phase[idx], np.float64))
-    v = wrap_velocity(vr[idx, 0], sensor.max_unambiguous_velocity_mps)
-    return idx, r[idx], v, az[idx], amp[idx], e.real, e.imag, vr
+        az = np.arctan2(py, px)
+        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
+        return kernels.visible(r, vr, az, amp, np.asarray(sc.phase, np.float64), np.asarray(sc.object_id, np.int32),
+                               np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
+                               float(sensor.max_range_m), float(sensor.fov_half_rad),
+                               float(sensor.max_unambiguous_velocity_mps))[1:]
 
 
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
@@ -132,24 +132,23 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
         return _detect_dense(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db)
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    scratch, touched, buf = _scratch_maps(n_r, n_d)
+    slots, touched, buf = _scratch_maps(n_r, n_d)
     with compiled_calls():  # (signal handlers wait for its end)
-        idx, r, v, az, amp, e_re, e_im, _ = _in_view(sc, sensor, link, np.array([t0 + 0.5 * sensor.cpi_s]),
-                                                     sensor_z, window_loss_db)
+        r, v, az, amp, e_re, e_im, _, object_id, part, wheel_index = _in_view(
+            sc, sensor, link, np.array([t0 + 0.5 * sensor.cpi_s]), sensor_z, window_loss_db)
         # coherent sum per cell, and the strongest member for labels and azimuth
         occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e_re, e_im, n_r, n_d, float(dr), float(dv),
-                                                    float(vmax), scratch, touched)
+                                                    float(vmax), slots, touched)
         power = np.abs(f_re + 1j * f_im) ** 2  # relative to the noise power of one cell
         # 3x3 peaks of the smeared map; the CFAR ring over the smeared map: the smear keeps the ring's total
         # power times (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits;
         # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor;
         # false alarms: noise above the CFAR threshold, anywhere in the map
         rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.peak_detections(
-            rng, occ, power, best, r, v, az, np.asarray(sc.object_id[idx], np.int32),
-            np.asarray(sc.part[idx], np.int8), np.asarray(sc.wheel_index[idx], np.int8), n_r, n_d, _SIDE_LOBE,
+            rng, occ, power, best, r, v, az, object_id, part, wheel_index, n_r, n_d, _SIDE_LOBE,
             _GUARD, _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax,
             sensor.beamwidth_rad, math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d,
-            scratch, touched, buf)
+            slots, buf)
     return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)
 
 
@@ -170,21 +169,20 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
     whose SIMD roundings libm does not reproduce (arctan2, the complex modulus, log10)."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
     dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    scratch, touched, buf = _scratch_maps(n_r, n_d)
+    slots, touched, buf = _scratch_maps(n_r, n_d)
     # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the
     # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
     # (the Hann window weights the middle of the CPI: count the sweep over its central half)
     with compiled_calls():  # (signal handlers wait for its end)
-        idx, r, v, az, amp, e_re, e_im, vr = _in_view(sc, sensor, link, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s,
-                                                      sensor_z, window_loss_db)
-        occ, f_re, f_im, best = kernels.sweep_cells(r, v, vr[idx, 1], vr[idx, 2], amp, e_re, e_im, n_r, n_d,
-                                                    float(dr), float(dv), float(vmax), scratch, touched)
+        r, v, az, amp, e_re, e_im, vr, object_id, part, wheel_index = _in_view(
+            sc, sensor, link, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, sensor_z, window_loss_db)
+        occ, f_re, f_im, best = kernels.sweep_cells(r, v, vr[:, 1], vr[:, 2], amp, e_re, e_im, n_r, n_d,
+                                                    float(dr), float(dv), float(vmax), slots, touched)
         power = np.abs(f_re + 1j * f_im) ** 2  # coherent sum per cell
         # smear, CA-CFAR on every smeared cell (strong returns in the training ring raise the noise estimate),
         # azimuth noise, false alarms
         rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.dense_detections(
-            rng, occ, power, best, az, np.asarray(sc.object_id[idx], np.int32), np.asarray(sc.part[idx], np.int8),
-            np.asarray(sc.wheel_index[idx], np.int8), n_r, n_d, _SIDE_LOBE, _GUARD,
+            rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, _SIDE_LOBE, _GUARD,
             _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
-            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, scratch, touched, buf)
+            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, slots, touched, buf)
     return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)

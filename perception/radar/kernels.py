@@ -8,9 +8,11 @@ keeps the numpy version as the reference). arctan2, the complex modulus and log1
 SIMD versions round differently from libm's; the kernels' cos, sin, exp and hypot give numpy's values here
 (the equivalence tests would show a machine where they do not).
 
-The range-Doppler scratch map (four float64 per cell, interleaved: one cache line per cell) and its
-touched flags are allocated once per thread and map size (`detection._scratch_maps`); the flags are
-passed in zeroed and left zeroed.
+The range-Doppler cell table is sparse: an int32 slot per cell (0: empty, else the row + 1 of the
+call's own accumulator array, in the order the cells were first hit) and a uint8 touched flag per cell
+(scanned eight at a time for the ascending order), allocated once per thread and map size
+(`detection._scratch_maps`: 640 kB for the RDL map, which stays in the cache, where a map of the
+accumulators themselves, 4 MB, did not), passed in zeroed and left zeroed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from perception.jit import (
     GENERATOR,
     I1_1D,
     I4_1D,
+    I4_1D_C,
     I8,
     I8_1D,
     I8_2D,
@@ -72,120 +75,186 @@ def _wrap(v: float, vmax: float) -> float:
     return m - vmax
 
 
-@kernel(F8_2D_C, U1_1D_C, I8, F8, F8, F8, I8)
-def _add(scratch, touched, c, zr, zi, a, j):
-    """Add entry j (field zr + j zi, amplitude a) to cell c's coherent sum, keeping the strongest entry (ties to
-    the first); True when it is the cell's first entry."""
-    if touched[c] == 0:
-        touched[c] = 1
-        scratch[c, 0] = 0.0 + zr  # as a sum from 0, bit for bit
-        scratch[c, 1] = 0.0 + zi
-        scratch[c, 2] = a
-        scratch[c, 3] = j
-        return True
-    scratch[c, 0] += zr
-    scratch[c, 1] += zi
-    if a > scratch[c, 2]:
-        scratch[c, 2] = a
-        scratch[c, 3] = j
-    return False
+@kernel(I8, I8)
+def _mod(i, n):
+    """Python's i % n (n > 0), without an integer division where one period up or down is enough: the cell
+    loops' divisions by the map's width cost more than the rest of their work."""
+    if 0 <= i < n:
+        return i
+    if n <= i < 2 * n:
+        return i - n
+    if -n <= i < 0:
+        return i + n
+    return i % n
 
 
-@kernel(I8_1D, F8_2D_C, U1_1D_C)
-def _collect(order, scratch, touched):
-    """(cells ascending, field real, field imag, strongest entry) of the cells in `order`; clears their flags."""
-    cells = _ascending(order, touched)
-    n = len(cells)
-    f_re = np.empty(n)
-    f_im = np.empty(n)
-    best = np.empty(n, np.int64)
-    for k in range(n):
+@kernel(I8_1D, F8_1D, F8_1D, F8_1D, I8_1D, I4_1D_C, U1_1D_C)
+def _accumulate(cell, zr, zi, a, j, slots, touched):
+    """The cell table: entries (cell, field zr + j zi, amplitude a, label j) summed per cell in entry order
+    (a cell's first entry as a sum from 0, bit for bit), keeping the label of the strongest entry (ties to the
+    first). Returns (cells ascending, field real, field imag, label). One pass over all entries of a frame:
+    a helper call per entry would cost more than the entry (numba counts the references of the arrays passed).
+    slots: int32 per cell, touched: uint8 flags per cell (`detection._scratch_maps`), 0, left so."""
+    n = len(cell)
+    acc = np.empty((n, 4))  # re, im, strongest amplitude, its label: one row per cell, in first-hit order
+    order = np.empty(n, np.int64)
+    n_cells = 0
+    for e in range(n):
+        c = cell[e]
+        k = slots[c] - 1
+        if k < 0:
+            slots[c] = n_cells + 1
+            touched[c] = 1
+            order[n_cells] = c
+            acc[n_cells, 0] = 0.0 + zr[e]
+            acc[n_cells, 1] = 0.0 + zi[e]
+            acc[n_cells, 2] = a[e]
+            acc[n_cells, 3] = j[e]
+            n_cells += 1
+        else:
+            acc[k, 0] += zr[e]
+            acc[k, 1] += zi[e]
+            if a[e] > acc[k, 2]:
+                acc[k, 2] = a[e]
+                acc[k, 3] = j[e]
+    cells = _ascending(order[:n_cells], touched)
+    f_re = np.empty(n_cells)
+    f_im = np.empty(n_cells)
+    label = np.empty(n_cells, np.int64)
+    for k in range(n_cells):
         c = cells[k]
-        f_re[k], f_im[k], best[k] = scratch[c, 0], scratch[c, 1], int(scratch[c, 3])
+        q = slots[c] - 1
+        f_re[k], f_im[k], label[k] = acc[q, 0], acc[q, 1], int(acc[q, 3])
         touched[c] = 0
-    return cells, f_re, f_im, best
+        slots[c] = 0
+    return cells, f_re, f_im, label
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, F8_2D_C, U1_1D_C)
-def sweep_cells(r, v, v0, v1, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, touched):
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, I4_1D_C, U1_1D_C)
+def sweep_cells(r, v, v0, v1, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, slots, touched):
     """Coherent sum per range-Doppler cell of the scatterers, each spread over the Doppler cells its
     rotation sweeps during the CPI (v0 -> v1, over cells of width dv; amplitude / sqrt(n) in each of n).
 
     r, v: range and (aliased) radial velocity at mid-CPI; v0, v1: radial velocity at a quarter and three
     quarters of the CPI; amp: amplitude; e_re + j e_im = exp(j phase).
     Returns (cells ascending, field real, field imag, index of the strongest entry's scatterer per cell,
-    ties to the first). Scratch: (n_r * n_d, 4) float64, any content; touched: uint8 flags, 0, left so."""
-    n_cells = 0
-    order = np.empty(4 * len(r) + 16, np.int64)
+    ties to the first). Slots and touched as in `_accumulate`."""
+    total = 0
+    for j in range(len(r)):
+        total += max(1, int(np.ceil(abs(v1[j] - v0[j]) / dv)))
+    cell, zr, zi, a, src = np.empty(total, np.int64), np.empty(total), np.empty(total), np.empty(total), \
+        np.empty(total, np.int64)
+    e = 0
     for j in range(len(r)):
         n = max(1, int(np.ceil(abs(v1[j] - v0[j]) / dv)))
-        a = amp[j] / np.sqrt(n)
-        zr, zi = a * e_re[j], a * e_im[j]
+        aj = amp[j] / np.sqrt(n)
         ri = min(int(np.rint(r[j] / dr)), n_r - 1)
         lo = min(v0[j], v1[j])
         for s in range(n):
             vs = lo + (s + 0.5) * dv if n > 1 else v[j]
-            di = int(np.rint((_wrap(vs, vmax) + vmax) / dv)) % n_d
-            c = ri * n_d + di
-            if _add(scratch, touched, c, zr, zi, a, j):
-                if n_cells == len(order):
-                    grown = np.empty(2 * len(order), np.int64)
-                    grown[:n_cells] = order[:n_cells]
-                    order = grown
-                order[n_cells] = c
-                n_cells += 1
-    return _collect(order[:n_cells], scratch, touched)
+            cell[e] = ri * n_d + _mod(int(np.rint((_wrap(vs, vmax) + vmax) / dv)), n_d)
+            zr[e], zi[e], a[e], src[e] = aj * e_re[j], aj * e_im[j], aj, j
+            e += 1
+    return _accumulate(cell, zr, zi, a, src, slots, touched)
 
 
-@kernel(I8_1D, F8_1D, I8_1D, I8, I8, F8, F8_2D_C, U1_1D_C)
-def smear_cells(cells, power, best, n_r, n_d, side_lobe, scratch, touched):
+@kernel(I8_1D, F8_1D, I8_1D, I8, I8, F8, I4_1D_C, U1_1D_C)
+def smear_cells(cells, power, best, n_r, n_d, side_lobe, slots, touched):
     """Each cell's power spread over its 3x3 neighbourhood with the main-lobe weights (1 at the centre,
     side_lobe per axis off it; range neighbours beyond the map dropped, Doppler ones wrapping), summed in
     the order (cell, then range offset -1..1, then Doppler offset -1..1); each smeared cell is labelled
     with `best` of the cell contributing most (ties to the first contribution).
-    Returns (smeared cells ascending, their power, their label). Scratch and touched as in `sweep_cells`."""
-    n_out = 0
-    order = np.empty(9 * len(cells), np.int64)
-    for i in range(len(cells)):
-        row, col = cells[i] // n_d, cells[i] % n_d
+    Returns (smeared cells ascending, their power, their label). Slots and touched as in `_accumulate`.
+
+    Gathered: the cells are held in `slots`, their neighbourhoods flagged in `touched`; each smeared cell
+    then sums its (up to nine) sources in that order, ascending sources and, from one source, ascending
+    offsets (what a scatter over the cells in order adds), with no table of partial sums."""
+    n = len(cells)
+    order = np.empty(9 * n, np.int64)
+    m = 0
+    for i in range(n):
+        slots[cells[i]] = i + 1
+        row = cells[i] // n_d
+        col = cells[i] - row * n_d
         for a in range(-1, 2):
-            nr = row + a
-            if nr < 0 or nr >= n_r:
+            if 0 <= row + a < n_r:
+                for b in range(-1, 2):
+                    c = (row + a) * n_d + _mod(col + b, n_d)
+                    if touched[c] == 0:
+                        touched[c] = 1
+                        order[m] = c
+                        m += 1
+    out = _ascending(order[:m], touched)
+    smeared = np.empty(m)
+    label = np.empty(m, np.int64)
+    # by slot, 0 for an empty cell: an empty source adds +0.0 (x + 0.0 is x for the non-negative powers) and
+    # never wins the label, so the gather needs no branch per source
+    held = np.zeros(n + 1)
+    held[1:] = power
+    src = np.empty(3, np.int64)  # a source row's three (column, offset) pairs, ascending
+    off = np.empty(3, np.int64)
+    wt = np.empty(3)
+    for k in range(m):
+        t = out[k]
+        row = t // n_d
+        col = t - row * n_d
+        for b in range(-1, 2):  # source column (col - b) mod n_d reaches col at offset b
+            src[b + 1], off[b + 1] = _mod(col - b, n_d), b
+        for p in range(1, 3):  # insertion sort by (column, offset)
+            q = p
+            while q > 0 and (src[q] < src[q - 1] or (src[q] == src[q - 1] and off[q] < off[q - 1])):
+                src[q], src[q - 1] = src[q - 1], src[q]
+                off[q], off[q - 1] = off[q - 1], off[q]
+                q -= 1
+        for p in range(3):
+            wt[p] = 1.0 if off[p] == 0 else side_lobe
+        total, top, lab = 0.0, -1.0, -1
+        for a in range(-1, 2):  # source rows ascending: row - 1, row, row + 1
+            sr = row + a
+            if sr < 0 or sr >= n_r:
                 continue
             wa = 1.0 if a == 0 else side_lobe
-            for b in range(-1, 2):
-                x = power[i] * (wa * (1.0 if b == 0 else side_lobe))
-                c = nr * n_d + (col + b) % n_d
-                if touched[c] == 0:
-                    touched[c] = 1
-                    order[n_out] = c
-                    n_out += 1
-                    scratch[c, 0] = 0.0 + x
-                    scratch[c, 2] = x
-                    scratch[c, 3] = best[i]
-                else:
-                    scratch[c, 0] += x
-                    if x > scratch[c, 2]:
-                        scratch[c, 2] = x
-                        scratch[c, 3] = best[i]
-    out = _ascending(order[:n_out], touched)
-    smeared = np.empty(n_out)
-    lab = np.empty(n_out, np.int64)
-    for k in range(n_out):
-        c = out[k]
-        smeared[k], lab[k] = scratch[c, 0], int(scratch[c, 3])
-        touched[c] = 0
-    return out, smeared, lab
+            for p in range(3):
+                q = slots[sr * n_d + src[p]]
+                x = held[q] * (wa * wt[p])
+                total += x  # (the first held source: 0.0 + x, as a sum from 0)
+                if q > 0 and x > top:
+                    top, lab = x, best[q - 1]
+        smeared[k], label[k] = total, lab
+        touched[t] = 0
+    for i in range(n):
+        slots[cells[i]] = 0
+    return out, smeared, label
 
 
-@kernel(F8_2D_C, I8, I8, I8, I8)
-def _box(sat, row, col, half, h):
-    """Sum over the (2 half + 1)^2 box around (row, col) of the patch whose integral image is `sat`, rows
-    clipped to the patch's h rows."""
-    a = min(max(row - half, 0), h)
-    b = min(max(row + half + 1, 0), h)
-    c, d = col - half, col + half + 1
-    return sat[b, d] - sat[a, d] - sat[b, c] + sat[a, c]
+@kernel(F8_2D_C)
+def _integral_image(a):
+    """In place: the cumulative sums of `a` down its rows, then along them (each element gets the same sums
+    in the same order as two plain passes). The second pass runs 32 rows at a time: independent chains
+    whose columns stay in the L1 cache, where a pass down whole columns strides through the map (measured:
+    1.5x faster on the RDL map, the same on a car's CFAR patch)."""
+    h, w = a.shape
+    for i in range(1, h):
+        for j in range(w):
+            a[i, j] += a[i - 1, j]
+    for i0 in range(0, h, 32):
+        i1 = min(i0 + 32, h)
+        for j in range(1, w):
+            for i in range(i0, i1):
+                a[i, j] += a[i, j - 1]
+
+
+@kernel(F8_2D_C, I8_1D, I8_1D, I8, I8)
+def _boxes(sat, rows, cols, half, h):
+    """Sums over the (2 half + 1)^2 boxes around (rows[k], cols[k]) of the patch whose integral image is `sat`,
+    rows clipped to the patch's h rows."""
+    out = np.empty(len(rows))
+    for k in range(len(rows)):
+        a = min(max(rows[k] - half, 0), h)
+        b = min(max(rows[k] + half + 1, 0), h)
+        c, d = cols[k] - half, cols[k] + half + 1
+        out[k] = sat[b, d] - sat[a, d] - sat[b, c] + sat[a, c]
+    return out
 
 
 @kernel(I8_1D, F8_1D, I8, I8, I8, I8, F8_1D_C)
@@ -200,7 +269,7 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
     if n == 0:
         return np.zeros(0)
     rows = cells // n_d
-    cols = cells % n_d
+    cols = cells - rows * n_d
     # the shortest circular arc holding every column: start after the widest gap between occupied columns
     occupied = np.zeros(n_d, np.bool_)
     for k in range(n):
@@ -224,7 +293,9 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
     h = rows.max() + outer + 1 - r0
     w = min(span + 2 * outer, n_d)
     pr = rows - r0
-    pc = (cols - c0) % n_d
+    pc = np.empty(n, np.int64)
+    for k in range(n):
+        pc[k] = _mod(cols[k] - c0, n_d)
     if w == n_d:  # occupied all round the Doppler axis: unroll the wrap into margins on both sides
         patch = buf[:(h + 1) * (w + 2 * outer + 1)].reshape((h + 1, w + 2 * outer + 1))
         patch[:] = 0.0
@@ -240,17 +311,9 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
         patch[:] = 0.0
         for k in range(n):
             patch[pr[k] + 1, pc[k] + 1] = power[k]
-    for i in range(1, patch.shape[0]):  # cumulative sums along rows, then along columns
-        for j in range(patch.shape[1]):
-            patch[i, j] += patch[i - 1, j]
-    for j in range(1, patch.shape[1]):  # (rows inner: independent sums, no serial chain)
-        for i in range(patch.shape[0]):
-            patch[i, j] += patch[i, j - 1]
+    _integral_image(patch)
     big, small = 2 * outer + 1, 2 * guard + 1
-    out = np.empty(n)
-    for k in range(n):
-        out[k] = (_box(patch, pr[k], pc[k], outer, h) - _box(patch, pr[k], pc[k], guard, h)) / (big * big - small * small)
-    return out
+    return (_boxes(patch, pr, pc, outer, h) - _boxes(patch, pr, pc, guard, h)) / (big * big - small * small)
 
 
 @kernel(*(F8_1D,) * 12, F8)
@@ -283,6 +346,33 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     return rng, hx, hy, vr
 
 
+@kernel(F8_1D, F8_2D_C, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, F8)
+def visible(r, vr, az, amp, phase, object_id, part, wheel_index, max_range, fov_half, vmax):
+    """The scatterers a detection model sees (amplitude > 0, range < max_range, |azimuth| <= fov_half), in
+    order: (their indices, range, radial velocity at times[0] aliased into [-vmax, vmax), azimuth, amplitude,
+    cos and sin of the phase (numpy's exp(j phase), bit for bit), radial velocity at every time (N, T),
+    object_id, part, wheel_index)."""
+    n = 0
+    idx = np.empty(len(r), np.int64)
+    for i in range(len(r)):
+        if amp[i] > 0 and r[i] < max_range and abs(az[i]) <= fov_half:
+            idx[n] = i
+            n += 1
+    idx = idx[:n]
+    out_r, out_v, out_az, out_amp, e_re, e_im = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                                                 np.empty(n))
+    out_vr = np.empty((n, vr.shape[1]))
+    oid, prt, whl = np.empty(n, np.int32), np.empty(n, np.int8), np.empty(n, np.int8)
+    for j in range(n):
+        i = idx[j]
+        out_r[j], out_az[j], out_amp[j] = r[i], az[i], amp[i]
+        out_v[j] = _wrap(vr[i, 0], vmax)
+        out_vr[j] = vr[i]
+        e_re[j], e_im[j] = np.cos(phase[i]), np.sin(phase[i])
+        oid[j], prt[j], whl[j] = object_id[i], part[i], wheel_index[i]
+    return idx, out_r, out_v, out_az, out_amp, e_re, e_im, out_vr, oid, prt, whl
+
+
 @kernel(I8)
 def _outputs(total):
     """The detection arrays of `dense_detections` / `peak_detections`: range, azimuth, Doppler, SNR, power
@@ -292,9 +382,9 @@ def _outputs(total):
 
 
 @kernel(GENERATOR, I8_1D, F8_1D, I8_1D, F8_1D, I4_1D, I1_1D, I1_1D, I8, I8, F8, I8, I8, I8, F8, F8, F8, F8, F8, F8,
-        F8, F8, F8_2D_C, U1_1D_C, F8_1D_C)
+        F8, F8, I4_1D_C, U1_1D_C, F8_1D_C)
 def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, side_lobe, guard, outer,
-                     n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, scratch, touched,
+                     n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, slots, touched,
                      buf):
     """The dense model's decisions and measurements, drawing from `rng` in the order of the former numpy
     version: the main-lobe smear of the cells (`smear_cells`), the CA-CFAR decision of every smeared cell
@@ -306,7 +396,7 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     occ, power, best: the occupied cells ascending, their coherent power, their strongest scatterer; az and
     the labels per scatterer. Returns per detection, hits first: range, azimuth, Doppler, reported SNR
     (over the noise estimate) and cell power (over the thermal noise, linear), object_id, part, wheel_index."""
-    cells, smeared, src = smear_cells(occ, power, best, n_r, n_d, side_lobe, scratch, touched)
+    cells, smeared, src = smear_cells(occ, power, best, n_r, n_d, side_lobe, slots, touched)
     ring = ring_mean(cells, smeared, n_r, n_d, guard, outer, buf)
     g = np.sqrt(n_virtual)
     dof = 2 * n_virtual
@@ -331,10 +421,11 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     for k in range(n):
         if hit[k]:
             c, s = cells[k], src[k]
-            rng_m[i] = (c // n_d) * dr
+            row = c // n_d
+            rng_m[i] = row * dr
             sigma = np.hypot(beamwidth / (1.6 * np.sqrt(2.0 * max(smeared[k], 1.0))), azimuth_floor)
             az_m[i] = az[s] + az_noise[i] * sigma
-            dop[i] = (c % n_d) * dv - vmax
+            dop[i] = (c - row * n_d) * dv - vmax
             snr_out[i], power_out[i] = snr_rep[k], smeared[k]
             oid[i], prt[i], whl[i] = object_id[s], part[s], wheel_index[s]
             i += 1
@@ -366,12 +457,7 @@ def box_sums(p, sizes, buf):
         for j in range(hd):  # the circular margins
             row[1 + j] = p[i, (j - hd) % n_d]
             row[1 + hd + n_d + j] = p[i, j % n_d]
-    for i in range(1, rows):  # cumulative sums down the rows, then along them
-        for j in range(cols):
-            sat[i, j] += sat[i - 1, j]
-    for j in range(1, cols):
-        for i in range(rows):
-            sat[i, j] += sat[i, j - 1]
+    _integral_image(sat)
     out = np.empty((sizes.shape[0], n_r, n_d))
     for q in range(sizes.shape[0]):
         a, b = sizes[q, 0] // 2, sizes[q, 1] // 2
@@ -383,70 +469,64 @@ def box_sums(p, sizes, buf):
     return out
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, F8_2D_C, U1_1D_C)
-def point_cells(r, v, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, scratch, touched):
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, I4_1D_C, U1_1D_C)
+def point_cells(r, v, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, slots, touched):
     """Coherent sum per range-Doppler cell (the cell each scatterer's mid-CPI range and aliased radial velocity
     fall in; FFT bin i covers [i, i + 1) cells): (cells ascending, field real, field imag, index of the
-    strongest scatterer per cell, ties to the first). Scratch and touched as in `sweep_cells`."""
-    n_cells = 0
-    order = np.empty(len(r) + 1, np.int64)
-    for j in range(len(r)):
-        ri = min(int(np.floor(r[j] / dr)), n_r - 1)
-        di = int(np.floor((v[j] + vmax) / dv)) % n_d
-        c = ri * n_d + di
-        if _add(scratch, touched, c, amp[j] * e_re[j], amp[j] * e_im[j], amp[j], j):
-            order[n_cells] = c
-            n_cells += 1
-    return _collect(order[:n_cells], scratch, touched)
+    strongest scatterer per cell, ties to the first). Slots and touched as in `_accumulate`."""
+    n = len(r)
+    cell = np.empty(n, np.int64)
+    for j in range(n):
+        cell[j] = min(int(np.floor(r[j] / dr)), n_r - 1) * n_d + _mod(int(np.floor((v[j] + vmax) / dv)), n_d)
+    return _accumulate(cell, amp * e_re, amp * e_im, amp, np.arange(n), slots, touched)
 
 
-@kernel(F8_2D_C, U1_1D_C, I8, I8, I8, I8, F8)
-def _smeared(scratch, touched, n_r, n_d, row, col, side_lobe):
-    """The main-lobe-smeared power at (row, col) of the map held in scratch[:, 0] where `touched` (0
-    elsewhere): along range (zero beyond the map) then along Doppler (wrapping), as x * 1 + (x[-1] + x[+1])
-    * side_lobe per axis."""
-    q = np.empty(3)
-    for k in range(3):
-        c = (col + k - 1) % n_d
-        here = scratch[row * n_d + c, 0] if touched[row * n_d + c] else 0.0
-        below = scratch[(row - 1) * n_d + c, 0] if row > 0 and touched[(row - 1) * n_d + c] else 0.0
-        above = scratch[(row + 1) * n_d + c, 0] if row < n_r - 1 and touched[(row + 1) * n_d + c] else 0.0
-        q[k] = here * 1.0 + (below + above) * side_lobe
-    return q[1] * 1.0 + (q[0] + q[2]) * side_lobe
-
-
-@kernel(I8_1D, F8_1D, I8, I8, F8, F8_2D_C, U1_1D_C)
-def smeared_peaks(occ, power, n_r, n_d, side_lobe, scratch, touched):
-    """At the occupied cells (ascending) of a sparse power map: the main-lobe-smeared power (`_smeared`) and
-    whether it is a positive maximum of the smeared map over the 3x3 neighbourhood (range neighbours clipped
-    at the map's edges, Doppler ones wrapping; ties count as maxima), as the dense maps'
-    `convolve1d` / `maximum_filter(mode=("nearest", "wrap"))` give. Scratch and touched as in `sweep_cells`."""
+@kernel(I8_1D, F8_1D, I8, I8, F8, I4_1D_C)
+def smeared_peaks(occ, power, n_r, n_d, side_lobe, slots):
+    """At the occupied cells (ascending) of a sparse power map: the main-lobe-smeared power and whether it is
+    a positive maximum of the smeared map over the 3x3 neighbourhood (range neighbours clipped at the map's
+    edges, Doppler ones wrapping; ties count as maxima), as the dense maps'
+    `convolve1d` / `maximum_filter(mode=("nearest", "wrap"))` give: the smear along range (zero beyond the
+    map) then along Doppler (wrapping), x * 1 + (x[-1] + x[+1]) * side_lobe per axis. Slots as in
+    `_accumulate`; the loops call no helper that takes arrays (a call per lookup costs more than it)."""
     n = len(occ)
+    held = np.zeros(n + 1)  # by slot, 0 for an empty cell
+    held[1:] = power
     for k in range(n):
-        scratch[occ[k], 0] = power[k]
-        touched[occ[k]] = 1
+        slots[occ[k]] = k + 1
     is_peak = np.zeros(n, np.bool_)
     here = np.empty(n)
+    q = np.empty(3)
+    # the cell itself, then its eight neighbours (the maximum does not depend on their order)
+    d_row = np.array([0, -1, -1, -1, 0, 0, 1, 1, 1])
+    d_col = np.array([0, -1, 0, 1, -1, 1, -1, 0, 1])
     for k in range(n):
-        row, col = occ[k] // n_d, occ[k] % n_d
-        here[k] = _smeared(scratch, touched, n_r, n_d, row, col, side_lobe)
-        top = here[k]
-        for a in range(-1, 2):
-            rr = min(max(row + a, 0), n_r - 1)
-            for b in range(-1, 2):
-                if a != 0 or b != 0:
-                    top = max(top, _smeared(scratch, touched, n_r, n_d, rr, (col + b) % n_d, side_lobe))
+        row = occ[k] // n_d
+        col = occ[k] - row * n_d
+        top = 0.0
+        for pos in range(9):
+            rr = min(max(row + d_row[pos], 0), n_r - 1)
+            cc = _mod(col + d_col[pos], n_d)
+            for j in range(3):
+                c = _mod(cc + j - 1, n_d)
+                below = held[slots[(rr - 1) * n_d + c]] if rr > 0 else 0.0
+                above = held[slots[(rr + 1) * n_d + c]] if rr < n_r - 1 else 0.0
+                q[j] = held[slots[rr * n_d + c]] * 1.0 + (below + above) * side_lobe
+            value = q[1] * 1.0 + (q[0] + q[2]) * side_lobe
+            if pos == 0:
+                here[k] = top = value
+            else:
+                top = max(top, value)
         is_peak[k] = here[k] == top and here[k] > 0
     for k in range(n):
-        touched[occ[k]] = 0
+        slots[occ[k]] = 0
     return here, is_peak
 
 
 @kernel(GENERATOR, I8_1D, F8_1D, I8_1D, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, I8, I8, F8, I8, I8, I8, F8, F8, F8,
-        F8, F8, F8, F8, F8, F8_2D_C, U1_1D_C, F8_1D_C)
+        F8, F8, F8, F8, F8, I4_1D_C, F8_1D_C)
 def peak_detections(rng, occ, power, best, r, v, az, object_id, part, wheel_index, n_r, n_d, side_lobe, guard, outer,
-                    n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, scratch, touched,
-                    buf):
+                    n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, slots, buf):
     """The peak model's decisions and measurements (`detection.detect`, peaks="local-max"), drawing from `rng`
     in the order of the former numpy version: candidates are the occupied cells that are 3x3 maxima of the
     smeared map (range neighbours clipped at the edges, Doppler ones wrapping); the CA-CFAR decision on the
@@ -456,7 +536,7 @@ def peak_detections(rng, occ, power, best, r, v, az, object_id, part, wheel_inde
     occ, power, best: the occupied cells ascending, their coherent power, their strongest scatterer; r, v, az
     and the labels per scatterer. Returns what `dense_detections` returns."""
     n = len(occ)
-    snr, is_peak = smeared_peaks(occ, power, n_r, n_d, side_lobe, scratch, touched)
+    snr, is_peak = smeared_peaks(occ, power, n_r, n_d, side_lobe, slots)
     ring_all = ring_mean(occ, power, n_r, n_d, guard, outer, buf)
     g = np.sqrt(n_virtual)
     dof = 2 * n_virtual

@@ -57,6 +57,8 @@ def default_processing(sensor: RadarSensor) -> ProcessingConfig:
 
 
 def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | VehicleTarget:
+    if m.x == 0.0 and m.y == 0.0 and m.yaw == 0.0 and isinstance(target, (PointTarget, VehicleTarget)):
+        return target  # the mount is the set-up's frame (the RDL)
     c, s = math.cos(m.yaw), math.sin(m.yaw)
     dx, dy = target.x - m.x, target.y - m.y
     x, y = c * dx + s * dy, -s * dx + c * dy
@@ -111,7 +113,8 @@ class RadarSimulator:
                 self.sensor, sc, self.link, self.rng, self.processing.pfa, sensor_z=mount.z,
                 peaks=self.processing.peaks)
             chunks.append(_fuse(_strongest(det, self.processing.max_detections), mount, k))
-        data = np.concatenate(chunks) if chunks else np.zeros(0, POINT_DTYPE)
+        data = chunks[0] if len(chunks) == 1 else np.concatenate(chunks) if chunks else np.zeros(0, POINT_DTYPE)
+        data.flags.writeable = False  # this frame's own array: PointCloud keeps it without a copy
         return PointCloud(data, t)
 
     def _signal(self, sc: Scatterers, mount: Mount) -> dict[str, np.ndarray]:

@@ -338,11 +338,14 @@ def test_compiled_dense_model_on_empty_and_out_of_view_scenes_and_a_small_sensor
 
 
 def test_scratch_maps_are_left_clean():
-    """The kernels leave the touched flags zero: a frame does not see the cells of the one before."""
-    sc = _random_scene(3, RDL)
-    detect(RDL, sc, LINK, np.random.default_rng(0), 1e-5, sensor_z=0.3, peaks="all")
-    _, touched, _ = _scratch_maps(RDL.n_samples, RDL.n_chirps)
-    assert not touched.any()
+    """The kernels leave the cell table's slots and touched flags zero: a frame does not see the cells of the
+    one before."""
+    for peaks in ("all", "local-max"):
+        sc = _random_scene(3, RDL)
+        pc = detect(RDL, sc, LINK, np.random.default_rng(0), 1e-5, sensor_z=0.3, peaks=peaks)
+        assert len(pc["range"]) > 10  # the table was used
+        slots, touched, _ = _scratch_maps(RDL.n_samples, RDL.n_chirps)
+        assert not touched.any() and not slots.any()
 
 
 def test_kinematics_equal_the_scatterer_methods_bit_for_bit():

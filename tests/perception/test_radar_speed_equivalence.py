@@ -160,9 +160,9 @@ def test_sparse_detect_on_an_empty_scene_and_a_small_sensor():
 
 
 def _smeared_peaks(occupied, power, n_r, n_d):
-    scratch, touched, _ = _scratch_maps(n_r, n_d)
+    slots, _, _ = _scratch_maps(n_r, n_d)
     return kernels.smeared_peaks(np.asarray(occupied, np.int64), np.asarray(power, np.float64), n_r, n_d, _SIDE_LOBE,
-                                 scratch, touched)
+                                 slots)
 
 
 def _dense_smeared_peaks(occupied, power, n_r, n_d):
