@@ -19,6 +19,7 @@ configurable defaults of `SceneConfig`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -28,16 +29,20 @@ import numpy as np
 from perception.jit import (
     F8,
     F8_1D,
+    F8_1D_C,
     F8_1D_RO,
     F8_2D_C,
     GENERATOR,
     I1_1D,
+    I1_1D_C,
     I4_1D,
+    I4_1D_C,
     I4_1D_RO,
     I8,
     I8_1D,
     compiled_calls,
     kernel,
+    list_of,
 )
 from perception.types import Part
 
@@ -221,6 +226,8 @@ def empty_scatterers() -> Scatterers:
 # A scatterer set inside the kernels: the float fields as the rows of one (12, N) array (in `_FIELDS` order),
 # then object_id, part, wheel_index, path_factor.
 _SET = (F8_2D_C, I4_1D, I1_1D, I1_1D, F8_1D)
+#: a list of the sets the kernels make (C-contiguous arrays)
+SET_LIST = list_of(F8_2D_C, I4_1D_C, I1_1D_C, I1_1D_C, F8_1D_C)
 
 
 def _pack(sc: Scatterers) -> tuple[np.ndarray, ...]:
@@ -370,12 +377,16 @@ def _vehicle_points(rng, cx, cy, heading, speed, length, width, yaw_rate, sx, sy
     return x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index
 
 
+@functools.lru_cache(maxsize=64)
 def _vehicle_params(cfg: SceneConfig) -> tuple:
-    """`_vehicle_points`'s scene parameters, after the sensor position: (floats (12,), wheel_points)."""
-    return (np.array([cfg.body_points_per_m, cfg.corner_share, cfg.corner_spread_m, cfg.penetration_m,
+    """`_vehicle_points`'s scene parameters, after the sensor position: (floats (12,), wheel_points); read-only
+    (cached per configuration)."""
+    v = (np.array([cfg.body_points_per_m, cfg.corner_share, cfg.corner_spread_m, cfg.penetration_m,
                       10 ** (cfg.body_rcs_dbsm / 10), cfg.body_height_m, cfg.wheel_radius_m, cfg.wheelbase_fraction,
                       cfg.wheel_inset_m, 10 ** (cfg.wheel_rcs_dbsm / 10), cfg.wheel_arch_attenuation,
                       cfg.end_on_wheel_visibility], np.float64), int(cfg.wheel_points))
+    v[0].flags.writeable = False
+    return v
 
 
 @kernel(I8)
@@ -399,14 +410,19 @@ def _take(floats, object_id, part, wheel_index, path_factor, idx):
     return f, o, p, w, pf
 
 
-@kernel(*_SET, *_SET)
-def _join(f1, o1, p1, w1, pf1, f2, o2, p2, w2, pf2):
-    """The first set, then the second."""
-    n1, n2 = len(o1), len(o2)
-    f, o, p, w, pf = _new_set(n1 + n2)
-    f[:, :n1], f[:, n1:] = f1, f2
-    o[:n1], o[n1:], p[:n1], p[n1:] = o1, o2, p1, p2
-    w[:n1], w[n1:], pf[:n1], pf[n1:] = w1, w2, pf1, pf2
+@kernel(SET_LIST)
+def _concat(sets):
+    """The sets one after another, in one allocation."""
+    n = 0
+    for q in sets:
+        n += len(q[1])
+    f, o, p, w, pf = _new_set(n)
+    i = 0
+    for q in sets:
+        m = len(q[1])
+        f[:, i:i + m] = q[0]
+        o[i:i + m], p[i:i + m], w[i:i + m], pf[i:i + m] = q[1], q[2], q[3], q[4]
+        i += m
     return f, o, p, w, pf
 
 
@@ -572,14 +588,14 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
 _VEHICLE, _VEHICLE_CULLED, _POINT = 0, 1, 2
 
 
-@kernel(GENERATOR, F8_2D_C, F8_1D, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8, F8, F8)
+@kernel(GENERATOR, F8_2D_C, F8_1D_RO, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8, F8, F8)
 def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, mirror_y, mirror_gain, clutter_mean,
            clutter_range, clutter_rcs_m2, fov_half, ego_vx, ego_vy):
     """`build_scene` on target rows: the direct returns of the targets in order (culled cars have none, but
     their boxes occlude), minus the occluded ones; their double-bounce (and, if `mirror`, mirror) ghosts;
     the clutter; the ego's velocity taken off the moving points. Draws in that order."""
     n_t = targets.shape[0]
-    f, o, p, w, pf = _new_set(0)
+    parts = [_new_set(0)]
     n_boxes = 0
     for i in range(n_t):
         t = targets[i]
@@ -593,12 +609,12 @@ def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, m
             g[0], g[1], g[2], g[3], g[4], g[5], g[6] = x, y, z, vx, vy, ux, uy
             g[7], g[8], g[9], g[10], g[11] = rho, phi0, omega, amp, phase
             go[:], gp[:], gw[:] = int(t[8]), part, wheel
+            parts.append((g, go, gp, gw, gpf))
         elif kind == _POINT:
-            g, go, gp, gw, gpf = _point(rng, t[1], t[2], t[3], t[4], t[5], t[6], int(t[8]))
-        if kind != _VEHICLE_CULLED:
-            f, o, p, w, pf = _join(f, o, p, w, pf, g, go, gp, gw, gpf)
+            parts.append(_point(rng, t[1], t[2], t[3], t[4], t[5], t[6], int(t[8])))
         if kind != _POINT:
             n_boxes += 1
+    f, o, p, w, pf = parts[1] if len(parts) == 2 else _concat(parts)
     if len(o):
         boxes = np.empty((n_boxes, 5))
         ids = np.empty(n_boxes, np.int32)
@@ -613,11 +629,11 @@ def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, m
         if hidden.any():
             f, o, p, w, pf = _take(f, o, p, w, pf, np.flatnonzero(~hidden))
     direct = (f, o, p, w, pf)
-    f, o, p, w, pf = _join(f, o, p, w, pf, *_double_bounce(*direct, n_bounce, bounce_gain))
-    if mirror and len(direct[1]):
-        f, o, p, w, pf = _join(f, o, p, w, pf, *_mirror(*direct, mirror_y, mirror_gain))
-    f, o, p, w, pf = _join(f, o, p, w, pf, *_clutter(rng, clutter_mean, clutter_range, clutter_rcs_m2, fov_half,
-                                                      ego_vx, ego_vy))
+    parts = [direct, _double_bounce(*direct, n_bounce, bounce_gain)]
+    if mirror and len(o):
+        parts.append(_mirror(*direct, mirror_y, mirror_gain))
+    parts.append(_clutter(rng, clutter_mean, clutter_range, clutter_rcs_m2, fov_half, ego_vx, ego_vy))
+    f, o, p, w, pf = _concat(parts)
     if ego_vx != 0.0 or ego_vy != 0.0:
         for j in range(len(o)):
             if p[j] != _CLUTTER:  # static

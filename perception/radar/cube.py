@@ -28,6 +28,7 @@ import numpy as np
 import scipy.fft
 import scipy.sparse
 
+from perception.jit import F8, F8_1D, compiled_calls, kernel
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
@@ -59,13 +60,30 @@ class LinkBudget:
         """Per-sample signal amplitude relative to the noise std: sqrt(P_r / P_noise).
 
         P_r = P_t G_t G_r lambda^2 sigma / ((4 pi)^3 R^4 L), with a cos(theta) element pattern
-        on each way (amplitude cos(theta)); zero outside +-90 deg.
-        """
-        pt = 10 ** ((self.tx_power_dbm - 30) / 10)
-        g = 10 ** (self.antenna_gain_dbi / 10)
-        k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (self.system_loss_db / 10))
-        pattern = np.maximum(np.cos(azimuth), 0.0)
-        return rcs_amplitude * pattern * np.sqrt(k / self.noise_power_w(sensor)) / np.maximum(path_range, 0.1) ** 2
+        on each way (amplitude cos(theta)); zero outside +-90 deg. Arrays broadcast together."""
+        rcs, r, az = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (rcs_amplitude, path_range, azimuth)))
+        with compiled_calls():
+            out = _received_amplitude(rcs.ravel(), r.ravel(), az.ravel(), _amplitude_factor(self, sensor))
+        return out.reshape(rcs.shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
+    """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight."""
+    pt = 10 ** ((link.tx_power_dbm - 30) / 10)
+    g = 10 ** (link.antenna_gain_dbi / 10)
+    k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (link.system_loss_db / 10))
+    return float(np.sqrt(k / link.noise_power_w(sensor)))
+
+
+@kernel(F8_1D, F8_1D, F8_1D, F8)
+def _received_amplitude(rcs_amplitude, path_range, azimuth, factor):
+    """`LinkBudget.amplitude`: rcs_amplitude max(cos az, 0) factor / max(R, 0.1)^2 per element."""
+    out = np.empty(len(rcs_amplitude))
+    for i in range(len(out)):
+        m = max(path_range[i], 0.1)
+        out[i] = rcs_amplitude[i] * max(np.cos(azimuth[i]), 0.0) * factor / (m * m)
+    return out
 
 
 def chirp_times(sensor: RadarSensor) -> np.ndarray:

@@ -184,5 +184,5 @@ def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np
         rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.dense_detections(
             rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, _SIDE_LOBE, _GUARD,
             _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
-            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, slots, touched, buf)
+            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, buf)
     return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)

@@ -34,6 +34,7 @@ from perception.jit import (
     U1_1D_C,
     kernel,
 )
+from perception.types import POINT_DTYPE
 
 
 @kernel(I8_1D, U1_1D_C)
@@ -158,73 +159,116 @@ def sweep_cells(r, v, v0, v1, amp, e_re, e_im, n_r, n_d, dr, dv, vmax, slots, to
     return _accumulate(cell, zr, zi, a, src, slots, touched)
 
 
-@kernel(I8_1D, F8_1D, I8_1D, I8, I8, F8, I4_1D_C, U1_1D_C)
-def smear_cells(cells, power, best, n_r, n_d, side_lobe, slots, touched):
+@kernel(I8_1D, I8)
+def _arc(cols, n_d):
+    """(first column, length) of the shortest circular arc of the Doppler axis holding every one of `cols`
+    (non-empty): it starts after the widest gap between occupied columns."""
+    occupied = np.zeros(n_d, np.bool_)
+    for k in range(len(cols)):
+        occupied[cols[k]] = True
+    first = -1
+    prev = -1
+    gap_best, start = -1, 0
+    for c in range(n_d):
+        if occupied[c]:
+            if first < 0:
+                first = c
+            else:
+                if c - prev > gap_best:
+                    gap_best, start = c - prev, c
+            prev = c
+    if first + n_d - prev > gap_best:  # the gap that wraps, after the last occupied column
+        gap_best, start = first + n_d - prev, first
+    return start, n_d - gap_best + 1
+
+
+@kernel(I8_1D, F8_1D, I8_1D, I8, I8, F8)
+def smear_cells(cells, power, best, n_r, n_d, side_lobe):
     """Each cell's power spread over its 3x3 neighbourhood with the main-lobe weights (1 at the centre,
     side_lobe per axis off it; range neighbours beyond the map dropped, Doppler ones wrapping), summed in
     the order (cell, then range offset -1..1, then Doppler offset -1..1); each smeared cell is labelled
     with `best` of the cell contributing most (ties to the first contribution).
-    Returns (smeared cells ascending, their power, their label). Slots and touched as in `_accumulate`.
+    Returns (smeared cells ascending, their rows, their columns, their power, their label).
 
-    Gathered: the cells are held in `slots`, their neighbourhoods flagged in `touched`; each smeared cell
-    then sums its (up to nine) sources in that order, ascending sources and, from one source, ascending
-    offsets (what a scatter over the cells in order adds), with no table of partial sums."""
+    Gathered on a patch of the map (the cells' rows and their shortest Doppler arc, one cell wider each
+    way: small, and fresh in the cache, where the whole map's tables are not): each smeared cell sums its
+    (up to nine) sources in that order, ascending sources and, from one source, ascending offsets (what a
+    scatter over the cells in order adds). An empty source adds +0.0 (x + 0.0 is x for the non-negative
+    powers) and never wins the label, so the gather needs no branch per source."""
     n = len(cells)
-    order = np.empty(9 * n, np.int64)
-    m = 0
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
+    rows = cells // n_d
+    cols = cells - rows * n_d
+    r0, r1 = max(rows.min() - 1, 0), min(rows.max() + 1, n_r - 1)
+    start, span = _arc(cols, n_d)
+    c0, w = (0, n_d) if span + 2 >= n_d else (_mod(start - 1, n_d), span + 2)
+    h = r1 - r0 + 1
+    slot = np.zeros((h, w), np.int32)  # cell index + 1 of the held cells, 0 elsewhere
+    mark = np.zeros((h, w), np.uint8)  # the smeared cells
     for i in range(n):
-        slots[cells[i]] = i + 1
-        row = cells[i] // n_d
-        col = cells[i] - row * n_d
-        for a in range(-1, 2):
-            if 0 <= row + a < n_r:
-                for b in range(-1, 2):
-                    c = (row + a) * n_d + _mod(col + b, n_d)
-                    if touched[c] == 0:
-                        touched[c] = 1
-                        order[m] = c
-                        m += 1
-    out = _ascending(order[:m], touched)
+        slot[rows[i] - r0, _mod(cols[i] - c0, n_d)] = i + 1
+    for i in range(n):
+        for a in range(max(rows[i] - 1, 0) - rows[i], min(rows[i] + 1, n_r - 1) - rows[i] + 1):
+            for b in range(-1, 2):
+                mark[rows[i] + a - r0, _mod(cols[i] + b - c0, n_d)] = 1
+    # the smeared cells in ascending map order (patch columns past the map's last column first when the arc
+    # wraps), compacted without a branch per cell: the flags are a random pattern a branch would mispredict
+    wrap = c0 + w - n_d if c0 + w > n_d else 0
+    at_row, at_col = np.empty(h * w + 1, np.int64), np.empty(h * w + 1, np.int64)
+    m = 0
+    for pr in range(h):
+        for j in range(w):
+            pc = (w - wrap + j) if j < wrap else j - wrap
+            at_row[m], at_col[m] = pr, pc
+            m += mark[pr, pc]
+    held = np.zeros(n + 1)  # by slot: 0 (power) and -1 (label) for an empty cell
+    held[1:] = power
+    held_label = np.full(n + 1, -1, np.int64)
+    held_label[1:] = best
+    out, out_row, out_col = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
     smeared = np.empty(m)
     label = np.empty(m, np.int64)
-    # by slot, 0 for an empty cell: an empty source adds +0.0 (x + 0.0 is x for the non-negative powers) and
-    # never wins the label, so the gather needs no branch per source
-    held = np.zeros(n + 1)
-    held[1:] = power
     src = np.empty(3, np.int64)  # a source row's three (column, offset) pairs, ascending
     off = np.empty(3, np.int64)
     wt = np.empty(3)
     for k in range(m):
-        t = out[k]
-        row = t // n_d
-        col = t - row * n_d
-        for b in range(-1, 2):  # source column (col - b) mod n_d reaches col at offset b
-            src[b + 1], off[b + 1] = _mod(col - b, n_d), b
-        for p in range(1, 3):  # insertion sort by (column, offset)
-            q = p
-            while q > 0 and (src[q] < src[q - 1] or (src[q] == src[q - 1] and off[q] < off[q - 1])):
-                src[q], src[q - 1] = src[q - 1], src[q]
-                off[q], off[q - 1] = off[q - 1], off[q]
-                q -= 1
+        pr, pc = at_row[k], at_col[k]
+        row, col = r0 + pr, _mod(c0 + pc, n_d)
+        if 1 <= col <= n_d - 2:  # (nearly all) the sources' columns col - 1, col, col + 1 are in map order
+            src[0], src[1], src[2] = pc - 1, pc, pc + 1
+            wt[0], wt[1], wt[2] = side_lobe, 1.0, side_lobe
+        else:  # at the map's edge, sort the wrapped columns
+            for b in range(-1, 2):  # source column (col - b) mod n_d reaches col at offset b
+                src[b + 1], off[b + 1] = _mod(col - b, n_d), b
+            for p in range(1, 3):  # insertion sort by (column, offset)
+                q = p
+                while q > 0 and (src[q] < src[q - 1] or (src[q] == src[q - 1] and off[q] < off[q - 1])):
+                    src[q], src[q - 1] = src[q - 1], src[q]
+                    off[q], off[q - 1] = off[q - 1], off[q]
+                    q -= 1
+            for p in range(3):
+                wt[p] = 1.0 if off[p] == 0 else side_lobe
+                src[p] = _mod(src[p] - c0, n_d)  # as patch columns
         for p in range(3):
-            wt[p] = 1.0 if off[p] == 0 else side_lobe
+            if src[p] < 0 or src[p] >= w:  # outside the patch: empty
+                src[p] = -1
         total, top, lab = 0.0, -1.0, -1
         for a in range(-1, 2):  # source rows ascending: row - 1, row, row + 1
-            sr = row + a
-            if sr < 0 or sr >= n_r:
+            sr = pr + a
+            if sr < 0 or sr >= h:  # beyond the map, or beyond the held cells' rows: empty
                 continue
             wa = 1.0 if a == 0 else side_lobe
             for p in range(3):
-                q = slots[sr * n_d + src[p]]
+                q = slot[sr, src[p]] if src[p] >= 0 else 0
                 x = held[q] * (wa * wt[p])
                 total += x  # (the first held source: 0.0 + x, as a sum from 0)
-                if q > 0 and x > top:
-                    top, lab = x, best[q - 1]
-        smeared[k], label[k] = total, lab
-        touched[t] = 0
-    for i in range(n):
-        slots[cells[i]] = 0
-    return out, smeared, label
+                y = x if q > 0 else -2.0  # an empty source never wins
+                better = y > top
+                top = y if better else top
+                lab = held_label[q] if better else lab
+        out[k], out_row[k], out_col[k], smeared[k], label[k] = row * n_d + col, row, col, total, lab
+    return out, out_row, out_col, smeared, label
 
 
 @kernel(F8_2D_C)
@@ -257,37 +301,13 @@ def _boxes(sat, rows, cols, half, h):
     return out
 
 
-@kernel(I8_1D, F8_1D, I8, I8, I8, I8, F8_1D_C)
-def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
-    """Mean power over the CA-CFAR training ring (outer box minus guard box, half-sizes `outer` and `guard`)
-    around each cell: zero beyond the range axis, circular in Doppler. Box sums on an integral image of the
-    patch that holds the cells plus the ring margin: the patch spans the cells' rows and the shortest
-    circular arc of their Doppler columns. buf: float64 scratch of at least
-    (n_r + 2 outer + 1) * (n_d + 2 outer + 1) elements, any content (a fresh array per call would cost page
-    faults)."""
-    n = len(cells)
+@kernel(I8_1D, I8_1D, F8_1D, I8, I8, I8, F8_1D_C)
+def _ring(rows, cols, power, n_d, guard, outer, buf):
+    """`ring_mean` of the cells at (rows, cols)."""
+    n = len(rows)
     if n == 0:
         return np.zeros(0)
-    rows = cells // n_d
-    cols = cells - rows * n_d
-    # the shortest circular arc holding every column: start after the widest gap between occupied columns
-    occupied = np.zeros(n_d, np.bool_)
-    for k in range(n):
-        occupied[cols[k]] = True
-    first = -1
-    prev = -1
-    gap_best, start = -1, 0
-    for c in range(n_d):
-        if occupied[c]:
-            if first < 0:
-                first = c
-            else:
-                if c - prev > gap_best:
-                    gap_best, start = c - prev, c
-            prev = c
-    if first + n_d - prev > gap_best:  # the gap that wraps, after the last occupied column
-        gap_best, start = first + n_d - prev, first
-    span = n_d - gap_best + 1
+    start, span = _arc(cols, n_d)
     r0 = rows.min() - outer
     c0 = start - outer
     h = rows.max() + outer + 1 - r0
@@ -316,6 +336,20 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
     return (_boxes(patch, pr, pc, outer, h) - _boxes(patch, pr, pc, guard, h)) / (big * big - small * small)
 
 
+@kernel(I8_1D, F8_1D, I8, I8, I8, I8, F8_1D_C)
+def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
+    """Mean power over the CA-CFAR training ring (outer box minus guard box, half-sizes `outer` and `guard`)
+    around each cell: zero beyond the range axis, circular in Doppler. Box sums on an integral image of the
+    patch that holds the cells plus the ring margin: the patch spans the cells' rows and the shortest
+    circular arc of their Doppler columns. buf: float64 scratch of at least
+    (n_r + 2 outer + 1) * (n_d + 2 outer + 1) elements, any content (a fresh array per call would cost page
+    faults)."""
+    n = len(cells)
+    if n == 0:
+        return np.zeros(0)
+    return _ring(cells // n_d, cells % n_d, power, n_d, guard, outer, buf)
+
+
 @kernel(*(F8_1D,) * 12, F8)
 def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, sensor_z):
     """Per scatterer (the model of `perception.scene.Scatterers`): path range and horizontal position at
@@ -330,13 +364,16 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     for i in range(n):
         for k in range(nt):
             t = times[k]
-            phi = phi0[i] - omega[i] * t
-            c = rho[i] * np.cos(phi)
-            px = x[i] + vx[i] * t + ux[i] * c
-            py = y[i] + vy[i] * t + uy[i] * c
-            pz = z[i] + rho[i] * np.sin(phi)
-            s = rho[i] * omega[i] * np.sin(phi0[i] - omega[i] * t)
-            qx, qy = vx[i] + ux[i] * s, vy[i] + uy[i] * s
+            if rho[i] == 0.0:  # a point fixed to the body: its rotation terms are zeros, no sines needed
+                px, py, pz, qx, qy = x[i] + vx[i] * t, y[i] + vy[i] * t, z[i], vx[i], vy[i]
+            else:
+                phi = phi0[i] - omega[i] * t
+                c = rho[i] * np.cos(phi)
+                px = x[i] + vx[i] * t + ux[i] * c
+                py = y[i] + vy[i] * t + uy[i] * c
+                pz = z[i] + rho[i] * np.sin(phi)
+                s = rho[i] * omega[i] * np.sin(phi0[i] - omega[i] * t)
+                qx, qy = vx[i] + ux[i] * s, vy[i] + uy[i] * s
             dz = pz - sensor_z
             r = np.sqrt(px * px + py * py + dz * dz)
             vr[i, k] = path_factor[i] * (px * qx + py * qy) / max(r, 1e-9)
@@ -373,6 +410,20 @@ def visible(r, vr, az, amp, phase, object_id, part, wheel_index, max_range, fov_
     return idx, out_r, out_v, out_az, out_amp, e_re, e_im, out_vr, oid, prt, whl
 
 
+@kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, F8, F8, I8)
+def fused_points(rng, az, dop, rcs, snr, object_id, part, wheel_index, mount_x, mount_y, cos_yaw, sin_yaw, sensor):
+    """One sensor's detections as PointCloud records (`perception.types.POINT_DTYPE`), positions in the
+    set-up's frame: the mount's pose applied to (range cos az, range sin az)."""
+    out = np.zeros(len(rng), POINT_DTYPE)
+    for i in range(len(rng)):
+        xl, yl = rng[i] * np.cos(az[i]), rng[i] * np.sin(az[i])
+        p = out[i]
+        p.x, p.y = mount_x + cos_yaw * xl - sin_yaw * yl, mount_y + sin_yaw * xl + cos_yaw * yl
+        p.range, p.azimuth, p.doppler, p.rcs, p.snr = rng[i], az[i], dop[i], rcs[i], snr[i]
+        p.object_id, p.part, p.wheel_index, p.sensor = object_id[i], part[i], wheel_index[i], sensor
+    return out
+
+
 @kernel(I8)
 def _outputs(total):
     """The detection arrays of `dense_detections` / `peak_detections`: range, azimuth, Doppler, SNR, power
@@ -382,10 +433,9 @@ def _outputs(total):
 
 
 @kernel(GENERATOR, I8_1D, F8_1D, I8_1D, F8_1D, I4_1D, I1_1D, I1_1D, I8, I8, F8, I8, I8, I8, F8, F8, F8, F8, F8, F8,
-        F8, F8, I4_1D_C, U1_1D_C, F8_1D_C)
+        F8, F8, F8_1D_C)
 def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, side_lobe, guard, outer,
-                     n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, slots, touched,
-                     buf):
+                     n_virtual, threshold, dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, buf):
     """The dense model's decisions and measurements, drawing from `rng` in the order of the former numpy
     version: the main-lobe smear of the cells (`smear_cells`), the CA-CFAR decision of every smeared cell
     (the antenna-mean power from the non-central chi-square of L antennas' signal plus unit noise, against `threshold`
@@ -396,8 +446,8 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     occ, power, best: the occupied cells ascending, their coherent power, their strongest scatterer; az and
     the labels per scatterer. Returns per detection, hits first: range, azimuth, Doppler, reported SNR
     (over the noise estimate) and cell power (over the thermal noise, linear), object_id, part, wheel_index."""
-    cells, smeared, src = smear_cells(occ, power, best, n_r, n_d, side_lobe, slots, touched)
-    ring = ring_mean(cells, smeared, n_r, n_d, guard, outer, buf)
+    cells, rows, cols, smeared, src = smear_cells(occ, power, best, n_r, n_d, side_lobe)
+    ring = _ring(rows, cols, smeared, n_d, guard, outer, buf)
     g = np.sqrt(n_virtual)
     dof = 2 * n_virtual
     n = len(cells)
@@ -420,12 +470,11 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     i = 0
     for k in range(n):
         if hit[k]:
-            c, s = cells[k], src[k]
-            row = c // n_d
-            rng_m[i] = row * dr
+            s = src[k]
+            rng_m[i] = rows[k] * dr
             sigma = np.hypot(beamwidth / (1.6 * np.sqrt(2.0 * max(smeared[k], 1.0))), azimuth_floor)
             az_m[i] = az[s] + az_noise[i] * sigma
-            dop[i] = (c - row * n_d) * dv - vmax
+            dop[i] = cols[k] * dv - vmax
             snr_out[i], power_out[i] = snr_rep[k], smeared[k]
             oid[i], prt[i], whl[i] = object_id[s], part[s], wheel_index[s]
             i += 1

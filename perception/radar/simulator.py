@@ -8,7 +8,8 @@ from typing import Sequence
 
 import numpy as np
 
-from perception.radar import dsp
+from perception.jit import compiled_calls
+from perception.radar import dsp, kernels
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
 from perception.radar.cube import LinkBudget, range_doppler_power
 from perception.radar.detection import detect, rcs_estimate
@@ -185,12 +186,9 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
 
 
 def _fuse(det: dict[str, np.ndarray], m: Mount, index: int) -> np.ndarray:
-    n = len(det["range"])
-    out = np.zeros(n, POINT_DTYPE)
-    c, s = math.cos(m.yaw), math.sin(m.yaw)
-    xl, yl = det["range"] * np.cos(det["azimuth"]), det["range"] * np.sin(det["azimuth"])
-    out["x"], out["y"] = m.x + c * xl - s * yl, m.y + s * xl + c * yl
-    for k in ("range", "azimuth", "doppler", "rcs", "snr", "object_id", "part", "wheel_index"):
-        out[k] = det[k]
-    out["sensor"] = index
-    return out
+    """One sensor's detections as PointCloud records in the set-up's frame (`kernels.fused_points`)."""
+    with compiled_calls():
+        floats = (np.asarray(det[k], np.float64) for k in ("range", "azimuth", "doppler", "rcs", "snr"))
+        return kernels.fused_points(*floats, np.asarray(det["object_id"], np.int32), np.asarray(det["part"], np.int8),
+                                    np.asarray(det["wheel_index"], np.int8), float(m.x), float(m.y),
+                                    math.cos(m.yaw), math.sin(m.yaw), int(index))

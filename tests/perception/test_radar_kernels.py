@@ -452,3 +452,26 @@ def test_compiled_vehicle_scatterers_equal_the_numpy_version(seed):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=k)
         else:
             np.testing.assert_array_equal(a, b, err_msg=k)
+
+
+def _numpy_amplitude(link: LinkBudget, sensor: RadarSensor, rcs_amplitude, path_range, azimuth):
+    """The radar equation as numpy computed it before it was compiled (frozen)."""
+    pt = 10 ** ((link.tx_power_dbm - 30) / 10)
+    g = 10 ** (link.antenna_gain_dbi / 10)
+    k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (link.system_loss_db / 10))
+    pattern = np.maximum(np.cos(azimuth), 0.0)
+    return rcs_amplitude * pattern * np.sqrt(k / link.noise_power_w(sensor)) / np.maximum(path_range, 0.1) ** 2
+
+
+def test_radar_equation_equals_the_numpy_version_bit_for_bit():
+    g = np.random.default_rng(11)
+    for sensor in (RDL, SRR):
+        for link in (LINK, LinkBudget(tx_power_dbm=5.0, antenna_gain_dbi=10.0, system_loss_db=1.0)):
+            rcs, r, az = g.exponential(1.0, 3000), g.uniform(0.0, 80.0, 3000), g.uniform(-3.2, 3.2, 3000)
+            r[:20] = g.uniform(0.0, 0.1, 20)  # inside the 0.1 m floor
+            np.testing.assert_array_equal(link.amplitude(sensor, rcs, r, az), _numpy_amplitude(link, sensor, rcs, r, az))
+    # broadcasting, as numpy's: a scalar range against azimuths
+    az = np.array([0.0, 1.0, 2.0])
+    got = LINK.amplitude(RDL, 2.0, 5.0, az)
+    assert got.shape == (3,) and got[2] == 0.0  # behind the antenna
+    np.testing.assert_array_equal(got, _numpy_amplitude(LINK, RDL, 2.0, 5.0, az))
