@@ -26,17 +26,11 @@ from typing import Callable
 
 import numpy as np
 import scipy.fft
-import scipy.sparse
 
-from perception.jit import F8, F8_1D, compiled_calls, kernel
+from perception.jit import F4_1D_C, F4_2D_C, F8, F8_1D, I8, compiled_calls, kernel
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
-
-try:  # the C kernel behind scipy.sparse's (CSC matrix) @ (dense matrix), accumulating into a given output
-    from scipy.sparse._sparsetools import csc_matvecs as _csc_matvecs
-except ImportError:  # pragma: no cover - private scipy module; the public product is the fallback
-    _csc_matvecs = None
 
 BOLTZMANN = 1.380649e-23
 
@@ -351,6 +345,55 @@ def _nufft_plan(ns: int) -> tuple[int, float, np.ndarray]:
     return grid, beta, (1.0 / big_psi).astype(np.float32)
 
 
+@kernel(*(F8_1D,) * 11, F4_1D_C, F8_1D, F4_2D_C, F4_2D_C, F8_1D, F8, F8, F8, I8, I8, F8, F4_1D_C, F4_2D_C, I8)
+def _spread(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, phase0, ant, ant_j, times, sensor_z, beat,
+            phase_per_m, half_ns, grid, beta, taps, ext, bc):
+    """The type-1 spreading of `_CubeJob._fast_time_sums`, accumulated into `ext` (the block's extended grid,
+    (L + 2w) x bc rows of K complex64 as 2K interleaved float32, zeroed): for each scatterer (in order) and chirp j of
+    the block, its tone at its exact path range R(t_j) (the Scatterers model; a body point has no rotation
+    terms) spread over w grid points with the exponential-of-semicircle kernel, times its antenna phases.
+    ant: the antenna phases as interleaved (re, im) float32, ant_j: j times them, (-im, re): a grid row's
+    update is then 2K contiguous floats, kre ant + kim ant_j (vectorised: indexed by row and column, where a
+    flat index would be checked for wrap-around on every element). One pass: no (N, w, B) arrays of
+    coefficients and row indices in between."""
+    n, w, width = len(x), len(taps), ant.shape[1]
+    cre, cim = np.empty(bc, np.float32), np.empty(bc, np.float32)
+    z0, base = np.empty(bc, np.float32), np.empty(bc, np.int64)
+    for i in range(n):
+        for j in range(bc):
+            t = times[j]
+            px, py, pz = x[i] + vx[i] * t, y[i] + vy[i] * t, z[i]
+            if rho[i] != 0.0:
+                phi = phi0[i] - omega[i] * t
+                c = rho[i] * np.cos(phi)
+                px += ux[i] * c
+                py += uy[i] * c
+                pz += rho[i] * np.sin(phi)
+            dz = pz - sensor_z
+            r = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
+            nu = beat * r
+            frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
+            # amplitude and slow-time phase, plus the shift to the centred n'
+            ph = r * phase_per_m + phase0[i] + (2 * np.pi * half_ns) * frac
+            ph -= (2 * np.pi) * np.floor(ph * (0.5 / np.pi))
+            ph32 = np.float32(ph)
+            cre[j], cim[j] = np.cos(ph32) * amp[i], np.sin(ph32) * amp[i]
+            xg = frac * grid  # tone position in grid points, [0, L)
+            first = np.ceil(xg - 0.5 * w)  # first grid point of the kernel support
+            z0[j] = np.float32((first - xg) * (2.0 / w))
+            base[j] = (int(first) + w) * bc + j
+        # tap by tap, the chirps' rows of the grid are neighbours (one stream through the grid, not w)
+        for tap in range(w):
+            for j in range(bc):
+                q = z0[j] + taps[tap]  # (first + tap - x) / (w / 2), in [-1, 1)
+                q = np.float32(1.0) - q * q
+                psi = np.exp(np.float32(beta) * (np.sqrt(max(q, np.float32(0.0))) - np.float32(1.0)))
+                kre, kim = psi * cre[j], psi * cim[j]
+                row = base[j] + tap * bc
+                for k in range(width):
+                    ext[row, k] += kre * ant[i, k] + kim * ant_j[i, k]
+
+
 class _CubeJob:
     """One cube, block of chirps by block of chirps: `block(b, workspace)` writes block b, and several threads
     may write different blocks at once (`_share`).
@@ -360,7 +403,7 @@ class _CubeJob:
     n = n' + ns/2, c_i[m] exp(j 2 pi nu ns/2) is spread with the kernel psi onto an L-point periodic grid at
     x = L frac(nu): g[u, m, :] = sum_i psi(u - x) c a; then sum_u g[u] exp(j 2 pi u n'/L) / Psi(n'/L) is the
     sum of tones to the kernel's accuracy (Poisson summation; the aliased terms are what the width and the
-    oversampling control). Per block the spreading is one sparse (L*B x N) @ (N x K) product and the sum
+    oversampling control). Per block the spreading is one compiled pass (`_spread`) and the sum
     one FFT, in the cache.
     """
 
@@ -382,10 +425,15 @@ class _CubeJob:
         self.signal = view is not None
         if self.signal:
             self.sc, amp, az, self.tm, self.sensor_z = view
-            self.amp = amp.astype(np.float32)[:, None]
-            self.phase0 = self.sc.phase[:, None]
+            self.amp = amp.astype(np.float32)
             self.ant = _antenna(sensor, az)
+            pairs = self.ant.view(np.float32).reshape(len(az), -1)  # (re, im) per antenna
+            turned = np.empty_like(pairs)  # j times the phases: (-im, re)
+            turned[:, 0::2], turned[:, 1::2] = -pairs[:, 1::2], pairs[:, 0::2]
+            self.ant_pairs, self.ant_turned = np.ascontiguousarray(pairs), turned
             self.lam, self.beat = _wave(sensor)
+            self.fields = tuple(np.asarray(getattr(self.sc, k), np.float64) for k in (
+                "x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "path_factor", "phase"))
         self.rngs = None
         if rng is not None:  # one generator per block, so that threads need not draw in order
             seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
@@ -417,46 +465,13 @@ class _CubeJob:
     def _fast_time_sums(self, b0: int, b1: int, ws: _Workspace) -> np.ndarray:
         """sum_u g[u] exp(j 2 pi u n'/L) for the chirps b0 .. b1 - 1: (L, B, K), before the deconvolution."""
         nk, w, grid, bc = self.sensor.n_virtual, NUFFT_KERNEL_WIDTH, self.grid, b1 - b0
-        n_sc = len(self.amp)
-        r = self.sc.ranges(self.tm[b0:b1], self.sensor_z)  # (N, B) exact path ranges of these chirps
-        nu = self.beat * r
-        frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
-        # amplitude and slow-time phase, plus the shift to the centred n'
-        phase = r * (4 * np.pi / self.lam)
-        phase += self.phase0
-        phase += (2 * np.pi * (self.sensor.n_samples // 2)) * frac
-        phase -= (2 * np.pi) * np.floor(phase * (0.5 / np.pi))
-        phase = phase.astype(np.float32)
-        c = np.empty((n_sc, bc), dtype=np.complex64)
-        c.real = np.cos(phase) * self.amp
-        c.imag = np.sin(phase) * self.amp
-        x = frac
-        x *= grid  # tone position in grid points, [0, L)
-        first = np.ceil(x - 0.5 * w)  # first grid point of the kernel support
-        # kernel of tap t at grid point first + t: psi with argument (first + t - x) / (w / 2), in [-1, 1)
-        z = ((first - x) * (2.0 / w)).astype(np.float32)[:, None, :] + _taps(w)[:, None]  # (N, w, B)
-        np.multiply(z, z, out=z)
-        np.subtract(np.float32(1.0), z, out=z)
-        np.maximum(z, np.float32(0.0), out=z)
-        np.sqrt(z, out=z)
-        z -= np.float32(1.0)
-        z *= np.float32(self.beta)
-        np.exp(z, out=z)
-        data = z * c[:, None, :]  # (N, w, B) complex64, chirps fastest: neighbouring grid rows
-        # row of tap t of chirp j in the block's extended grid (L + 2w, B, K): (first + w + t) * B + j
-        idx = np.int32 if max(self.n_ext * bc * nk, (n_sc + 1) * w * bc) < 2**31 else np.int64
-        rows = ((first.astype(idx) + idx(w)) * idx(bc) + np.arange(bc, dtype=idx))[:, None, :] \
-            + (np.arange(w, dtype=idx) * idx(bc))[:, None]
-        indptr = np.arange(n_sc + 1, dtype=idx) * idx(w * bc)
         ext = ws.flat("nufft-grid", self.n_ext * bc * nk, np.complex64)
         ext.fill(0)
-        if _csc_matvecs is not None:
-            _csc_matvecs(self.n_ext * bc, n_sc, nk, indptr, rows.reshape(-1), data.reshape(-1),
-                         self.ant.reshape(-1), ext)
-        else:  # pragma: no cover
-            spread = scipy.sparse.csc_matrix((data.reshape(-1), rows.reshape(-1), indptr),
-                                             shape=(self.n_ext * bc, n_sc))
-            ext[:] = (spread @ self.ant).reshape(-1)
+        *kinematics, phase0 = self.fields
+        with compiled_calls():
+            _spread(*kinematics, self.amp, phase0, self.ant_pairs, self.ant_turned, np.ascontiguousarray(self.tm[b0:b1]),
+                    float(self.sensor_z), float(self.beat), 4 * np.pi / self.lam, self.sensor.n_samples // 2,
+                    grid, float(self.beta), _taps(w), ext.view(np.float32).reshape(-1, 2 * nk), bc)
         ext = ext.reshape(self.n_ext, bc, nk)
         g = ext[w:w + grid]
         g[:w] += ext[grid + w:]  # grid points L .. L + w - 1 are 0 .. w - 1
