@@ -27,7 +27,7 @@ I8_1D, I8_2D, I4_1D, I1_1D = types.int64[:], types.int64[:, :], types.int32[:], 
 #: C-contiguous (scratch buffers the kernels reshape or view)
 F8_1D_C, F8_2D_C, U1_1D_C, I4_1D_C = types.float64[::1], types.float64[:, ::1], types.uint8[::1], types.int32[::1]
 I1_1D_C = types.int8[::1]
-F4_1D_C, F4_2D_C = types.float32[::1], types.float32[:, ::1]
+F4_1D_C, F4_2D_C, F4_3D_C, F4_2D = types.float32[::1], types.float32[:, ::1], types.float32[:, :, ::1], types.float32[:, :]
 #: read-only (a PointCloud's fields; kernels also take writable arrays for them)
 F8_1D_RO, I4_1D_RO = (types.Array(types.float64, 1, "A", readonly=True),
                       types.Array(types.int32, 1, "A", readonly=True))

@@ -248,13 +248,18 @@ def box_sums(p: NDArray[np.floating], sizes: tuple[tuple[int, int], ...]) -> tup
     n_r, n_d = p.shape
     table = np.array(sizes, dtype=np.int64).reshape(-1, 2)
     hr, hd = int(table[:, 0].max()) // 2, int(table[:, 1].max()) // 2
+    with compiled_calls():
+        out = kernels.box_sums(p, table, _box_buffer(n_r, n_d, hr, hd))
+    return tuple(out)
+
+
+def _box_buffer(n_r: int, n_d: int, hr: int, hd: int) -> np.ndarray:
+    """This thread's scratch for the padded integral image (a fresh one per call would cost page faults)."""
     need = (n_r + 2 * hr + 1) * (n_d + 2 * hd + 1)
     buf = getattr(_scratch, "buf", None)
     if buf is None or buf.size < need:
         buf = _scratch.buf = np.zeros(need)
-    with compiled_calls():
-        out = kernels.box_sums(p, table, buf)
-    return tuple(out)
+    return buf
 
 
 def ca_cfar_2d(
@@ -282,16 +287,16 @@ def ca_cfar_2d(
         threshold: (n_range, n_doppler) ``alpha * noise_estimate``.
     """
     p, g, t, big_l = _check_common(power_map, guard, train, pfa, n_integrated)
-    n_r = p.shape[0]
-    outer = (2 * (g[0] + t[0]) + 1, 2 * (g[1] + t[1]) + 1)
-    inner = (2 * g[0] + 1, 2 * g[1] + 1)
-    s_out, s_in = box_sums(p, (outer, inner))
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    n_r, n_d = p.shape
     counts = training_cell_counts(n_r, g, t)
-    noise = np.maximum(s_out - s_in, 0.0) / counts[:, None]
     uniq, inv = np.unique(counts, return_inverse=True)
     alpha = np.array([pfa_threshold_factor(int(c), float(pfa), big_l) for c in uniq])[inv]
-    threshold = alpha[:, None] * noise
-    return p > threshold, noise, threshold
+    hr, hd = g[0] + t[0], g[1] + t[1]
+    with compiled_calls():  # ring sums from one integral image, then noise, threshold and decision per cell
+        mask, noise, threshold = kernels.ca_cfar(p, hr, hd, g[0], g[1], counts.astype(np.float64),
+                                                 alpha.astype(np.float64), _box_buffer(n_r, n_d, hr, hd))
+    return mask, noise, threshold
 
 
 def os_cfar_2d(

@@ -27,7 +27,17 @@ from typing import Callable
 import numpy as np
 import scipy.fft
 
-from perception.jit import F4_1D_C, F4_2D_C, F8, F8_1D, I8, compiled_calls, kernel
+from perception.jit import (
+    F4_1D_C,
+    F4_2D,
+    F4_2D_C,
+    F4_3D_C,
+    F8,
+    F8_1D,
+    I8,
+    compiled_calls,
+    kernel,
+)
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
@@ -394,6 +404,24 @@ def _spread(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, phase0,
                     ext[row, k] += kre * ant[i, k] + kim * ant_j[i, k]
 
 
+@kernel(F4_3D_C, F4_3D_C, F4_1D_C, I8, F4_2D)
+def _add_signal(buf, f, deconv, grid, weights):
+    """buf += the block's signal, f's rows deconvolved (n' = n - ns/2: rows L - ns/2 .. L - 1, then
+    0 .. ns - ns/2 - 1 of the grid's sums), then times the range-Doppler window `weights` (ns, B) unless it
+    has no columns; complex64 as float32 pairs, in one pass (three numpy passes before, the same roundings)."""
+    ns, bc, width = buf.shape
+    half = ns // 2
+    windowed = weights.shape[1] > 0
+    for n in range(ns):
+        row = grid - half + n if n < half else n - half
+        d = deconv[n]
+        for j in range(bc):
+            wt = weights[n, j] if windowed else np.float32(1.0)
+            for q in range(width):
+                v = buf[n, j, q] + f[row, j, q] * d
+                buf[n, j, q] = v * wt if windowed else v
+
+
 class _CubeJob:
     """One cube, block of chirps by block of chirps: `block(b, workspace)` writes block b, and several threads
     may write different blocks at once (`_share`).
@@ -448,18 +476,16 @@ class _CubeJob:
             circular_gaussian_noise(self.rngs[b], buf)
         else:
             buf.fill(0)
+        weights = self.weights[:, b0:b1] if self.weights is not None else np.ones((ns, 0), np.float32)
         if self.signal:
-            half, grid = ns // 2, self.grid
             f = self._fast_time_sums(b0, b1, ws)
-            low, high = f[grid - half:], f[:ns - half]  # n' = -ns/2 .. -1 and 0 .. ns - ns/2 - 1
-            low *= self.deconv[:half, None, None]
-            high *= self.deconv[half:, None, None]
-            buf[:half] += low
-            buf[half:] += high
+            with compiled_calls():
+                _add_signal(buf.view(np.float32), f.view(np.float32), self.deconv, self.grid, weights)
+        elif self.weights is not None:
+            buf *= weights[:, :, None]
         if self.weights is None:
             self.cube[:, b0:b1] = buf
         else:
-            buf *= self.weights[:, b0:b1, None]
             self.cube[:, b0:b1] = scipy.fft.fft(buf, axis=0, overwrite_x=True, workers=1)
 
     def _fast_time_sums(self, b0: int, b1: int, ws: _Workspace) -> np.ndarray:

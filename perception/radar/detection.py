@@ -109,8 +109,9 @@ def _in_view(sc: Scatterers, sensor: RadarSensor, link: LinkBudget, times: np.nd
     bit, from one compiled pass."""
     fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
     with compiled_calls():
-        r, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
-                                           np.asarray(times, np.float64), float(sensor_z))
+        ranges, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
+                                                np.asarray(times, np.float64), float(sensor_z))
+        r = ranges[:, 0]
         az = np.arctan2(py, px)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         return kernels.visible(r, vr, az, amp, np.asarray(sc.phase, np.float64), np.asarray(sc.object_id, np.int32),

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from perception.jit import (
+    F4_1D_C,
     F8,
     F8_1D,
     F8_1D_C,
@@ -352,12 +353,12 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
 
 @kernel(*(F8_1D,) * 12, F8)
 def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, sensor_z):
-    """Per scatterer (the model of `perception.scene.Scatterers`): path range and horizontal position at
-    times[0], and radial velocity (positive receding, times the path factor) at each of `times`, in one
-    pass: (range (N,), x (N,), y (N,), radial velocity (N, T)). The same operations as the Scatterers
+    """Per scatterer (the model of `perception.scene.Scatterers`): path range at each of `times`, horizontal
+    position at times[0], and radial velocity (positive receding, times the path factor) at each of `times`, in
+    one pass: (range (N, T), x (N,), y (N,), radial velocity (N, T)). The same operations as the Scatterers
     methods, bit for bit (the azimuth is left to numpy's arctan2, whose rounding differs from libm's)."""
     n, nt = len(x), len(times)
-    rng = np.empty(n)
+    rng = np.empty((n, nt))
     hx = np.empty(n)
     hy = np.empty(n)
     vr = np.empty((n, nt))
@@ -377,8 +378,8 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
             dz = pz - sensor_z
             r = np.sqrt(px * px + py * py + dz * dz)
             vr[i, k] = path_factor[i] * (px * qx + py * qy) / max(r, 1e-9)
+            rng[i, k] = r * path_factor[i]
             if k == 0:
-                rng[i] = r * path_factor[i]
                 hx[i], hy[i] = px, py
     return rng, hx, hy, vr
 
@@ -422,6 +423,48 @@ def fused_points(rng, az, dop, rcs, snr, object_id, part, wheel_index, mount_x, 
         p.range, p.azimuth, p.doppler, p.rcs, p.snr = rng[i], az[i], dop[i], rcs[i], snr[i]
         p.object_id, p.part, p.wheel_index, p.sensor = object_id[i], part[i], wheel_index[i], sensor
     return out
+
+
+@kernel(F8_1D, F8_1D, F8_1D, F8_2D_C, F8_2D_C, F8_1D, F4_1D_C, F8, F8, F8, F8)
+def label_detections(det_range, det_doppler, det_azimuth, ranges, velocities, azimuth, log_amplitude, dr, dv,
+                     beamwidth, vmax):
+    """Ground truth of each detection (the signal chain's `simulator._labels`): the scatterer with the largest
+    score log(amplitude) - d^2 / 2, d^2 the squared distance in cells from the detection to the scatterer's
+    range interval and (aliased) radial-velocity interval over the frame (ranges, velocities: (N, T)) plus
+    its azimuth offset in beamwidths; float32 as the numpy version computed it, ties to the first. Returns
+    (that scatterer per detection, whether it lies within ~2 cells in range and Doppler: d^2 < 8)."""
+    n_sc, nt = ranges.shape
+    lo_r, hi_r = np.empty(n_sc, np.float32), np.empty(n_sc, np.float32)
+    lo_v, hi_v = np.empty(n_sc, np.float32), np.empty(n_sc, np.float32)
+    az = np.empty(n_sc, np.float32)
+    for j in range(n_sc):
+        r0, r1 = ranges[j, 0], ranges[j, 0]
+        v0 = v1 = _wrap(velocities[j, 0], vmax)
+        for k in range(1, nt):
+            r0, r1 = min(r0, ranges[j, k]), max(r1, ranges[j, k])
+            v = _wrap(velocities[j, k], vmax)
+            v0, v1 = min(v0, v), max(v1, v)
+        lo_r[j], hi_r[j] = np.float32(r0 / dr), np.float32(r1 / dr)
+        lo_v[j], hi_v[j] = np.float32(v0 / dv), np.float32(v1 / dv)
+        az[j] = np.float32(azimuth[j] / beamwidth)
+    n = len(det_range)
+    best = np.zeros(n, np.int64)
+    explained = np.zeros(n, np.bool_)
+    zero, half = np.float32(0.0), np.float32(-0.5)
+    for i in range(n):
+        rv, vv = np.float32(det_range[i] / dr), np.float32(det_doppler[i] / dv)
+        a = np.float32(det_azimuth[i] / beamwidth)
+        top, top_d2 = -np.inf, zero
+        for j in range(n_sc):
+            g = max(max(lo_r[j] - rv, rv - hi_r[j]), zero)
+            h = max(max(lo_v[j] - vv, vv - hi_v[j]), zero)
+            d2 = g * g + h * h
+            da = a - az[j]
+            cost = (da * da + d2) * half + log_amplitude[j]
+            if cost > top:
+                top, top_d2, best[i] = cost, d2, j
+        explained[i] = top_d2 < 8.0
+    return best, explained
 
 
 @kernel(I8)
@@ -487,16 +530,12 @@ def dense_detections(rng, occ, power, best, az, object_id, part, wheel_index, n_
     return rng_m, az_m, dop, snr_out, power_out, oid, prt, whl
 
 
-@kernel(F8_2D_C, I8_2D, F8_1D_C)
-def box_sums(p, sizes, buf):
-    """Sum of `p` over a centred (odd rows x odd cols) box around every cell, one map per row of `sizes`:
-    zero beyond the first (range) axis, circular along the second (Doppler). One integral image of the map
-    padded by the largest half-sizes (`cfar.box_sums`, whose numpy version it replaced: the same sums in the
-    same order). buf: float64 scratch of at least (n_r + 2 hr + 1) * (n_d + 2 hd + 1) elements, any content."""
+@kernel(F8_2D_C, I8, I8, F8_1D_C)
+def _padded_integral(p, hr, hd, buf):
+    """The integral image of `p` padded by hr zero rows above and below (range) and hd circular columns on
+    each side (Doppler), plus the leading zero row and column: ((n_r + 2 hr + 1) x (n_d + 2 hd + 1), a view of
+    `buf`)."""
     n_r, n_d = p.shape
-    hr, hd = 0, 0
-    for q in range(sizes.shape[0]):
-        hr, hd = max(hr, sizes[q, 0] // 2), max(hd, sizes[q, 1] // 2)
     rows, cols = n_r + 2 * hr + 1, n_d + 2 * hd + 1
     sat = buf[:rows * cols].reshape((rows, cols))
     sat[:] = 0.0
@@ -507,6 +546,20 @@ def box_sums(p, sizes, buf):
             row[1 + j] = p[i, (j - hd) % n_d]
             row[1 + hd + n_d + j] = p[i, j % n_d]
     _integral_image(sat)
+    return sat
+
+
+@kernel(F8_2D_C, I8_2D, F8_1D_C)
+def box_sums(p, sizes, buf):
+    """Sum of `p` over a centred (odd rows x odd cols) box around every cell, one map per row of `sizes`:
+    zero beyond the first (range) axis, circular along the second (Doppler). One integral image of the map
+    padded by the largest half-sizes (`cfar.box_sums`, whose numpy version it replaced: the same sums in the
+    same order). buf: float64 scratch of at least (n_r + 2 hr + 1) * (n_d + 2 hd + 1) elements, any content."""
+    n_r, n_d = p.shape
+    hr, hd = 0, 0
+    for q in range(sizes.shape[0]):
+        hr, hd = max(hr, sizes[q, 0] // 2), max(hd, sizes[q, 1] // 2)
+    sat = _padded_integral(p, hr, hd, buf)
     out = np.empty((sizes.shape[0], n_r, n_d))
     for q in range(sizes.shape[0]):
         a, b = sizes[q, 0] // 2, sizes[q, 1] // 2
@@ -516,6 +569,31 @@ def box_sums(p, sizes, buf):
                 c0, c1 = hd - b + j, hd + b + 1 + j
                 out[q, i, j] = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
     return out
+
+
+@kernel(F8_2D_C, I8, I8, I8, I8, F8_1D, F8_1D, F8_1D_C)
+def ca_cfar(p, outer_r, outer_d, inner_r, inner_d, counts, alpha, buf):
+    """CA-CFAR on the map p (`cfar.ca_cfar_2d`): the training ring's sum (outer box minus inner box, half-sizes
+    per axis; zero beyond the range axis, circular in Doppler) per cell, the noise estimate max(ring, 0) /
+    counts[row], the threshold alpha[row] times it, and the decision p > threshold, in one pass over the
+    integral image: (mask, noise, threshold), the same values as the box sums and the numpy steps after them."""
+    n_r, n_d = p.shape
+    sat = _padded_integral(p, outer_r, outer_d, buf)
+    mask = np.empty((n_r, n_d), np.bool_)
+    noise = np.empty((n_r, n_d))
+    threshold = np.empty((n_r, n_d))
+    for i in range(n_r):
+        r0, r1 = i, 2 * outer_r + 1 + i
+        q0, q1 = outer_r - inner_r + i, outer_r + inner_r + 1 + i
+        for j in range(n_d):
+            c0, c1 = j, 2 * outer_d + 1 + j
+            d0, d1 = outer_d - inner_d + j, outer_d + inner_d + 1 + j
+            ring = (sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]) \
+                - (sat[q1, d1] - sat[q0, d1] - sat[q1, d0] + sat[q0, d0])
+            noise[i, j] = max(ring, 0.0) / counts[i]
+            threshold[i, j] = alpha[i] * noise[i, j]
+            mask[i, j] = p[i, j] > threshold[i, j]
+    return mask, noise, threshold
 
 
 @kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I8, I8, F8, F8, F8, I4_1D_C, U1_1D_C)

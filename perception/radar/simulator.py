@@ -149,35 +149,20 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     if n == 0 or len(sc) == 0:
         out["rcs"] = rcs_estimate(det["snr"], det["range"], det["azimuth"], sensor, link)
         return out
-    # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame
-    tk = np.linspace(0.0, sensor.cpi_s, 9)
-    vmax = sensor.max_unambiguous_velocity_mps
-    xs, ys, _ = sc.positions(tk)
-    r_k = sc.ranges(tk, sensor_z)
-    v_k = np.stack([sc.radial_velocity(t, sensor_z) for t in tk], axis=1)
-    v_k = (v_k + vmax) % (2 * vmax) - vmax
-    az = np.arctan2(ys[:, 4], xs[:, 4])
-    amp = link.amplitude(sensor, sc.amplitude, r_k[:, 4], az)
-
-    def gap2(value: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> np.ndarray:
-        """(detections x scatterers) squared distance, in cells, from each value to each interval (float32)."""
-        v = (value / cell).astype(np.float32)[:, None]
-        g = np.maximum((lo / cell).astype(np.float32)[None] - v, v - (hi / cell).astype(np.float32)[None])
-        np.maximum(g, np.float32(0.0), out=g)
-        return np.square(g, out=g)
-
-    d2 = gap2(det["range"], r_k.min(1), r_k.max(1), sensor.range_resolution_m)
-    d2 += gap2(det["doppler"], v_k.min(1), v_k.max(1), sensor.doppler_resolution_mps)
-    # the score amp exp(-d^2/2), maximised in the log domain
-    da = ((det["azimuth"] / sensor.beamwidth_rad).astype(np.float32)[:, None]
-          - (az / sensor.beamwidth_rad).astype(np.float32)[None])
-    cost = np.square(da, out=da)
-    cost += d2
-    cost *= np.float32(-0.5)
-    cost += np.log(np.maximum(amp, 1e-30)).astype(np.float32)[None]
-    best = np.argmax(cost, axis=1)
+    # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame (the
+    # middle instant first: the azimuth and the radar equation's range are taken there)
+    tk = np.linspace(0.0, sensor.cpi_s, 9)[[4, 0, 1, 2, 3, 5, 6, 7, 8]]
+    fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
+    with compiled_calls():
+        r_k, xs, ys, v_k = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields), tk, float(sensor_z))
+        az = np.arctan2(ys, xs)
+        amp = link.amplitude(sensor, sc.amplitude, r_k[:, 0], az)
+        best, explained = kernels.label_detections(
+            *(np.asarray(det[k], np.float64) for k in ("range", "doppler", "azimuth")), r_k, v_k, az,
+            np.log(np.maximum(amp, 1e-30)).astype(np.float32), float(sensor.range_resolution_m),
+            float(sensor.doppler_resolution_mps), float(sensor.beamwidth_rad),
+            float(sensor.max_unambiguous_velocity_mps))
     # a detection is explained by a scatterer if that one lies within ~2 cells in range and Doppler
-    explained = d2[np.arange(n), best] < 8.0
     out["object_id"] = np.where(explained, sc.object_id[best], -1).astype(np.int32)
     out["part"] = np.where(explained, sc.part[best], int(Part.CLUTTER)).astype(np.int8)
     out["wheel_index"] = np.where(explained, sc.wheel_index[best], -1).astype(np.int8)

@@ -168,3 +168,31 @@ def test_box_sums_equal_the_uniform_filters_zero_in_range_circular_in_doppler():
         for got, size in zip(box_sums(p, sizes), sizes):
             want = uniform_filter(p, size=size, mode=("constant", "wrap")) * (size[0] * size[1])
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-6)
+
+
+def test_ca_cfar_equals_its_box_sum_definition_bit_for_bit():
+    """The compiled one-pass CA-CFAR gives what the ring's box sums and the numpy steps after them give."""
+    from perception.radar.cfar import (
+        box_sums,
+        ca_cfar_2d,
+        pfa_threshold_factor,
+        training_cell_counts,
+    )
+
+    g = np.random.default_rng(5)
+    for guard, train, shape, n_l in (((2, 2), (6, 6), (64, 96), 16), ((1, 3), (4, 2), (30, 17), 1),
+                                      ((0, 1), (2, 5), (9, 40), 4)):
+        p = g.gamma(n_l, 1.0 / n_l, shape).astype(np.float32)  # the mean of n_l exponentials
+        p[3, 5] = 1e4  # a strong target: its ring neighbours' noise estimates rise
+        mask, noise, threshold = ca_cfar_2d(p, guard, train, 1e-3, n_l)
+        outer = (2 * (guard[0] + train[0]) + 1, 2 * (guard[1] + train[1]) + 1)
+        inner = (2 * guard[0] + 1, 2 * guard[1] + 1)
+        s_out, s_in = box_sums(p, (outer, inner))
+        counts = training_cell_counts(shape[0], guard, train)
+        want_noise = np.maximum(s_out - s_in, 0.0) / counts[:, None]
+        alpha = np.array([pfa_threshold_factor(int(c), 1e-3, n_l) for c in counts])
+        want_threshold = alpha[:, None] * want_noise
+        np.testing.assert_array_equal(noise, want_noise)
+        np.testing.assert_array_equal(threshold, want_threshold)
+        np.testing.assert_array_equal(mask, p > want_threshold)
+        assert mask[3, 5] and mask.sum() < 0.05 * mask.size

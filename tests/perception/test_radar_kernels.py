@@ -354,7 +354,8 @@ def test_kinematics_equal_the_scatterer_methods_bit_for_bit():
     r, x, y, vr = kernels.kinematics(sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega,
                                      sc.path_factor, times, 0.3)
     assert np.any(sc.rho > 0) and np.any(sc.path_factor == 2.0)  # wheels and double-bounce ghosts
-    np.testing.assert_array_equal(r, sc.ranges(times[0], 0.3))
+    np.testing.assert_array_equal(r[:, 0], sc.ranges(times[0], 0.3))
+    np.testing.assert_array_equal(r, sc.ranges(times, 0.3))
     px, py, _ = sc.positions(times[0])
     np.testing.assert_array_equal(x, px)
     np.testing.assert_array_equal(y, py)
@@ -475,3 +476,58 @@ def test_radar_equation_equals_the_numpy_version_bit_for_bit():
     got = LINK.amplitude(RDL, 2.0, 5.0, az)
     assert got.shape == (3,) and got[2] == 0.0  # behind the antenna
     np.testing.assert_array_equal(got, _numpy_amplitude(LINK, RDL, 2.0, 5.0, az))
+
+
+def _numpy_labels(det, sc: Scatterers, sensor: RadarSensor, link: LinkBudget, sensor_z: float):
+    """The signal chain's ground-truth labels as numpy computed them before they were compiled (frozen):
+    (best scatterer per detection, explained)."""
+    tk = np.linspace(0.0, sensor.cpi_s, 9)
+    vmax = sensor.max_unambiguous_velocity_mps
+    xs, ys, _ = sc.positions(tk)
+    r_k = sc.ranges(tk, sensor_z)
+    v_k = np.stack([sc.radial_velocity(t, sensor_z) for t in tk], axis=1)
+    v_k = (v_k + vmax) % (2 * vmax) - vmax
+    az = np.arctan2(ys[:, 4], xs[:, 4])
+    amp = link.amplitude(sensor, sc.amplitude, r_k[:, 4], az)
+
+    def gap2(value, lo, hi, cell):
+        v = (value / cell).astype(np.float32)[:, None]
+        g = np.maximum((lo / cell).astype(np.float32)[None] - v, v - (hi / cell).astype(np.float32)[None])
+        np.maximum(g, np.float32(0.0), out=g)
+        return np.square(g, out=g)
+
+    d2 = gap2(det["range"], r_k.min(1), r_k.max(1), sensor.range_resolution_m)
+    d2 += gap2(det["doppler"], v_k.min(1), v_k.max(1), sensor.doppler_resolution_mps)
+    da = ((det["azimuth"] / sensor.beamwidth_rad).astype(np.float32)[:, None]
+          - (az / sensor.beamwidth_rad).astype(np.float32)[None])
+    cost = np.square(da, out=da)
+    cost += d2
+    cost *= np.float32(-0.5)
+    cost += np.log(np.maximum(amp, 1e-30)).astype(np.float32)[None]
+    best = np.argmax(cost, axis=1)
+    return best, d2[np.arange(len(best)), best] < 8.0
+
+
+def test_signal_chain_labels_equal_the_numpy_version():
+    from perception.radar.simulator import _labels
+
+    g = np.random.default_rng(12)
+    n_explained = 0
+    for case in range(12):
+        sensor = RDL if case % 2 else SRR
+        sc = _random_scene(100 + case, sensor)
+        n = int(g.integers(2, 300))
+        det = {"range": g.uniform(0, sensor.max_range_m, n), "doppler": g.uniform(-20, 20, n),
+               "azimuth": g.uniform(-1, 1, n), "snr": g.uniform(10, 40, n)}
+        near = g.integers(0, len(sc), n // 2)  # half of them on scatterers, so that most of those are explained
+        t = 0.5 * sensor.cpi_s
+        det["range"][: n // 2] = sc.ranges(t, 0.3)[near] + g.normal(0, 0.05, n // 2)
+        det["doppler"][: n // 2] = wrap_velocity(sc.radial_velocity(t, 0.3)[near], sensor.max_unambiguous_velocity_mps)
+        det["azimuth"][: n // 2] = sc.azimuth(t)[near]
+        best, explained = _numpy_labels(det, sc, sensor, LINK, 0.3)
+        got = _labels(det, sc, sensor, LINK, 0.3)
+        np.testing.assert_array_equal(got["object_id"], np.where(explained, sc.object_id[best], -1))
+        np.testing.assert_array_equal(got["part"], np.where(explained, sc.part[best], int(Part.CLUTTER)))
+        np.testing.assert_array_equal(got["wheel_index"], np.where(explained, sc.wheel_index[best], -1))
+        n_explained += explained.sum()
+    assert n_explained > 300  # the scored match was exercised, not only the clutter label
