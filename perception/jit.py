@@ -33,7 +33,6 @@ F8_1D_RO, I4_1D_RO = (types.Array(types.float64, 1, "A", readonly=True),
                       types.Array(types.int32, 1, "A", readonly=True))
 
 
-
 def list_of(*element_types) -> types.Type:
     """The type of a list (made inside a kernel) of tuples of `element_types`."""
     return types.List(types.Tuple(element_types))

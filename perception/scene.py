@@ -231,9 +231,10 @@ SET_LIST = list_of(F8_2D_C, I4_1D_C, I1_1D_C, I1_1D_C, F8_1D_C)
 
 
 def _pack(sc: Scatterers) -> tuple[np.ndarray, ...]:
+    """A set of the kernels' own arrays (copies: the kernels take writable arrays, the fields may be views)."""
     return (np.stack([np.asarray(getattr(sc, k), np.float64) for k in _FIELDS]),
-            np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
-            np.asarray(sc.path_factor, np.float64))
+            np.array(sc.object_id, np.int32), np.array(sc.part, np.int8), np.array(sc.wheel_index, np.int8),
+            np.array(sc.path_factor, np.float64))
 
 
 def _unpack(floats: np.ndarray, object_id: np.ndarray, part: np.ndarray, wheel_index: np.ndarray,
@@ -468,7 +469,9 @@ def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
 
 @kernel(*_SET, I8, F8)
 def _double_bounce(floats, object_id, part, wheel_index, path_factor, n_points, gain):
-    """`double_bounce_ghosts`: the n_points strongest direct body returns, at twice the path."""
+    """`double_bounce_ghosts`: the n_points strongest direct body returns, at twice the path; equal amplitudes
+    in the points' order (a stable sort: numpy's default sort orders ties differently from machine to
+    machine)."""
     body = np.flatnonzero((part == _BODY) & (path_factor == 1.0))
     if n_points == 0:
         body = body[:0]
@@ -552,10 +555,10 @@ def occluded(sc: Scatterers, boxes: np.ndarray, box_ids: np.ndarray, sensor_xy: 
     boxes: (B, 5) [x, y, heading, length, width]; box_ids: (B,) object ids (a point never hides behind its
     own box: self-occlusion is handled by the edge selection). Slab test in each box frame, compiled.
     """
-    boxes = np.ascontiguousarray(np.asarray(boxes, np.float64).reshape(-1, 5))
+    boxes = np.array(boxes, np.float64).reshape(-1, 5)  # (own copies: the kernel takes writable arrays)
     with compiled_calls():
         return _occluded_mask(np.asarray(sc.x, np.float64), np.asarray(sc.y, np.float64),
-                              np.asarray(sc.object_id, np.int32), boxes, np.asarray(box_ids, np.int32).reshape(-1),
+                              np.asarray(sc.object_id, np.int32), boxes, np.array(box_ids, np.int32).reshape(-1),
                               float(sensor_xy[0]), float(sensor_xy[1]))
 
 

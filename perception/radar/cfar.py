@@ -271,9 +271,10 @@ def ca_cfar_2d(
 ) -> CfarResult:
     """Cell-averaging CFAR on a square-law (n_range, n_doppler) map.
 
-    Ring sums come from two box sums (`box_sums`: zero outside the range axis, circular over
-    Doppler) minus each other; the number of existing training
-    cells per range row sets the per-row threshold factor (see module docstring).
+    Ring sums are two box sums (zero outside the range axis, circular over Doppler) minus each other,
+    from one integral image, with the noise estimate, threshold and decision in the same compiled pass
+    (`kernels.ca_cfar`; the values `box_sums` and the numpy steps after it give); the number of existing
+    training cells per range row sets the per-row threshold factor (see module docstring).
 
     Args:
         power_map: (n_range, n_doppler) power, noise exponential (L = 1) or mean of L exponentials.

@@ -34,6 +34,7 @@ from perception.jit import (
     F4_3D_C,
     F8,
     F8_1D,
+    F8_1D_RO,
     I8,
     compiled_calls,
     kernel,
@@ -64,11 +65,12 @@ class LinkBudget:
         """Per-sample signal amplitude relative to the noise std: sqrt(P_r / P_noise).
 
         P_r = P_t G_t G_r lambda^2 sigma / ((4 pi)^3 R^4 L), with a cos(theta) element pattern
-        on each way (amplitude cos(theta)); zero outside +-90 deg. Arrays broadcast together."""
+        on each way (amplitude cos(theta)); zero outside +-90 deg. Arrays broadcast together (scalars give
+        a float64 scalar)."""
         rcs, r, az = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (rcs_amplitude, path_range, azimuth)))
         with compiled_calls():
             out = _received_amplitude(rcs.ravel(), r.ravel(), az.ravel(), _amplitude_factor(self, sensor))
-        return out.reshape(rcs.shape)
+        return out.reshape(rcs.shape)[()]
 
 
 @functools.lru_cache(maxsize=64)
@@ -80,7 +82,7 @@ def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
     return float(np.sqrt(k / link.noise_power_w(sensor)))
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8)
+@kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8)
 def _received_amplitude(rcs_amplitude, path_range, azimuth, factor):
     """`LinkBudget.amplitude`: rcs_amplitude max(cos az, 0) factor / max(R, 0.1)^2 per element."""
     out = np.empty(len(rcs_amplitude))

@@ -188,7 +188,8 @@ def smear_cells(cells, power, best, n_r, n_d, side_lobe):
     """Each cell's power spread over its 3x3 neighbourhood with the main-lobe weights (1 at the centre,
     side_lobe per axis off it; range neighbours beyond the map dropped, Doppler ones wrapping), summed in
     the order (cell, then range offset -1..1, then Doppler offset -1..1); each smeared cell is labelled
-    with `best` of the cell contributing most (ties to the first contribution).
+    with `best` of the cell contributing most (ties to the first contribution). cells: distinct and
+    ascending (`_accumulate`'s output), power: non-negative (|field|^2).
     Returns (smeared cells ascending, their rows, their columns, their power, their label).
 
     Gathered on a patch of the map (the cells' rows and their shortest Doppler arc, one cell wider each
@@ -356,7 +357,9 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     """Per scatterer (the model of `perception.scene.Scatterers`): path range at each of `times`, horizontal
     position at times[0], and radial velocity (positive receding, times the path factor) at each of `times`, in
     one pass: (range (N, T), x (N,), y (N,), radial velocity (N, T)). The same operations as the Scatterers
-    methods, bit for bit (the azimuth is left to numpy's arctan2, whose rounding differs from libm's)."""
+    methods, bit for bit (the azimuth is left to numpy's arctan2, whose rounding differs from libm's), but for
+    the sign of a zero: a body point skips its rotation terms, so a velocity of -0.0 (static clutter seen from
+    a standing ego) stays -0.0 where their +0.0 made it +0.0; the aliased velocity is the same."""
     n, nt = len(x), len(times)
     rng = np.empty((n, nt))
     hx = np.empty(n)

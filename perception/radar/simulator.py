@@ -13,7 +13,13 @@ from perception.radar import dsp, kernels
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
 from perception.radar.cube import LinkBudget, range_doppler_power
 from perception.radar.detection import detect, rcs_estimate
-from perception.scene import PointTarget, SceneConfig, Scatterers, VehicleTarget, build_scene
+from perception.scene import (
+    PointTarget,
+    Scatterers,
+    SceneConfig,
+    VehicleTarget,
+    build_scene,
+)
 from perception.sensors import Mount, RadarSensor
 from perception.types import POINT_DTYPE, Part, PointCloud
 

@@ -1,6 +1,7 @@
 """The compiled scene assembly (`scene.build_scene`: `_scene` and its pieces) against the numpy version it
 replaced, frozen below: the same scatterers bit for bit and the same RNG draws, on random scenes (several cars
-that occlude each other, point targets, culled cars, mirror and double-bounce ghosts, clutter, ego motion)."""
+that occlude each other, point targets, culled cars, mirror and double-bounce ghosts, clutter, ego motion).
+Ties of the double bounce's amplitudes (none in random scenes) now keep the points' order: tested on its own."""
 
 from __future__ import annotations
 
@@ -233,3 +234,41 @@ def test_empty_scene_and_an_occluder_that_hides_everything():
     assert len(sc) > 0 and not np.any(sc.object_id == 2)
     with pytest.raises(TypeError, match="PointTarget or VehicleTarget"):
         build_scene([object()], cfg, np.random.default_rng(0))
+
+
+def test_double_bounce_ties_go_to_the_earlier_point():
+    """Equal amplitudes (posts of one RCS) keep the points' order: a stable sort, the same on every machine
+    (numpy's default sort orders ties differently with the SIMD extensions it finds)."""
+    posts = [PointTarget(10.0 + k, 0.0, 0.0, 0.0, rcs_dbsm=(0.0, 5.0, 10.0)[k % 3], object_id=100 + k)
+             for k in range(40)]
+    cfg = SceneConfig(clutter_density_per_m2=0.0, double_bounce_points=8)
+    a, b = np.random.default_rng(0), np.random.default_rng(0)
+    got = build_scene(posts, cfg, a)
+    direct = _concat([_point(t, b) for t in posts])
+    body = np.flatnonzero(direct.part == Part.BODY)
+    want = direct.object_id[body[np.argsort(-direct.amplitude[body], kind="stable")[:8]]]
+    ghosts = got.object_id[got.part == Part.GHOST]
+    np.testing.assert_array_equal(ghosts, want)
+    assert list(ghosts[:3]) == [102, 105, 108]  # the 10 dBsm posts, in order
+
+
+def test_the_public_pieces_take_read_only_arrays():
+    from perception.radar.cube import LinkBudget
+    from perception.sensors import RDL
+
+    sc = vehicle_scatterers(VehicleTarget(10.0, 1.0, 0.5, 5.0), SceneConfig(), np.random.default_rng(0))
+    frozen = Scatterers(**{k: getattr(sc, k).copy() for k in Scatterers.__dataclass_fields__})
+    for k in Scatterers.__dataclass_fields__:
+        getattr(frozen, k).flags.writeable = False
+    boxes = np.array([[5.0, 0.0, 0.0, 1.0, 3.0]])
+    boxes.flags.writeable = False
+    ids = np.array([9], np.int64)  # another integer type than the kernel's
+    np.testing.assert_array_equal(occluded(frozen, boxes, ids), _occluded(sc, boxes, ids))
+    _assert_same(mirror_ghosts(frozen, 4.0, -6.0), _mirror(sc, 4.0, -6.0))
+    _assert_same(double_bounce_ghosts(frozen, 5, -12.0), _double_bounce(sc, 5, -12.0))
+    link = LinkBudget()
+    got = link.amplitude(RDL, frozen.amplitude, frozen.x, frozen.y)  # (positions as range and azimuth: any values)
+    np.testing.assert_array_equal(got, link.amplitude(RDL, sc.amplitude.copy(), sc.x.copy(), sc.y.copy()))
+    assert got.max() > 0
+    scalar = link.amplitude(RDL, 1.0, 5.0, 0.1)
+    assert isinstance(scalar, np.float64) and scalar > 0
