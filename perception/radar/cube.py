@@ -67,19 +67,32 @@ class LinkBudget:
         P_r = P_t G_t G_r lambda^2 sigma / ((4 pi)^3 R^4 L), with a cos(theta) element pattern
         on each way (amplitude cos(theta)); zero outside +-90 deg. Arrays broadcast together (scalars give
         a float64 scalar)."""
-        rcs, r, az = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (rcs_amplitude, path_range, azimuth)))
+        rcs, r, az = (np.asarray(v, np.float64) for v in (rcs_amplitude, path_range, azimuth))
+        if not (rcs.ndim == 1 and rcs.shape == r.shape == az.shape):  # (the common case needs no broadcast)
+            rcs, r, az = (np.array(v) for v in np.broadcast_arrays(rcs, r, az))  # (copies: broadcast views warn)
+        factor = _amplitude_factor(self, sensor)
         with compiled_calls():
-            out = _received_amplitude(rcs.ravel(), r.ravel(), az.ravel(), _amplitude_factor(self, sensor))
-        return out.reshape(rcs.shape)[()]
+            out = _received_amplitude(rcs.reshape(-1), r.reshape(-1), az.reshape(-1), factor)
+        return out.reshape(rcs.shape)[()] if rcs.ndim != 1 else out
 
 
-@functools.lru_cache(maxsize=64)
+_FACTORS: dict[tuple[int, int], tuple[LinkBudget, RadarSensor, float]] = {}
+
+
 def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
-    """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight."""
+    """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight. Kept per
+    (link, sensor) object: hashing the frozen configs on every call would cost more than the call."""
+    hit = _FACTORS.get((id(link), id(sensor)))
+    if hit is not None and hit[0] is link and hit[1] is sensor:
+        return hit[2]
     pt = 10 ** ((link.tx_power_dbm - 30) / 10)
     g = 10 ** (link.antenna_gain_dbi / 10)
     k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (link.system_loss_db / 10))
-    return float(np.sqrt(k / link.noise_power_w(sensor)))
+    value = float(np.sqrt(k / link.noise_power_w(sensor)))
+    if len(_FACTORS) > 256:
+        _FACTORS.clear()
+    _FACTORS[(id(link), id(sensor))] = (link, sensor, value)
+    return value
 
 
 @kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8)
