@@ -19,7 +19,6 @@ configurable defaults of `SceneConfig`.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -44,6 +43,7 @@ from perception.jit import (
     kernel,
     list_of,
 )
+from perception.memo import by_identity
 from perception.types import Part
 
 
@@ -378,7 +378,7 @@ def _vehicle_points(rng, cx, cy, heading, speed, length, width, yaw_rate, sx, sy
     return x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase, part, wheel_index
 
 
-@functools.lru_cache(maxsize=64)
+@by_identity
 def _vehicle_params(cfg: SceneConfig) -> tuple:
     """`_vehicle_points`'s scene parameters, after the sensor position: (floats (12,), wheel_points); read-only
     (cached per configuration)."""

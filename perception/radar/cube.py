@@ -39,6 +39,7 @@ from perception.jit import (
     compiled_calls,
     kernel,
 )
+from perception.memo import by_identity
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
@@ -76,23 +77,14 @@ class LinkBudget:
         return out.reshape(rcs.shape)[()] if rcs.ndim != 1 else out
 
 
-_FACTORS: dict[tuple[int, int], tuple[LinkBudget, RadarSensor, float]] = {}
-
-
+@by_identity
 def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
-    """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight. Kept per
-    (link, sensor) object: hashing the frozen configs on every call would cost more than the call."""
-    hit = _FACTORS.get((id(link), id(sensor)))
-    if hit is not None and hit[0] is link and hit[1] is sensor:
-        return hit[2]
+    """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight (kept per
+    (link, sensor) object)."""
     pt = 10 ** ((link.tx_power_dbm - 30) / 10)
     g = 10 ** (link.antenna_gain_dbi / 10)
     k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (link.system_loss_db / 10))
-    value = float(np.sqrt(k / link.noise_power_w(sensor)))
-    if len(_FACTORS) > 256:
-        _FACTORS.clear()
-    _FACTORS[(id(link), id(sensor))] = (link, sensor, value)
-    return value
+    return float(np.sqrt(k / link.noise_power_w(sensor)))
 
 
 @kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8)

@@ -34,6 +34,7 @@ import threading
 import numpy as np
 
 from perception.jit import compiled_calls
+from perception.memo import by_identity
 from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget
@@ -71,7 +72,7 @@ def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float
             + 5 * math.log10(sensor.n_virtual))
 
 
-@functools.lru_cache(maxsize=64)
+@by_identity
 def _amplitude_gain(sensor: RadarSensor, window_loss_db: float) -> float:
     """The model's amplitude gain, 10^(coherent_gain_db / 20)."""
     return 10 ** (coherent_gain_db(sensor, window_loss_db) / 20)

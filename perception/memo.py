@@ -1,0 +1,34 @@
+"""`by_identity`: a cache keyed by the objects passed, not by their hash (frozen configs with many fields hash
+in ~1-2 us, more than the per-frame functions that look them up)."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
+
+_SCALARS = (int, float, str, bool, type(None))
+
+
+def by_identity(fn: Callable[..., T]) -> Callable[..., T]:
+    """Cache fn's result per argument tuple, objects compared by identity and scalars by value. The arguments
+    are kept alive with the result, so an id is never reused for another object while cached; at most 256
+    entries (then the cache starts again)."""
+    cache: dict[tuple, tuple[tuple, T]] = {}
+
+    @functools.wraps(fn)
+    def cached(*args):
+        key = tuple(a if isinstance(a, _SCALARS) else id(a) for a in args)
+        hit = cache.get(key)
+        if hit is not None and all(x is y for x, y in zip(hit[0], args)):
+            return hit[1]
+        value = fn(*args)
+        if len(cache) >= 256:
+            cache.clear()
+        cache[key] = (args, value)
+        return value
+
+    cached.cache_clear = cache.clear  # type: ignore[attr-defined]
+    return cached
