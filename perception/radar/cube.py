@@ -76,6 +76,13 @@ class LinkBudget:
             out = _received_amplitude(rcs.reshape(-1), r.reshape(-1), az.reshape(-1), factor)
         return out.reshape(rcs.shape)[()] if rcs.ndim != 1 else out
 
+    def unit_snr(self, sensor: RadarSensor, range_m: np.ndarray, azimuth: np.ndarray, gain: float) -> np.ndarray:
+        """The SNR of a 1 m^2 target at (range_m, azimuth) after a coherent `gain`: amplitude(1 m^2)^2 gain,
+        at least 1e-30 (1-D float64 arrays; the inverse of the radar equation divides by it)."""
+        r, az = np.asarray(range_m, np.float64), np.asarray(azimuth, np.float64)
+        with compiled_calls():
+            return _unit_snr(r, az, _amplitude_factor(self, sensor), float(gain))
+
 
 @by_identity
 def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
@@ -95,6 +102,15 @@ def _received_amplitude(rcs_amplitude, path_range, azimuth, factor):
         m = max(path_range[i], 0.1)
         out[i] = rcs_amplitude[i] * max(np.cos(azimuth[i]), 0.0) * factor / (m * m)
     return out
+
+
+@kernel(F8_1D_RO, F8_1D_RO, F8, F8)
+def _unit_snr(range_m, azimuth, factor, gain):
+    """`LinkBudget.unit_snr`."""
+    unit = _received_amplitude(np.ones(len(range_m)), range_m, azimuth, factor)
+    for i in range(len(unit)):
+        unit[i] = max(unit[i] * unit[i] * gain, 1e-30)
+    return unit
 
 
 def chirp_times(sensor: RadarSensor) -> np.ndarray:
@@ -502,9 +518,10 @@ class _CubeJob:
         ext.fill(0)
         *kinematics, phase0 = self.fields
         with compiled_calls():
-            _spread(*kinematics, self.amp, phase0, self.ant_pairs, self.ant_turned, np.ascontiguousarray(self.tm[b0:b1]),
-                    float(self.sensor_z), float(self.beat), 4 * np.pi / self.lam, self.sensor.n_samples // 2,
-                    grid, float(self.beta), _taps(w), ext.view(np.float32).reshape(-1, 2 * nk), bc)
+            _spread(*kinematics, self.amp, phase0, self.ant_pairs, self.ant_turned,
+                    np.ascontiguousarray(self.tm[b0:b1]), float(self.sensor_z), float(self.beat),
+                    4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, float(self.beta), _taps(w),
+                    ext.view(np.float32).reshape(-1, 2 * nk), bc)
         ext = ext.reshape(self.n_ext, bc, nk)
         g = ext[w:w + grid]
         g[:w] += ext[grid + w:]  # grid points L .. L + w - 1 are 0 .. w - 1

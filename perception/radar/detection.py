@@ -85,9 +85,8 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
     One home for both fidelities. The SNR is the CFAR's (cell power over its noise estimate), so a cell
     whose training ring holds the target's own returns reports a lower SNR and RCS, as the sensor does."""
     snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
-    unit = link.amplitude(sensor, np.ones_like(range_m, dtype=np.float64), np.maximum(range_m, 0.1), azimuth)
-    gain = sensor.n_samples * sensor.n_chirps
-    return 10 * np.log10(np.maximum(snr, 1e-12) / np.maximum(unit ** 2 * gain, 1e-30))
+    unit = link.unit_snr(sensor, range_m, azimuth, sensor.n_samples * sensor.n_chirps)
+    return 10 * np.log10(np.maximum(snr, 1e-12) / unit)
 
 
 @functools.lru_cache(maxsize=16)

@@ -207,7 +207,8 @@ def smear_cells(cells, power, best, n_r, n_d, side_lobe):
     c0, w = (0, n_d) if span + 2 >= n_d else (_mod(start - 1, n_d), span + 2)
     h = r1 - r0 + 1
     slot = np.zeros((h, w), np.int32)  # cell index + 1 of the held cells, 0 elsewhere
-    mark = np.zeros((h, w), np.uint8)  # the smeared cells
+    wp = -(-w // 8) * 8  # the flags' rows in whole 8-byte words, scanned a word at a time
+    mark = np.zeros((h, wp), np.uint8)  # the smeared cells
     for i in range(n):
         slot[rows[i] - r0, _mod(cols[i] - c0, n_d)] = i + 1
     for i in range(n):
@@ -219,11 +220,21 @@ def smear_cells(cells, power, best, n_r, n_d, side_lobe):
     wrap = c0 + w - n_d if c0 + w > n_d else 0
     at_row, at_col = np.empty(h * w + 1, np.int64), np.empty(h * w + 1, np.int64)
     m = 0
-    for pr in range(h):
-        for j in range(w):
-            pc = (w - wrap + j) if j < wrap else j - wrap
-            at_row[m], at_col[m] = pr, pc
-            m += mark[pr, pc]
+    if wrap == 0:  # patch columns in map order: skip the empty words
+        words = mark.reshape(-1).view(np.uint64)
+        per_row = wp // 8
+        for pr in range(h):
+            for q in range(per_row):
+                if words[pr * per_row + q] != 0:
+                    for pc in range(8 * q, 8 * q + 8):
+                        at_row[m], at_col[m] = pr, pc
+                        m += mark[pr, pc]
+    else:
+        for pr in range(h):
+            for j in range(w):
+                pc = (w - wrap + j) if j < wrap else j - wrap
+                at_row[m], at_col[m] = pr, pc
+                m += mark[pr, pc]
     held = np.zeros(n + 1)  # by slot: 0 (power) and -1 (label) for an empty cell
     held[1:] = power
     held_label = np.full(n + 1, -1, np.int64)
