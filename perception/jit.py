@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable
 
 import numba
+import numba.extending
 import numpy as np
 from numba import types
 
@@ -65,6 +66,13 @@ def kernel(*arg_types) -> Callable:
                 signal.raise_signal(s)
 
     return compile_now
+
+
+def helper(fn: Callable) -> Callable:
+    """A small function that kernels call in their inner loops: compiled into each caller (numba's
+    register_jitable), so that the call is inlined; a kernel of its own (a separate compiled library) costs a
+    call per use (measured: the signal chain's spreading 1.3x slower). Not callable from Python."""
+    return numba.extending.register_jitable(fn)
 
 
 class _Calls:

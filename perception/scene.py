@@ -120,6 +120,7 @@ class SceneConfig:
 
 
 _FIELDS = ("x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "amplitude", "phase")
+_MOTION = ("x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "path_factor")
 # the part codes as plain ints, constants in the kernels
 _BODY, _WHEEL, _GHOST, _CLUTTER = int(Part.BODY), int(Part.WHEEL), int(Part.GHOST), int(Part.CLUTTER)
 
@@ -200,6 +201,11 @@ class Scatterers:
         if np.any(self.path_factor != 1.0):
             r *= self.path_factor[:, None] if np.ndim(t) else self.path_factor
         return r
+
+    def motion_arrays(self) -> tuple[np.ndarray, ...]:
+        """The motion model's fields as float64 arrays, in the order the compiled kernels take them
+        (`perception.radar.kernels.kinematics`): x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor."""
+        return tuple(np.asarray(getattr(self, k), np.float64) for k in _MOTION)
 
     def azimuth(self, t: float = 0.0) -> np.ndarray:
         x, y, _ = self.positions(t)

@@ -28,18 +28,13 @@ import numpy as np
 import scipy.fft
 
 from perception.jit import (
-    F4_1D_C,
-    F4_2D,
-    F4_2D_C,
-    F4_3D_C,
     F8,
-    F8_1D,
     F8_1D_RO,
-    I8,
     compiled_calls,
     kernel,
 )
 from perception.memo import by_identity
+from perception.radar import kernels
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
@@ -378,73 +373,6 @@ def _nufft_plan(ns: int) -> tuple[int, float, np.ndarray]:
     return grid, beta, (1.0 / big_psi).astype(np.float32)
 
 
-@kernel(*(F8_1D,) * 11, F4_1D_C, F8_1D, F4_2D_C, F4_2D_C, F8_1D, F8, F8, F8, I8, I8, F8, F4_1D_C, F4_2D_C, I8)
-def _spread(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, phase0, ant, ant_j, times, sensor_z, beat,
-            phase_per_m, half_ns, grid, beta, taps, ext, bc):
-    """The type-1 spreading of `_CubeJob._fast_time_sums`, accumulated into `ext` (the block's extended grid,
-    (L + 2w) x bc rows of K complex64 as 2K interleaved float32, zeroed): for each scatterer (in order) and chirp j of
-    the block, its tone at its exact path range R(t_j) (the Scatterers model; a body point has no rotation
-    terms) spread over w grid points with the exponential-of-semicircle kernel, times its antenna phases.
-    ant: the antenna phases as interleaved (re, im) float32, ant_j: j times them, (-im, re): a grid row's
-    update is then 2K contiguous floats, kre ant + kim ant_j (vectorised: indexed by row and column, where a
-    flat index would be checked for wrap-around on every element). One pass: no (N, w, B) arrays of
-    coefficients and row indices in between."""
-    n, w, width = len(x), len(taps), ant.shape[1]
-    cre, cim = np.empty(bc, np.float32), np.empty(bc, np.float32)
-    z0, base = np.empty(bc, np.float32), np.empty(bc, np.int64)
-    for i in range(n):
-        for j in range(bc):
-            t = times[j]
-            px, py, pz = x[i] + vx[i] * t, y[i] + vy[i] * t, z[i]
-            if rho[i] != 0.0:
-                phi = phi0[i] - omega[i] * t
-                c = rho[i] * np.cos(phi)
-                px += ux[i] * c
-                py += uy[i] * c
-                pz += rho[i] * np.sin(phi)
-            dz = pz - sensor_z
-            r = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
-            nu = beat * r
-            frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
-            # amplitude and slow-time phase, plus the shift to the centred n'
-            ph = r * phase_per_m + phase0[i] + (2 * np.pi * half_ns) * frac
-            ph -= (2 * np.pi) * np.floor(ph * (0.5 / np.pi))
-            ph32 = np.float32(ph)
-            cre[j], cim[j] = np.cos(ph32) * amp[i], np.sin(ph32) * amp[i]
-            xg = frac * grid  # tone position in grid points, [0, L)
-            first = np.ceil(xg - 0.5 * w)  # first grid point of the kernel support
-            z0[j] = np.float32((first - xg) * (2.0 / w))
-            base[j] = (int(first) + w) * bc + j
-        # tap by tap, the chirps' rows of the grid are neighbours (one stream through the grid, not w)
-        for tap in range(w):
-            for j in range(bc):
-                q = z0[j] + taps[tap]  # (first + tap - x) / (w / 2), in [-1, 1)
-                q = np.float32(1.0) - q * q
-                psi = np.exp(np.float32(beta) * (np.sqrt(max(q, np.float32(0.0))) - np.float32(1.0)))
-                kre, kim = psi * cre[j], psi * cim[j]
-                row = base[j] + tap * bc
-                for k in range(width):
-                    ext[row, k] += kre * ant[i, k] + kim * ant_j[i, k]
-
-
-@kernel(F4_3D_C, F4_3D_C, F4_1D_C, I8, F4_2D)
-def _add_signal(buf, f, deconv, grid, weights):
-    """buf += the block's signal, f's rows deconvolved (n' = n - ns/2: rows L - ns/2 .. L - 1, then
-    0 .. ns - ns/2 - 1 of the grid's sums), then times the range-Doppler window `weights` (ns, B) unless it
-    has no columns; complex64 as float32 pairs, in one pass (three numpy passes before, the same roundings)."""
-    ns, bc, width = buf.shape
-    half = ns // 2
-    windowed = weights.shape[1] > 0
-    for n in range(ns):
-        row = grid - half + n if n < half else n - half
-        d = deconv[n]
-        for j in range(bc):
-            wt = weights[n, j] if windowed else np.float32(1.0)
-            for q in range(width):
-                v = buf[n, j, q] + f[row, j, q] * d
-                buf[n, j, q] = v * wt if windowed else v
-
-
 class _CubeJob:
     """One cube, block of chirps by block of chirps: `block(b, workspace)` writes block b, and several threads
     may write different blocks at once (`_share`).
@@ -454,7 +382,7 @@ class _CubeJob:
     n = n' + ns/2, c_i[m] exp(j 2 pi nu ns/2) is spread with the kernel psi onto an L-point periodic grid at
     x = L frac(nu): g[u, m, :] = sum_i psi(u - x) c a; then sum_u g[u] exp(j 2 pi u n'/L) / Psi(n'/L) is the
     sum of tones to the kernel's accuracy (Poisson summation; the aliased terms are what the width and the
-    oversampling control). Per block the spreading is one compiled pass (`_spread`) and the sum
+    oversampling control). Per block the spreading is one compiled pass (`kernels.spread_tones`) and the sum
     one FFT, in the cache.
     """
 
@@ -483,8 +411,8 @@ class _CubeJob:
             turned[:, 0::2], turned[:, 1::2] = -pairs[:, 1::2], pairs[:, 0::2]
             self.ant_pairs, self.ant_turned = np.ascontiguousarray(pairs), turned
             self.lam, self.beat = _wave(sensor)
-            self.fields = tuple(np.asarray(getattr(self.sc, k), np.float64) for k in (
-                "x", "y", "z", "vx", "vy", "ux", "uy", "rho", "phi0", "omega", "path_factor", "phase"))
+            self.motion = self.sc.motion_arrays()
+            self.phase0 = np.asarray(self.sc.phase, np.float64)
         self.rngs = None
         if rng is not None:  # one generator per block, so that threads need not draw in order
             seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
@@ -503,7 +431,7 @@ class _CubeJob:
         if self.signal:
             f = self._fast_time_sums(b0, b1, ws)
             with compiled_calls():
-                _add_signal(buf.view(np.float32), f.view(np.float32), self.deconv, self.grid, weights)
+                kernels.add_block_signal(buf.view(np.float32), f.view(np.float32), self.deconv, self.grid, weights)
         elif self.weights is not None:
             buf *= weights[:, :, None]
         if self.weights is None:
@@ -516,9 +444,8 @@ class _CubeJob:
         nk, w, grid, bc = self.sensor.n_virtual, NUFFT_KERNEL_WIDTH, self.grid, b1 - b0
         ext = ws.flat("nufft-grid", self.n_ext * bc * nk, np.complex64)
         ext.fill(0)
-        *kinematics, phase0 = self.fields
         with compiled_calls():
-            _spread(*kinematics, self.amp, phase0, self.ant_pairs, self.ant_turned,
+            kernels.spread_tones(*self.motion, self.amp, self.phase0, self.ant_pairs, self.ant_turned,
                     np.ascontiguousarray(self.tm[b0:b1]), float(self.sensor_z), float(self.beat),
                     4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, float(self.beta), _taps(w),
                     ext.view(np.float32).reshape(-1, 2 * nk), bc)

@@ -107,17 +107,15 @@ def _in_view(sc: Scatterers, sensor: RadarSensor, link: LinkBudget, times: np.nd
     amplitude in the map's units, exp(j phase) as real and imaginary parts, radial velocity (N, T) at every
     one of `times`, object_id, part, wheel_index). The kinematics are the Scatterers methods' values bit for
     bit, from one compiled pass."""
-    fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
     with compiled_calls():
-        ranges, px, py, vr = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields),
-                                                np.asarray(times, np.float64), float(sensor_z))
+        ranges, px, py, vr = kernels.kinematics(*sc.motion_arrays(), np.asarray(times, np.float64), float(sensor_z))
         r = ranges[:, 0]
         az = np.arctan2(py, px)
         amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
         return kernels.visible(r, vr, az, amp, np.asarray(sc.phase, np.float64), np.asarray(sc.object_id, np.int32),
                                np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
                                float(sensor.max_range_m), float(sensor.fov_half_rad),
-                               float(sensor.max_unambiguous_velocity_mps))[1:]
+                               float(sensor.max_unambiguous_velocity_mps))
 
 
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,

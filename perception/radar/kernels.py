@@ -21,6 +21,9 @@ import numpy as np
 
 from perception.jit import (
     F4_1D_C,
+    F4_2D,
+    F4_2D_C,
+    F4_3D_C,
     F8,
     F8_1D,
     F8_1D_C,
@@ -33,6 +36,7 @@ from perception.jit import (
     I8_1D,
     I8_2D,
     U1_1D_C,
+    helper,
     kernel,
 )
 from perception.types import POINT_DTYPE
@@ -363,6 +367,19 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
     return _ring(cells // n_d, cells % n_d, power, n_d, guard, outer, buf)
 
 
+@helper
+def motion(x, y, z, vx, vy, ux, uy, rho, phi0, omega, t):
+    """One scatterer of `perception.scene.Scatterers` at time t: position (x, y, z) and horizontal velocity
+    (vx, vy), the compiled home of its model (a body point, rho = 0, has no rotation terms: no sines)."""
+    if rho == 0.0:
+        return x + vx * t, y + vy * t, z, vx, vy
+    phi = phi0 - omega * t
+    c = rho * np.cos(phi)
+    sp = np.sin(phi)
+    s = rho * omega * sp
+    return x + vx * t + ux * c, y + vy * t + uy * c, z + rho * sp, vx + ux * s, vy + uy * s
+
+
 @kernel(*(F8_1D,) * 12, F8)
 def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, sensor_z):
     """Per scatterer (the model of `perception.scene.Scatterers`): path range at each of `times`, horizontal
@@ -378,17 +395,8 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     vr = np.empty((n, nt))
     for i in range(n):
         for k in range(nt):
-            t = times[k]
-            if rho[i] == 0.0:  # a point fixed to the body: its rotation terms are zeros, no sines needed
-                px, py, pz, qx, qy = x[i] + vx[i] * t, y[i] + vy[i] * t, z[i], vx[i], vy[i]
-            else:
-                phi = phi0[i] - omega[i] * t
-                c = rho[i] * np.cos(phi)
-                px = x[i] + vx[i] * t + ux[i] * c
-                py = y[i] + vy[i] * t + uy[i] * c
-                pz = z[i] + rho[i] * np.sin(phi)
-                s = rho[i] * omega[i] * np.sin(phi0[i] - omega[i] * t)
-                qx, qy = vx[i] + ux[i] * s, vy[i] + uy[i] * s
+            px, py, pz, qx, qy = motion(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], phi0[i], omega[i],
+                                        times[k])
             dz = pz - sensor_z
             r = np.sqrt(px * px + py * py + dz * dz)
             vr[i, k] = path_factor[i] * (px * qx + py * qy) / max(r, 1e-9)
@@ -401,7 +409,7 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
 @kernel(F8_1D, F8_2D_C, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, F8)
 def visible(r, vr, az, amp, phase, object_id, part, wheel_index, max_range, fov_half, vmax):
     """The scatterers a detection model sees (amplitude > 0, range < max_range, |azimuth| <= fov_half), in
-    order: (their indices, range, radial velocity at times[0] aliased into [-vmax, vmax), azimuth, amplitude,
+    order: (range, radial velocity at times[0] aliased into [-vmax, vmax), azimuth, amplitude,
     cos and sin of the phase (numpy's exp(j phase), bit for bit), radial velocity at every time (N, T),
     object_id, part, wheel_index)."""
     n = 0
@@ -422,19 +430,20 @@ def visible(r, vr, az, amp, phase, object_id, part, wheel_index, max_range, fov_
         out_vr[j] = vr[i]
         e_re[j], e_im[j] = np.cos(phase[i]), np.sin(phase[i])
         oid[j], prt[j], whl[j] = object_id[i], part[i], wheel_index[i]
-    return idx, out_r, out_v, out_az, out_amp, e_re, e_im, out_vr, oid, prt, whl
+    return out_r, out_v, out_az, out_amp, e_re, e_im, out_vr, oid, prt, whl
 
 
 @kernel(F8_1D, F8_1D, F8_1D, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, F8, F8, I8)
-def fused_points(rng, az, dop, rcs, snr, object_id, part, wheel_index, mount_x, mount_y, cos_yaw, sin_yaw, sensor):
+def fused_points(range_m, az, dop, rcs, snr, object_id, part, wheel_index, mount_x, mount_y, cos_yaw, sin_yaw,
+                 sensor):
     """One sensor's detections as PointCloud records (`perception.types.POINT_DTYPE`), positions in the
     set-up's frame: the mount's pose applied to (range cos az, range sin az)."""
-    out = np.zeros(len(rng), POINT_DTYPE)
-    for i in range(len(rng)):
-        xl, yl = rng[i] * np.cos(az[i]), rng[i] * np.sin(az[i])
+    out = np.zeros(len(range_m), POINT_DTYPE)
+    for i in range(len(range_m)):
+        xl, yl = range_m[i] * np.cos(az[i]), range_m[i] * np.sin(az[i])
         p = out[i]
         p.x, p.y = mount_x + cos_yaw * xl - sin_yaw * yl, mount_y + sin_yaw * xl + cos_yaw * yl
-        p.range, p.azimuth, p.doppler, p.rcs, p.snr = rng[i], az[i], dop[i], rcs[i], snr[i]
+        p.range, p.azimuth, p.doppler, p.rcs, p.snr = range_m[i], az[i], dop[i], rcs[i], snr[i]
         p.object_id, p.part, p.wheel_index, p.sensor = object_id[i], part[i], wheel_index[i], sensor
     return out
 
@@ -479,6 +488,66 @@ def label_detections(det_range, det_doppler, det_azimuth, ranges, velocities, az
                 top, top_d2, best[i] = cost, d2, j
         explained[i] = top_d2 < 8.0
     return best, explained
+
+
+@kernel(*(F8_1D,) * 11, F4_1D_C, F8_1D, F4_2D_C, F4_2D_C, F8_1D, F8, F8, F8, I8, I8, F8, F4_1D_C, F4_2D_C, I8)
+def spread_tones(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, phase0, ant, ant_j, times, sensor_z, beat,
+            phase_per_m, half_ns, grid, beta, taps, ext, bc):
+    """The type-1 spreading of `cube._CubeJob._fast_time_sums`, accumulated into `ext` (the block's extended grid,
+    (L + 2w) x bc rows of K complex64 as 2K interleaved float32, zeroed): for each scatterer (in order) and chirp j of
+    the block, its tone at its exact path range R(t_j) (`kernels.motion`) spread over w grid points with the exponential-of-semicircle kernel, times its antenna phases.
+    ant: the antenna phases as interleaved (re, im) float32, ant_j: j times them, (-im, re): a grid row's
+    update is then 2K contiguous floats, kre ant + kim ant_j (vectorised: indexed by row and column, where a
+    flat index would be checked for wrap-around on every element). One pass: no (N, w, B) arrays of
+    coefficients and row indices in between."""
+    n, w, width = len(x), len(taps), ant.shape[1]
+    cre, cim = np.empty(bc, np.float32), np.empty(bc, np.float32)
+    z0, base = np.empty(bc, np.float32), np.empty(bc, np.int64)
+    for i in range(n):
+        for j in range(bc):
+            px, py, pz, _, _ = motion(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], phi0[i], omega[i],
+                                      times[j])
+            dz = pz - sensor_z
+            r = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
+            nu = beat * r
+            frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
+            # amplitude and slow-time phase, plus the shift to the centred n'
+            ph = r * phase_per_m + phase0[i] + (2 * np.pi * half_ns) * frac
+            ph -= (2 * np.pi) * np.floor(ph * (0.5 / np.pi))
+            ph32 = np.float32(ph)
+            cre[j], cim[j] = np.cos(ph32) * amp[i], np.sin(ph32) * amp[i]
+            xg = frac * grid  # tone position in grid points, [0, L)
+            first = np.ceil(xg - 0.5 * w)  # first grid point of the kernel support
+            z0[j] = np.float32((first - xg) * (2.0 / w))
+            base[j] = (int(first) + w) * bc + j
+        # tap by tap, the chirps' rows of the grid are neighbours (one stream through the grid, not w)
+        for tap in range(w):
+            for j in range(bc):
+                q = z0[j] + taps[tap]  # (first + tap - x) / (w / 2), in [-1, 1)
+                q = np.float32(1.0) - q * q
+                psi = np.exp(np.float32(beta) * (np.sqrt(max(q, np.float32(0.0))) - np.float32(1.0)))
+                kre, kim = psi * cre[j], psi * cim[j]
+                row = base[j] + tap * bc
+                for k in range(width):
+                    ext[row, k] += kre * ant[i, k] + kim * ant_j[i, k]
+
+
+@kernel(F4_3D_C, F4_3D_C, F4_1D_C, I8, F4_2D)
+def add_block_signal(buf, f, deconv, grid, weights):
+    """buf += the block's signal, f's rows deconvolved (n' = n - ns/2: rows L - ns/2 .. L - 1, then
+    0 .. ns - ns/2 - 1 of the grid's sums), then times the range-Doppler window `weights` (ns, B) unless it
+    has no columns; complex64 as float32 pairs, in one pass (three numpy passes before, the same roundings)."""
+    ns, bc, width = buf.shape
+    half = ns // 2
+    windowed = weights.shape[1] > 0
+    for n in range(ns):
+        row = grid - half + n if n < half else n - half
+        d = deconv[n]
+        for j in range(bc):
+            wt = weights[n, j] if windowed else np.float32(1.0)
+            for q in range(width):
+                v = buf[n, j, q] + f[row, j, q] * d
+                buf[n, j, q] = v * wt if windowed else v
 
 
 @kernel(I8)

@@ -158,9 +158,8 @@ def _labels(det: dict[str, np.ndarray], sc: Scatterers, sensor: RadarSensor, lin
     # a rotating wheel point sweeps range and Doppler during the CPI: use its interval over the frame (the
     # middle instant first: the azimuth and the radar equation's range are taken there)
     tk = np.linspace(0.0, sensor.cpi_s, 9)[[4, 0, 1, 2, 3, 5, 6, 7, 8]]
-    fields = (sc.x, sc.y, sc.z, sc.vx, sc.vy, sc.ux, sc.uy, sc.rho, sc.phi0, sc.omega, sc.path_factor)
     with compiled_calls():
-        r_k, xs, ys, v_k = kernels.kinematics(*(np.asarray(f, np.float64) for f in fields), tk, float(sensor_z))
+        r_k, xs, ys, v_k = kernels.kinematics(*sc.motion_arrays(), tk, float(sensor_z))
         az = np.arctan2(ys, xs)
         amp = link.amplitude(sensor, sc.amplitude, r_k[:, 0], az)
         best, explained = kernels.label_detections(
