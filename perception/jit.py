@@ -47,9 +47,9 @@ def kernel(*arg_types) -> Callable:
     held back meanwhile (in the main thread, where Python runs signal handlers: their handlers are swapped
     for one that only records the signal, re-raised once the kernel is compiled).
 
-    A kernel may call others; in an inner loop only those that take scalars: a call that passes arrays
-    costs their reference counting, more than a small helper's work (measured: twice the time of the
-    cell-table loop, with numba's inline="always" as well)."""
+    A kernel may call others; in an inner loop, a call that passes arrays costs their reference counting,
+    more than a small function's work (measured: twice the time of the cell-table loop, with numba's
+    inline="always" as well): inner loops call kernels of scalars only, or `helper` functions."""
     options = dict(cache=True, nogil=True)
 
     def compile_now(fn: Callable) -> Callable:
