@@ -42,15 +42,21 @@ def list_of(*element_types) -> types.Type:
 _HELD = {signal.SIGINT, signal.SIGTERM}
 
 
-def kernel(*arg_types) -> Callable:
+def kernel(*arg_types, vectorised: bool = False) -> Callable:
     """numba.njit for `arg_types` (numba types), no-GIL, cached on disk, compiled now, with SIGINT and SIGTERM
     held back meanwhile (in the main thread, where Python runs signal handlers: their handlers are swapped
     for one that only records the signal, re-raised once the kernel is compiled).
 
     A kernel may call others; in an inner loop, a call that passes arrays costs their reference counting,
     more than a small function's work (measured: twice the time of the cell-table loop, with numba's
-    inline="always" as well): inner loops call kernels of scalars only, or `helper` functions."""
+    inline="always" as well): inner loops call kernels of scalars only, or `helper` functions.
+
+    vectorised=True: numpy's error model (a division by zero gives inf or nan instead of raising). numba's
+    default checks every division for zero, and that branch keeps LLVM from vectorising a loop; loops meant to
+    vectorise also avoid libm calls (no vector libm here: `radar.kernels` has polynomial ones)."""
     options = dict(cache=True, nogil=True)
+    if vectorised:
+        options["error_model"] = "numpy"
 
     def compile_now(fn: Callable) -> Callable:
         if threading.current_thread() is not threading.main_thread():
@@ -68,10 +74,18 @@ def kernel(*arg_types) -> Callable:
     return compile_now
 
 
-def helper(fn: Callable) -> Callable:
+def helper(fn: Callable | None = None, *, inline_ir: bool = False) -> Callable:
     """A small function that kernels call in their inner loops: compiled into each caller (numba's
     register_jitable), so that the call is inlined; a kernel of its own (a separate compiled library) costs a
-    call per use (measured: the signal chain's spreading 1.3x slower). Not callable from Python."""
+    call per use (measured: the signal chain's spreading 1.3x slower). Not callable from Python.
+
+    inline_ir=True (`helper(inline_ir=True)`): numba inlines the function into its callers' IR itself, before
+    LLVM sees them. LLVM's own inliner declines larger functions (`radar.kernels.philox4x32`), and a call left in a
+    loop keeps the loop from vectorising."""
+    if fn is None:
+        return lambda f: helper(f, inline_ir=inline_ir)
+    if inline_ir:
+        return numba.njit(inline="always")(fn)
     return numba.extending.register_jitable(fn)
 
 

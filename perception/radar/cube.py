@@ -126,17 +126,15 @@ def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray) -> np.nda
     """Fill the C-contiguous complex64 array `out` with i.i.d. circular complex Gaussian samples of unit
     variance (variance 1/2 in I and in Q); returns `out`. The same generator state gives the same samples.
 
-    The interleaved (I, Q) floats are drawn by torch's vectorised normal sampler (Box-Muller on float32
-    uniforms, about 1.8x faster than numpy's fastest float32 path here), seeded by one draw from `rng`;
-    the only departure from the exact law is the tail of |z|^2 ~ Exp(1), cut at about 16.6 (probability
-    6e-8 per sample), far beyond what a CFAR threshold at Pfa >= 1e-7 over integrated cells reaches.
+    The interleaved (I, Q) floats come from `kernels.fill_normal` (Philox4x32-10 and Box-Muller, vectorised:
+    1.9x torch's normal sampler here, 3x numpy's float32 one), keyed by one draw from `rng`; the only departure
+    from the exact law is the tail of |z|^2 ~ Exp(1), cut at 24 ln 2 = 16.6 (probability 6e-8 per sample), far
+    beyond what a CFAR threshold at Pfa >= 1e-7 over integrated cells reaches.
     """
     if out.dtype != np.complex64 or not out.flags.c_contiguous:
         raise ValueError("out must be a C-contiguous complex64 array")
-    import torch  # lazily: only the signal fidelity needs it
-
-    gen = torch.Generator().manual_seed(int(rng.integers(0, 2**63)))
-    torch.from_numpy(out.reshape(-1).view(np.float32)).normal_(0.0, math.sqrt(0.5), generator=gen)
+    with compiled_calls():
+        kernels.fill_normal(out.reshape(-1).view(np.float32), int(rng.integers(0, 2**63)), math.sqrt(0.5))
     return out
 
 
@@ -447,7 +445,7 @@ class _CubeJob:
         with compiled_calls():
             kernels.spread_tones(*self.motion, self.amp, self.phase0, self.ant_pairs, self.ant_turned,
                     np.ascontiguousarray(self.tm[b0:b1]), float(self.sensor_z), float(self.beat),
-                    4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, float(self.beta), _taps(w),
+                    4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, _kernel_polynomials(w, self.beta),
                     ext.view(np.float32).reshape(-1, 2 * nk), bc)
         ext = ext.reshape(self.n_ext, bc, nk)
         g = ext[w:w + grid]
@@ -456,6 +454,20 @@ class _CubeJob:
         return scipy.fft.ifft(g, axis=0, norm="forward", overwrite_x=True, workers=1)
 
 
+#: degree of the polynomials of the spreading kernel: within 1e-5 of psi (its peak is 1; the NUFFT's error is 5e-4)
+KERNEL_DEGREE = 9
+
+
 @functools.lru_cache(maxsize=32)
-def _taps(w: int) -> np.ndarray:
-    return np.arange(w, dtype=np.float32) * np.float32(2.0 / w)
+def _kernel_polynomials(w: int, beta: float, degree: int = KERNEL_DEGREE) -> np.ndarray:
+    """(degree + 1, w) float32: per tap t, psi(s - w/2 + t) as a polynomial in u = s - 1/2, highest power first,
+    s in [0, 1) (the tone's distance to the first grid point of its support, `kernels.spread_tones`): Chebyshev
+    least squares on 4001 points of each piece, in the power basis of u (coefficients below 1: float32 Horner
+    loses nothing). A polynomial needs no exp or sqrt, so the spreading vectorises (FINUFFT spreads with the
+    same device)."""
+    u = np.linspace(-0.5, 0.5, 4001)
+    coef = np.empty((degree + 1, w))
+    for tap in range(w):
+        fit = np.polynomial.Chebyshev.fit(u, _es_kernel(u + 0.5 - 0.5 * w + tap, w, beta), degree, domain=[-0.5, 0.5])
+        coef[:, tap] = fit.convert(kind=np.polynomial.Polynomial, domain=[-0.5, 0.5], window=[-0.5, 0.5]).coef[::-1]
+    return coef.astype(np.float32)

@@ -13,11 +13,19 @@ call's own accumulator array, in the order the cells were first hit) and a uint8
 (scanned eight at a time for the ascending order), allocated once per thread and map size
 (`detection._scratch_maps`: 640 kB for the RDL map, which stays in the cache, where a map of the
 accumulators themselves, 4 MB, did not), passed in zeroed and left zeroed.
+
+The signal chain's kernels (the non-uniform FFT's spreading, the block's signal, the cube's thermal noise)
+and the vectorisable math they use live here too: numba's on-disk cache checks only the caller's file, so a
+helper kept in another module could change without its callers being recompiled.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
 from perception.jit import (
     F4_1D_C,
@@ -367,6 +375,169 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
     return _ring(cells // n_d, cells % n_d, power, n_d, guard, outer, buf)
 
 
+# --------------------------------------------------------------------------- vectorisable math
+# numba has no vector math library here: a loop that calls libm's sin, cos, exp or log runs one element at a
+# time. These helpers are polynomials and integer arithmetic only, so that LLVM vectorises the loops that
+# inline them (in kernels compiled with `kernel(..., vectorised=True)`: no branch per division).
+#
+# - `sincos(x)`: float64, Cody-Waite reduction by pi/2 (two-part constant, fdlibm's), Taylor polynomials on
+#   [-pi/4, pi/4]; within 1e-15 of libm for |x| < 1e5 (tests/perception/test_radar_math.py).
+# - `philox4x32(c0, c1, c2, c3, k0, k1)`: Philox4x32-10 (Salmon et al., "Parallel random numbers: as easy
+#   as 1, 2, 3", SC 2011), the 32-bit words held in uint64; checked against Random123's known answers.
+# - `normal_pair(a, b)`: two independent standard normals from two 32-bit words (Box-Muller):
+#   |z|^2 / 2 = -ln u with u = (a // 2^8 + 1) / 2^24 in (0, 1] (so |z|^2 is cut at 2 ln 2^24 = 33.3,
+#   a tail probability of 6e-8), the angle from b's 32 bits: 2 for the quadrant, 23 within it.
+# - `fill_normal(out, key, std)`: out[i] i.i.d. N(0, std^2) float32 from Philox with the 64-bit `key`,
+#   counter i // 4: the same key gives the same samples, bit for bit, on any machine (no libm, no FMA
+#   contraction).
+
+
+@intrinsic
+def _f32_bits(typingctx, x):
+    """The IEEE-754 bits of a float32, as an int32 (LLVM bitcast)."""
+    if x != types.float32:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int32))
+
+    return types.int32(types.float32), codegen
+
+
+@intrinsic
+def _bits_f32(typingctx, x):
+    """The float32 with the IEEE-754 bits of an int32 (LLVM bitcast)."""
+    if x != types.int32:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float32))
+
+    return types.float32(types.int32), codegen
+
+
+_PIO2_1 = 1.57079632673412561417e+00  # the first 33 bits of pi/2 (n * _PIO2_1 is exact for |n| < 2^20)
+_PIO2_1T = 6.07710050650619224932e-11  # pi/2 - _PIO2_1
+_TWO_OVER_PI = 2.0 / math.pi
+
+
+@helper(inline_ir=True)
+def sincos(x):
+    """(sin x, cos x) of a float64."""
+    n = np.floor(x * _TWO_OVER_PI + 0.5)
+    r = (x - n * _PIO2_1) - n * _PIO2_1T  # in [-pi/4, pi/4]
+    r2 = r * r
+    # Taylor series to r^15 / 15! and r^16 / 16!: truncation below 1e-16 on [-pi/4, pi/4]
+    s = r + r * r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880 + r2 * (
+        -1.0 / 39916800 + r2 * (1.0 / 6227020800 + r2 * (-1.0 / 1307674368000)))))))
+    c = 1.0 + r2 * (-0.5 + r2 * (1.0 / 24 + r2 * (-1.0 / 720 + r2 * (1.0 / 40320 + r2 * (-1.0 / 3628800 + r2 * (
+        1.0 / 479001600 + r2 * (-1.0 / 87178291200 + r2 * (1.0 / 20922789888000))))))))
+    odd, sign_s, sign_c = _quadrant(np.int64(n))
+    return _by_quadrant(s, c, np.float64(odd), np.float64(1 - odd), np.float64(sign_s), np.float64(sign_c))
+
+
+@helper(inline_ir=True)
+def _by_quadrant(s, c, odd, even, sign_s, sign_c):
+    """(sin, cos) of q pi/2 + r from s = sin r, c = cos r and q's `_quadrant` factors: products with 0, 1 and -1
+    instead of branches (a conditional expression is a branch to numba, and keeps a loop from vectorising);
+    exact."""
+    return sign_s * (s * even + c * odd), sign_c * (c * even + s * odd)
+
+
+@helper(inline_ir=True)
+def _quadrant(q):
+    """Integer factors of `_by_quadrant` (odd, even = 1 - odd, signs) for quadrant q (any integer; its value mod 4 counts): q odd, the sign of
+    the sine (+ for q = 0, 1) and of the cosine (+ for q = 0, 3)."""
+    return q & 1, 1 - 2 * ((q >> 1) & 1), 1 - 2 * ((q ^ (q >> 1)) & 1)
+
+
+_M0, _M1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
+_W0, _W1 = np.uint64(0x9E3779B9), np.uint64(0xBB67AE85)
+_LOW = np.uint64(0xFFFFFFFF)
+_SHIFT = np.uint64(32)
+
+
+@helper(inline_ir=True)
+def philox4x32(c0, c1, c2, c3, k0, k1):
+    """Philox4x32-10 of the counter (c0, c1, c2, c3) under the key (k0, k1): four 32-bit words, each held in
+    a uint64 (arguments and results)."""
+    for _ in range(10):
+        p0 = _M0 * c0
+        p1 = _M1 * c2
+        c0, c1, c2, c3 = (p1 >> _SHIFT) ^ c1 ^ k0, p1 & _LOW, (p0 >> _SHIFT) ^ c3 ^ k1, p0 & _LOW
+        k0 = (k0 + _W0) & _LOW
+        k1 = (k1 + _W1) & _LOW
+    return c0, c1, c2, c3
+
+
+_F = np.float32
+_LN2 = math.log(2.0)
+
+
+@helper(inline_ir=True)
+def normal_pair(a, b):
+    """Two independent N(0, 1) float32 samples from the 32-bit words a, b (uint64): Box-Muller (module
+    docstring)."""
+    k = _F(np.int32(a >> np.uint64(8)) + np.int32(1))  # 1 .. 2^24, exact
+    bits = _f32_bits(k)
+    e = (bits >> np.int32(23)) - np.int32(127)
+    m = _bits_f32(np.int32((bits & np.int32(0x007FFFFF)) | np.int32(0x3F800000)))  # k = m 2^e, m in [1, 2)
+    s = (m - _F(1.0)) / (m + _F(1.0))  # ln m = 2 atanh(s), s in [0, 1/3): series to s^13 (truncation 1e-8)
+    s2 = s * s
+    ln_m = _F(2.0) * s * (_F(1.0) + s2 * (_F(1.0 / 3) + s2 * (_F(1.0 / 5) + s2 * (_F(1.0 / 7) + s2 * (
+        _F(1.0 / 9) + s2 * (_F(1.0 / 11) + s2 * _F(1.0 / 13)))))))
+    minus_ln_u = _F(np.int32(24) - e) * _F(_LN2) - ln_m
+    r = np.sqrt(_F(2.0) * max(minus_ln_u, _F(0.0)))  # (rounding must not make it a hair below 0)
+    q = np.int32(b & np.uint64(3))
+    f = _F(np.int32(b >> np.uint64(9))) * _F(1.0 / 8388608.0)  # [0, 1)
+    phi = _F(math.pi / 4) * (_F(2.0) * f - _F(1.0))  # the angle is q pi/2 + phi, uniform on the circle
+    p2 = phi * phi
+    sn = phi * (_F(1.0) - p2 * _F(1 / 6) * (_F(1.0) - p2 * _F(1 / 20) * (_F(1.0) - p2 * _F(1 / 42) * (
+        _F(1.0) - p2 * _F(1 / 72)))))
+    cs = _F(1.0) - p2 * _F(0.5) * (_F(1.0) - p2 * _F(1 / 12) * (_F(1.0) - p2 * _F(1 / 30) * (
+        _F(1.0) - p2 * _F(1 / 56) * (_F(1.0) - p2 * _F(1 / 90)))))
+    odd, sign_s, sign_c = _quadrant(q)
+    y, x = _by_quadrant(sn, cs, _F(odd), _F(1 - odd), _F(sign_s), _F(sign_c))
+    return r * x, r * y
+
+
+@kernel(F4_1D_C, I8, F8, vectorised=True)
+def fill_normal(out, key, std):
+    """Fill `out` with i.i.d. N(0, std^2) samples: Philox4x32-10 under `key` (its 64 bits as the two key words)
+    at counters 0, 1, ..., four samples per counter (two `normal_pair`s, times std in float32). Two passes,
+    each vectorised: the words into `out` (as uint32), then each pair of words turned into two samples in
+    place."""
+    k0 = np.uint64(key) & _LOW
+    k1 = (np.uint64(key) >> _SHIFT) & _LOW
+    n = len(out)
+    n4 = -(-n // 4)
+    scale = _F(std)
+    words = out.view(np.uint32)
+    for i in range(n // 4):
+        a0, a1, a2, a3 = philox4x32(np.uint64(i) & _LOW, np.uint64(i) >> _SHIFT, np.uint64(0), np.uint64(0), k0, k1)
+        words[4 * i], words[4 * i + 1], words[4 * i + 2], words[4 * i + 3] = a0, a1, a2, a3
+    for p in range(2 * (n // 4)):
+        g0, g1 = normal_pair(np.uint64(words[2 * p]), np.uint64(words[2 * p + 1]))
+        out[2 * p], out[2 * p + 1] = g0 * scale, g1 * scale
+    if n % 4:  # the last counter's words, for the samples beyond the last whole four
+        i = n4 - 1
+        a0, a1, a2, a3 = philox4x32(np.uint64(i) & _LOW, np.uint64(i) >> _SHIFT, np.uint64(0), np.uint64(0), k0, k1)
+        g0, g1 = normal_pair(a0, a1)
+        g2, g3 = normal_pair(a2, a3)
+        tail = (g0 * scale, g1 * scale, g2 * scale, g3 * scale)
+        for j in range(4 * i, n):
+            out[j] = tail[j - 4 * i]
+
+
+@helper(inline_ir=True)
+def position(x, y, z, vx, vy, ux, uy, rho, cos_phi, sin_phi, t):
+    """Position of a scatterer of `perception.scene.Scatterers` at time t, given the cosine and sine of its
+    wheel angle phi = phi0 - omega t (a body point, rho = 0, ignores them): the compiled home of the model's
+    positions, for `motion` and for the spreading, which takes the sines from `sincos`."""
+    rc = rho * cos_phi
+    return x + vx * t + ux * rc, y + vy * t + uy * rc, z + rho * sin_phi
+
+
 @helper
 def motion(x, y, z, vx, vy, ux, uy, rho, phi0, omega, t):
     """One scatterer of `perception.scene.Scatterers` at time t: position (x, y, z) and horizontal velocity
@@ -374,10 +545,10 @@ def motion(x, y, z, vx, vy, ux, uy, rho, phi0, omega, t):
     if rho == 0.0:
         return x + vx * t, y + vy * t, z, vx, vy
     phi = phi0 - omega * t
-    c = rho * np.cos(phi)
     sp = np.sin(phi)
     s = rho * omega * sp
-    return x + vx * t + ux * c, y + vy * t + uy * c, z + rho * sp, vx + ux * s, vy + uy * s
+    px, py, pz = position(x, y, z, vx, vy, ux, uy, rho, np.cos(phi), sp, t)
+    return px, py, pz, vx + ux * s, vy + uy * s
 
 
 @kernel(*(F8_1D,) * 12, F8)
@@ -490,46 +661,58 @@ def label_detections(det_range, det_doppler, det_azimuth, ranges, velocities, az
     return best, explained
 
 
-@kernel(*(F8_1D,) * 11, F4_1D_C, F8_1D, F4_2D_C, F4_2D_C, F8_1D, F8, F8, F8, I8, I8, F8, F4_1D_C, F4_2D_C, I8)
+@kernel(*(F8_1D,) * 11, F4_1D_C, F8_1D, F4_2D_C, F4_2D_C, F8_1D, F8, F8, F8, I8, I8, F4_2D_C, F4_2D_C, I8,
+        vectorised=True)
 def spread_tones(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, phase0, ant, ant_j, times, sensor_z, beat,
-            phase_per_m, half_ns, grid, beta, taps, ext, bc):
+                 phase_per_m, half_ns, grid, kernel_poly, ext, bc):
     """The type-1 spreading of `cube._CubeJob._fast_time_sums`, accumulated into `ext` (the block's extended grid,
     (L + 2w) x bc rows of K complex64 as 2K interleaved float32, zeroed): for each scatterer (in order) and chirp j of
-    the block, its tone at its exact path range R(t_j) (`kernels.motion`) spread over w grid points with the exponential-of-semicircle kernel, times its antenna phases.
+    the block, its tone at its exact path range R(t_j) (`position`) spread over w grid points with the
+    exponential-of-semicircle kernel, times its antenna phases.
+
+    kernel_poly (degree + 1, w): per tap, the kernel as a polynomial in u = s - 1/2, highest power first, s in
+    [0, 1) the distance from the first grid point of the support to the tone's left edge (`cube._kernel_polynomials`).
     ant: the antenna phases as interleaved (re, im) float32, ant_j: j times them, (-im, re): a grid row's
-    update is then 2K contiguous floats, kre ant + kim ant_j (vectorised: indexed by row and column, where a
-    flat index would be checked for wrap-around on every element). One pass: no (N, w, B) arrays of
-    coefficients and row indices in between."""
-    n, w, width = len(x), len(taps), ant.shape[1]
-    cre, cim = np.empty(bc, np.float32), np.empty(bc, np.float32)
-    z0, base = np.empty(bc, np.float32), np.empty(bc, np.int64)
+    update is then 2K contiguous floats, kre ant + kim ant_j (indexed by row and column: a flat index would be
+    checked for wrap-around on every element). Per scatterer three loops over the chirps, each vectorised (no
+    libm call, no branch: `sincos`, the kernel's polynomials tap by tap), then the grid update."""
+    n, width = len(x), ant.shape[1]
+    n_coef, w = kernel_poly.shape
+    cre, cim, u = np.empty(bc, np.float32), np.empty(bc, np.float32), np.empty(bc, np.float32)
+    base = np.empty(bc, np.int64)
+    psi = np.empty((w, bc), np.float32)
     for i in range(n):
         for j in range(bc):
-            px, py, pz, _, _ = motion(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], phi0[i], omega[i],
-                                      times[j])
+            t = times[j]
+            sin_w, cos_w = sincos(phi0[i] - omega[i] * t)
+            px, py, pz = position(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], cos_w, sin_w, t)
             dz = pz - sensor_z
             r = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
             nu = beat * r
             frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
             # amplitude and slow-time phase, plus the shift to the centred n'
-            ph = r * phase_per_m + phase0[i] + (2 * np.pi * half_ns) * frac
-            ph -= (2 * np.pi) * np.floor(ph * (0.5 / np.pi))
-            ph32 = np.float32(ph)
-            cre[j], cim[j] = np.cos(ph32) * amp[i], np.sin(ph32) * amp[i]
+            sin_p, cos_p = sincos(r * phase_per_m + phase0[i] + (2 * np.pi * half_ns) * frac)
+            cre[j], cim[j] = np.float32(cos_p) * amp[i], np.float32(sin_p) * amp[i]
             xg = frac * grid  # tone position in grid points, [0, L)
             first = np.ceil(xg - 0.5 * w)  # first grid point of the kernel support
-            z0[j] = np.float32((first - xg) * (2.0 / w))
-            base[j] = (int(first) + w) * bc + j
+            u[j] = np.float32(first - xg + 0.5 * w - 0.5)
+            base[j] = (np.int64(first) + w) * bc + j
+        for tap in range(w):  # Horner, chirps innermost (a loop over the coefficients inside would not vectorise)
+            row = psi[tap]
+            c0 = kernel_poly[0, tap]
+            for j in range(bc):
+                row[j] = c0
+            for d in range(1, n_coef):
+                cd = kernel_poly[d, tap]
+                for j in range(bc):
+                    row[j] = row[j] * u[j] + cd
         # tap by tap, the chirps' rows of the grid are neighbours (one stream through the grid, not w)
         for tap in range(w):
             for j in range(bc):
-                q = z0[j] + taps[tap]  # (first + tap - x) / (w / 2), in [-1, 1)
-                q = np.float32(1.0) - q * q
-                psi = np.exp(np.float32(beta) * (np.sqrt(max(q, np.float32(0.0))) - np.float32(1.0)))
-                kre, kim = psi * cre[j], psi * cim[j]
-                row = base[j] + tap * bc
+                kre, kim = psi[tap, j] * cre[j], psi[tap, j] * cim[j]
+                row_index = base[j] + tap * bc
                 for k in range(width):
-                    ext[row, k] += kre * ant[i, k] + kim * ant_j[i, k]
+                    ext[row_index, k] += kre * ant[i, k] + kim * ant_j[i, k]
 
 
 @kernel(F4_3D_C, F4_3D_C, F4_1D_C, I8, F4_2D)

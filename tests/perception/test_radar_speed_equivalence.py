@@ -243,6 +243,23 @@ def test_cube_matches_the_exact_sum_of_tones(sensor, case):
     assert _relative_error(sensor, sc) < 2e-3
 
 
+@pytest.mark.parametrize("ns", [128, 256, 512])
+def test_spreading_kernel_polynomials_follow_the_exponential_of_semicircle(ns):
+    """The spreading's per-tap polynomials, evaluated as the kernel does (float32 Horner), stay within 1e-5 of
+    psi (peak 1) over each tap's whole piece, its zero edges included."""
+    _, beta, _ = cube_mod._nufft_plan(ns)
+    w = cube_mod.NUFFT_KERNEL_WIDTH
+    coef = cube_mod._kernel_polynomials(w, beta)
+    assert coef.dtype == np.float32 and coef.shape == (cube_mod.KERNEL_DEGREE + 1, w)
+    u = np.linspace(-0.5, 0.5, 50001).astype(np.float32)
+    for tap in range(w):
+        value = np.full(u.shape, coef[0, tap], np.float32)
+        for c in coef[1:, tap]:
+            value = value * u + c
+        exact = cube_mod._es_kernel(u.astype(np.float64) + 0.5 - 0.5 * w + tap, w, beta)
+        assert np.abs(value - exact).max() < 1e-5
+
+
 def test_cube_without_scatterers_in_view_is_noise_only_or_zero():
     sc = build_scene([PointTarget(-5.0, 0.0)], SceneConfig(clutter_density_per_m2=0.0), np.random.default_rng(0))
     assert len(sc) > 0  # behind the sensor: the radar equation gives every scatterer amplitude 0
