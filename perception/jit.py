@@ -81,7 +81,8 @@ def helper(fn: Callable | None = None, *, inline_ir: bool = False) -> Callable:
 
     inline_ir=True (`helper(inline_ir=True)`): numba inlines the function into its callers' IR itself, before
     LLVM sees them. LLVM's own inliner declines larger functions (`radar.kernels.philox4x32`), and a call left in a
-    loop keeps the loop from vectorising."""
+    loop keeps the loop from vectorising. Such a helper is an njit dispatcher: called from Python (the tests do,
+    to check it alone), it compiles then, which the package's own code never does."""
     if fn is None:
         return lambda f: helper(f, inline_ir=inline_ir)
     if inline_ir:

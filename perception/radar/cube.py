@@ -127,9 +127,10 @@ def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray) -> np.nda
     variance (variance 1/2 in I and in Q); returns `out`. The same generator state gives the same samples.
 
     The interleaved (I, Q) floats come from `kernels.fill_normal` (Philox4x32-10 and Box-Muller, vectorised:
-    1.9x torch's normal sampler here, 3x numpy's float32 one), keyed by one draw from `rng`; the only departure
-    from the exact law is the tail of |z|^2 ~ Exp(1), cut at 24 ln 2 = 16.6 (probability 6e-8 per sample), far
-    beyond what a CFAR threshold at Pfa >= 1e-7 over integrated cells reaches.
+    1.5-2x torch's normal sampler here, 4-6x numpy's float32 one), keyed by one draw from `rng`. The departure
+    from the exact law is that of a 24-bit uniform: |z|^2 ~ Exp(1) takes the values -ln(k / 2^24), k = 1 .. 2^24
+    (a CDF off by at most 2^-24; the tail cut at 24 ln 2 = 16.6, probability 6e-8 per sample, and the last gap
+    above 15.9), far beyond what a CFAR threshold at Pfa >= 1e-7 over integrated cells reaches.
     """
     if out.dtype != np.complex64 or not out.flags.c_contiguous:
         raise ValueError("out must be a C-contiguous complex64 array")

@@ -381,12 +381,14 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
 # inline them (in kernels compiled with `kernel(..., vectorised=True)`: no branch per division).
 #
 # - `sincos(x)`: float64, Cody-Waite reduction by pi/2 (two-part constant, fdlibm's), Taylor polynomials on
-#   [-pi/4, pi/4]; within 1e-15 of libm for |x| < 1e5 (tests/perception/test_radar_math.py).
+#   [-pi/4, pi/4]; within 1e-15 of libm for |x| < 1.6e6 = 2^20 pi/2, where n pi/2's first part stays exact
+#   (tests/perception/test_radar_math.py; the spreading's phases pass it only beyond ~500 m of path range, and
+#   there the error stays below float32 rounding).
 # - `philox4x32(c0, c1, c2, c3, k0, k1)`: Philox4x32-10 (Salmon et al., "Parallel random numbers: as easy
 #   as 1, 2, 3", SC 2011), the 32-bit words held in uint64; checked against Random123's known answers.
 # - `normal_pair(a, b)`: two independent standard normals from two 32-bit words (Box-Muller):
 #   |z|^2 / 2 = -ln u with u = (a // 2^8 + 1) / 2^24 in (0, 1] (so |z|^2 is cut at 2 ln 2^24 = 33.3,
-#   a tail probability of 6e-8), the angle from b's 32 bits: 2 for the quadrant, 23 within it.
+#   a tail probability of 6e-8), the angle from 25 of b's bits: 2 for the quadrant, 23 within it.
 # - `fill_normal(out, key, std)`: out[i] i.i.d. N(0, std^2) float32 from Philox with the 64-bit `key`,
 #   counter i // 4: the same key gives the same samples, bit for bit, on any machine (no libm, no FMA
 #   contraction).
@@ -532,8 +534,9 @@ def fill_normal(out, key, std):
 @helper(inline_ir=True)
 def position(x, y, z, vx, vy, ux, uy, rho, cos_phi, sin_phi, t):
     """Position of a scatterer of `perception.scene.Scatterers` at time t, given the cosine and sine of its
-    wheel angle phi = phi0 - omega t (a body point, rho = 0, ignores them): the compiled home of the model's
-    positions, for `motion` and for the spreading, which takes the sines from `sincos`."""
+    wheel angle phi = phi0 - omega t (a body point, rho = 0, multiplies them by 0: finite, as the Scatterers
+    methods need them too): the compiled home of the model's positions, for `motion` and for the spreading,
+    which takes the sines from `sincos`."""
     rc = rho * cos_phi
     return x + vx * t + ux * rc, y + vy * t + uy * rc, z + rho * sin_phi
 

@@ -9,9 +9,9 @@ import scipy.stats
 from perception.radar import kernels
 
 
-def test_sincos_matches_libm_to_a_few_ulp():
+def test_sincos_is_within_1e_15_of_libm():
     rng = np.random.default_rng(0)
-    x = np.concatenate([rng.uniform(-1e5, 1e5, 20000), rng.uniform(-7, 7, 20000),
+    x = np.concatenate([rng.uniform(-1.6e6, 1.6e6, 20000), rng.uniform(-7, 7, 20000),
                         np.arange(-64, 65) * (math.pi / 4), np.arange(-64, 65) * (math.pi / 4) + 1e-9, [0.0, -0.0]])
     got = np.array([kernels.sincos(float(v)) for v in x])
     np.testing.assert_allclose(got[:, 0], np.sin(x), rtol=0, atol=1e-15)
@@ -49,6 +49,10 @@ def test_fill_normal_follows_the_normal_law():
     # the two samples of a pair, and neighbours across counters, are uncorrelated; a pair's |z|^2 ~ Exp(1/2)
     pairs = z.reshape(-1, 2)
     assert abs(np.mean(pairs[:, 0] * pairs[:, 1])) < 5 / math.sqrt(n / 2)
+    quads = z.reshape(-1, 4)  # the two pairs of one counter are independent too
+    for i, j in ((0, 2), (1, 3), (0, 3)):
+        assert abs(np.mean(quads[:, i] * quads[:, j])) < 5 / math.sqrt(n / 4)
+        assert abs(np.mean(quads[:, i] ** 2 * quads[:, j] ** 2) - 1.0) < 5 * math.sqrt(8 / (n / 4))
     assert abs(np.mean(z[4:] * z[:-4])) < 5 / math.sqrt(n)
     radius2 = (pairs**2).sum(1)
     for t in (1.0, 5.0, 15.0):

@@ -246,7 +246,7 @@ def test_cube_matches_the_exact_sum_of_tones(sensor, case):
 @pytest.mark.parametrize("ns", [128, 256, 512])
 def test_spreading_kernel_polynomials_follow_the_exponential_of_semicircle(ns):
     """The spreading's per-tap polynomials, evaluated as the kernel does (float32 Horner), stay within 1e-5 of
-    psi (peak 1) over each tap's whole piece, its zero edges included."""
+    psi (peak 1) over each tap's whole piece, out to the support's edges (psi = e^-beta there)."""
     _, beta, _ = cube_mod._nufft_plan(ns)
     w = cube_mod.NUFFT_KERNEL_WIDTH
     coef = cube_mod._kernel_polynomials(w, beta)
