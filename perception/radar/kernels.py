@@ -394,28 +394,25 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
 #   contraction).
 
 
-@intrinsic
-def _f32_bits(typingctx, x):
-    """The IEEE-754 bits of a float32, as an int32 (LLVM bitcast)."""
-    if x != types.float32:
-        return None
+def _bitcast(source, target):
+    """An intrinsic that reinterprets a `source` scalar's bits as a `target` scalar of the same width (LLVM
+    bitcast)."""
 
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], context.get_value_type(types.int32))
+    @intrinsic
+    def cast(typingctx, x):
+        if x != source:
+            return None
 
-    return types.int32(types.float32), codegen
+        def codegen(context, builder, sig, args):
+            return builder.bitcast(args[0], context.get_value_type(target))
+
+        return target(source), codegen
+
+    return cast
 
 
-@intrinsic
-def _bits_f32(typingctx, x):
-    """The float32 with the IEEE-754 bits of an int32 (LLVM bitcast)."""
-    if x != types.int32:
-        return None
-
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], context.get_value_type(types.float32))
-
-    return types.float32(types.int32), codegen
+_f32_bits = _bitcast(types.float32, types.int32)  # the IEEE-754 bits of a float32
+_bits_f32 = _bitcast(types.int32, types.float32)  # the float32 of those bits
 
 
 _PIO2_1 = 1.57079632673412561417e+00  # the first 33 bits of pi/2 (n * _PIO2_1 is exact for |n| < 2^20)
