@@ -404,14 +404,14 @@ class _CubeJob:
         if self.signal:
             self.sc, amp, az, self.tm, self.sensor_z = view
             self.amp = amp.astype(np.float32)
-            self.ant = _antenna(sensor, az)
-            pairs = self.ant.view(np.float32).reshape(len(az), -1)  # (re, im) per antenna
+            pairs = _antenna(sensor, az).view(np.float32).reshape(len(az), -1)  # (re, im) per antenna
             turned = np.empty_like(pairs)  # j times the phases: (-im, re)
             turned[:, 0::2], turned[:, 1::2] = -pairs[:, 1::2], pairs[:, 0::2]
             self.ant_pairs, self.ant_turned = np.ascontiguousarray(pairs), turned
             self.lam, self.beat = _wave(sensor)
             self.motion = self.sc.motion_arrays()
             self.phase0 = np.asarray(self.sc.phase, np.float64)
+            self.kernel_poly = _kernel_polynomials(NUFFT_KERNEL_WIDTH, self.beta)
         self.rngs = None
         if rng is not None:  # one generator per block, so that threads need not draw in order
             seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
@@ -446,7 +446,7 @@ class _CubeJob:
         with compiled_calls():
             kernels.spread_tones(*self.motion, self.amp, self.phase0, self.ant_pairs, self.ant_turned,
                     np.ascontiguousarray(self.tm[b0:b1]), float(self.sensor_z), float(self.beat),
-                    4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, _kernel_polynomials(w, self.beta),
+                    4 * np.pi / self.lam, self.sensor.n_samples // 2, grid, self.kernel_poly,
                     ext.view(np.float32).reshape(-1, 2 * nk), bc)
         ext = ext.reshape(self.n_ext, bc, nk)
         g = ext[w:w + grid]

@@ -445,8 +445,8 @@ def _by_quadrant(s, c, odd, even, sign_s, sign_c):
 
 @helper(inline_ir=True)
 def _quadrant(q):
-    """Integer factors of `_by_quadrant` (odd, even = 1 - odd, signs) for quadrant q (any integer; its value mod 4 counts): q odd, the sign of
-    the sine (+ for q = 0, 1) and of the cosine (+ for q = 0, 3)."""
+    """Integer factors of `_by_quadrant` for quadrant q (any integer; its value mod 4 counts): whether q is odd,
+    the sign of the sine (+ for q = 0, 1) and of the cosine (+ for q = 0, 3)."""
     return q & 1, 1 - 2 * ((q >> 1) & 1), 1 - 2 * ((q ^ (q >> 1)) & 1)
 
 
@@ -500,32 +500,33 @@ def normal_pair(a, b):
     return r * x, r * y
 
 
+@helper(inline_ir=True)
+def _philox_normals(out, counter0, k0, k1, scale):
+    """out (a whole number of fours of float32): the N(0, scale^2) samples of the counters counter0, counter0 + 1,
+    ..., in two vectorised passes: the words into `out` (as uint32), then each pair of words turned into two
+    samples in place."""
+    words = out.view(np.uint32)
+    for i in range(len(out) // 4):
+        c = np.uint64(counter0 + i)
+        a0, a1, a2, a3 = philox4x32(c & _LOW, c >> _SHIFT, np.uint64(0), np.uint64(0), k0, k1)
+        words[4 * i], words[4 * i + 1], words[4 * i + 2], words[4 * i + 3] = a0, a1, a2, a3
+    for p in range(len(out) // 2):
+        g0, g1 = normal_pair(np.uint64(words[2 * p]), np.uint64(words[2 * p + 1]))
+        out[2 * p], out[2 * p + 1] = g0 * scale, g1 * scale
+
+
 @kernel(F4_1D_C, I8, F8, vectorised=True)
 def fill_normal(out, key, std):
     """Fill `out` with i.i.d. N(0, std^2) samples: Philox4x32-10 under `key` (its 64 bits as the two key words)
-    at counters 0, 1, ..., four samples per counter (two `normal_pair`s, times std in float32). Two passes,
-    each vectorised: the words into `out` (as uint32), then each pair of words turned into two samples in
-    place."""
-    k0 = np.uint64(key) & _LOW
-    k1 = (np.uint64(key) >> _SHIFT) & _LOW
-    n = len(out)
-    n4 = -(-n // 4)
-    scale = _F(std)
-    words = out.view(np.uint32)
-    for i in range(n // 4):
-        a0, a1, a2, a3 = philox4x32(np.uint64(i) & _LOW, np.uint64(i) >> _SHIFT, np.uint64(0), np.uint64(0), k0, k1)
-        words[4 * i], words[4 * i + 1], words[4 * i + 2], words[4 * i + 3] = a0, a1, a2, a3
-    for p in range(2 * (n // 4)):
-        g0, g1 = normal_pair(np.uint64(words[2 * p]), np.uint64(words[2 * p + 1]))
-        out[2 * p], out[2 * p + 1] = g0 * scale, g1 * scale
-    if n % 4:  # the last counter's words, for the samples beyond the last whole four
-        i = n4 - 1
-        a0, a1, a2, a3 = philox4x32(np.uint64(i) & _LOW, np.uint64(i) >> _SHIFT, np.uint64(0), np.uint64(0), k0, k1)
-        g0, g1 = normal_pair(a0, a1)
-        g2, g3 = normal_pair(a2, a3)
-        tail = (g0 * scale, g1 * scale, g2 * scale, g3 * scale)
-        for j in range(4 * i, n):
-            out[j] = tail[j - 4 * i]
+    at counters 0, 1, ..., four samples per counter (two `normal_pair`s, times std in float32)."""
+    k0, k1 = np.uint64(key) & _LOW, (np.uint64(key) >> _SHIFT) & _LOW
+    n, scale = len(out), _F(std)
+    whole = n - n % 4
+    _philox_normals(out[:whole], 0, k0, k1, scale)
+    if whole < n:  # the last counter's samples beyond the last whole four
+        tail = np.empty(4, np.float32)
+        _philox_normals(tail, whole // 4, k0, k1, scale)
+        out[whole:] = tail[:n - whole]
 
 
 @helper(inline_ir=True)
