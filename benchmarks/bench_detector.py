@@ -27,6 +27,11 @@ from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
 
 
+#: test-time augmentation settings measured: name -> DetectConfig fields (views: `DetectConfig.views`)
+TTA = {"tta2": {"mirror_tta": True}, "tta6": {"mirror_tta": True, "rotation_tta_deg": (3.0,)},
+       "tta10": {"mirror_tta": True, "rotation_tta_deg": (3.0, 5.0)}}
+
+
 def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
     return median_ms(fn, repeats, warmup)
 
@@ -70,6 +75,11 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
     out["detector_frame_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
     det.detect = DetectConfig(0.3, bf16=True)
     out["detector_frame_bf16_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
+    for name, config in TTA.items():  # test-time augmentation: the network on every view, one batch
+        for bf16 in (False, True):
+            det.detect = DetectConfig(0.3, bf16=bf16, **config)
+            out[f"detector_frame_{name}{'_bf16' if bf16 else ''}_ms"] = _median_ms(lambda: det.update(pc, 0.0),
+                                                                                max(1, repeats // 4))
     out["detections"] = float(len(pc))
     # training throughput
     bev = BEVConfig()
@@ -111,6 +121,10 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "
                  f"{r['detector_frame_bf16_ms'] / base:11.1f}")
+    for name, config in TTA.items():
+        label = f"  with {len(DetectConfig(**config).views())}-view TTA (fp32 / bf16)"
+        fp32, bf16 = r[f"detector_frame_{name}_ms"], r[f"detector_frame_{name}_bf16_ms"]
+        lines.append(f"{label:48s} {fp32:9.2f} {fp32 / base:11.1f}   bf16 {bf16:.2f} ms")
     lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s, "
                  f"bfloat16 autocast {r['train_bf16_frames_per_s']:.1f} frames/s")
     return "\n".join(lines)

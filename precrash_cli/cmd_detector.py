@@ -95,6 +95,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     overrides = {field: value for given, field, value in flags if given}
     if args.score_threshold is not None:
         overrides["score_threshold"] = args.score_threshold
+    if args.rotation_tta:
+        overrides["rotation_tta_deg"] = tuple(args.rotation_tta)
     if overrides:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
@@ -303,6 +305,9 @@ def register(groups) -> None:
                    help="keep the network's heading (after the flip check) as it is (DetectConfig.refine_heading)")
     e.add_argument("--mirror-tta", action="store_true",
                    help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
+    e.add_argument("--rotation-tta", type=float, nargs="+", metavar="DEG",
+                   help="also merge views rotated about the sensor by +-DEG each (DetectConfig.rotation_tta_deg; "
+                        "two more network runs per angle, four with --mirror-tta)")
     e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)

@@ -4,7 +4,8 @@ Modules: config (presets), model, rotated (rotated IoU / NMS in torch), encoding
 encode / decode), anchors (k-means on rotated IoU), loss, data (HDF5 runs, augmentation),
 velocity (MLP; speed refined on the chassis's Doppler), heading (Doppler direction fix of
 180-degree flips; heading refined on the chassis's velocity profile), multipath (double-bounce ghost
-boxes), train (loop),
+boxes), views (mirror and rotation views of a frame, merging the boxes of several: test-time
+augmentation), train (loop),
 checkpoint (format, export), detector (`ComplexYOLODetector`), evaluate (the paper's
 Tables II-IV on recorded runs). Shipped weights: perception/weights/<sensor>.pt.
 """

@@ -5,7 +5,7 @@ and speeds (K,) in the sensor frame. Frames whose target truth is invalid or who
 centre lies outside the BEV region of interest are kept as negatives (no box).
 
 Augmentations act on the point cloud *before* projection so the radar geometry stays
-consistent:
+consistent (the views of `views`):
 
 - mirror about the x axis: y -> -y, azimuth -> -azimuth, heading -> -heading; the Doppler
   (radial velocity) is unchanged, because range and the radial component of every
@@ -30,6 +30,7 @@ import torch
 
 from perception.bev import BEVConfig, dilate, metre_to_pixel, project
 from perception.complexyolo.heading import ego_compensated_frames
+from perception.complexyolo.views import view_boxes, view_cloud, wrap_angle
 from perception.datasets.h5 import open_info, read_runs
 from perception.evaluation.runs import ego_motion_of_run
 from perception.sensors import get_sensor
@@ -61,10 +62,6 @@ class Augment:
             raise ValueError(f"max_rotation_deg must be in [0, 45], got {self.max_rotation_deg!r}")
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.arctan2(np.sin(a), np.cos(a))
-
-
 def sample_boxes(truth: np.ndarray, valid: bool, bev: BEVConfig) -> tuple[np.ndarray, np.ndarray]:
     """(boxes (K, 5), speeds (K,)) of one truth row; empty when invalid or off the image."""
     if not valid:
@@ -72,7 +69,7 @@ def sample_boxes(truth: np.ndarray, valid: bool, bev: BEVConfig) -> tuple[np.nda
     row, col = metre_to_pixel(truth["x"], truth["y"], bev)
     if not (0 <= row < bev.size[0] and 0 <= col < bev.size[1]):
         return np.zeros((0, 5)), np.zeros(0)
-    box = np.array([[truth["x"], truth["y"], truth["length"], truth["width"], _wrap(truth["heading"])]])
+    box = np.array([[truth["x"], truth["y"], truth["length"], truth["width"], wrap_angle(truth["heading"])]])
     return box, np.array([float(truth["speed"])])
 
 
@@ -98,21 +95,8 @@ def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment(
         sample = paste(sample, donors[int(rng.integers(len(donors)))]) or sample
     mirror = rng.random() < config.mirror_p
     theta = np.radians(rng.uniform(-config.max_rotation_deg, config.max_rotation_deg))
-    d = sample.pc.data.copy()
-    boxes = sample.boxes.copy()
-    if mirror:
-        d["y"] = -d["y"]
-        d["azimuth"] = -d["azimuth"]
-        boxes[:, 1] = -boxes[:, 1]
-        boxes[:, 4] = -boxes[:, 4]
-    c, s = np.cos(theta), np.sin(theta)
-    x, y = d["x"].copy(), d["y"].copy()
-    d["x"], d["y"] = c * x - s * y, s * x + c * y
-    d["azimuth"] = _wrap(d["azimuth"] + theta)
-    bx, by = boxes[:, 0].copy(), boxes[:, 1].copy()
-    boxes[:, 0], boxes[:, 1] = c * bx - s * by, s * bx + c * by
-    boxes[:, 4] = _wrap(boxes[:, 4] + theta)
-    return Sample(PointCloud(d, sample.pc.t), boxes, sample.speeds.copy(), sample.run_id, sample.family)
+    return Sample(view_cloud(sample.pc, mirror, theta), view_boxes(sample.boxes, mirror, theta), sample.speeds.copy(),
+                  sample.run_id, sample.family)
 
 
 def paste(sample: Sample, donor: Sample, clearance_m: float = 0.5) -> Sample | None:

@@ -3,6 +3,7 @@
 Pipeline per frame: optional input variant (a callable PointCloud -> PointCloud, e.g.
 the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.project` ->
 `bev.dilate` -> network (channels_last) -> E-RPN decode -> score threshold -> rotated NMS
+-> with test-time augmentation, the same for every view and the views' boxes merged (`views`)
 -> double-bounce ghost boxes dropped (`multipath.suppress_double_bounce`) -> heading direction
 from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
 -> velocity MLP -> speed and heading refined on the chassis's Doppler (`velocity.refine_speeds`,
@@ -47,6 +48,7 @@ from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.multipath import suppress_double_bounce
 from perception.complexyolo.rotated import rotated_nms
 from perception.complexyolo.velocity import VelocityMLP, refine_speeds
+from perception.complexyolo.views import merge_views, unview_boxes, view_cloud
 from perception.sensors import RadarSensor
 from perception.types import ObjectEstimate, PointCloud
 
@@ -74,6 +76,9 @@ class DetectConfig:
     resolve_heading: bool = True  # turn headings by pi that point against the Doppler motion
     bf16: bool = False  # network under bfloat16 autocast: faster on CPUs with AMX / AVX512-BF16 (README)
     mirror_tta: bool = False  # also run the image mirrored about the x axis and merge both views (`merge_views`)
+    # test-time views rotated about the sensor by +-each angle (deg), each mirrored too with mirror_tta;
+    # the network runs once per view and `views.merge_views` merges them (`detect_frames`)
+    rotation_tta_deg: tuple[float, ...] = ()
     suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
     refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
     refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
@@ -85,13 +90,35 @@ class DetectConfig:
             raise ValueError(f"nms_iou must be in [0, 1], got {self.nms_iou!r}")
         if int(self.max_candidates) < 1:
             raise ValueError(f"max_candidates must be >= 1, got {self.max_candidates!r}")
+        angles = self.rotation_tta_deg
+        if isinstance(angles, (int, float)) or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                                       and math.isfinite(a) and 0.0 < a <= 45.0 for a in angles):
+            raise ValueError(f"rotation_tta_deg must be a sequence of angles in (0, 45] deg, got {angles!r}")
+        object.__setattr__(self, "rotation_tta_deg", tuple(float(a) for a in angles))  # a list from a checkpoint
+
+    def views(self) -> list[tuple[bool, float]]:
+        """The test-time views (mirror, rotation rad) the network runs on, the frame itself first."""
+        angles = [0.0] + [sign * math.radians(a) for a in self.rotation_tta_deg for sign in (1.0, -1.0)]
+        return [(False, a) for a in angles] + ([(True, -a) for a in angles] if self.mirror_tta else [])
+
+
+def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
+                 detect: DetectConfig = DetectConfig()) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS, the
+    mirrored image's merged in with `detect.mirror_tta` (rotated views need the point cloud: `detect_frames`)."""
+    n = images.shape[0]
+    out = _view_boxes(model, images, bev, detect)
+    if detect.mirror_tta:
+        out = [merge_views([out[i], (unview_boxes(out[n + i][0], True, 0.0), out[n + i][1])], detect.score_threshold)
+               for i in range(n)]
+    return out
 
 
 @torch.inference_mode()
-def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
-                 detect: DetectConfig = DetectConfig()) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS."""
-    n = images.shape[0]
+def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect: DetectConfig
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Boxes and scores of every image after threshold and NMS, in the image's own coordinates; with
+    `detect.mirror_tta` those of the mirrored images follow, B more."""
     if detect.mirror_tta:  # y -> -y is a flip of the image columns (the origin sits between two columns)
         images = torch.cat([images, images.flip(-1)]).contiguous(memory_format=torch.channels_last)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
@@ -106,52 +133,7 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
             b, s = b[top], s[top]
         k = rotated_nms(b.float(), s.float(), detect.nms_iou)
         out.append((b[k].double().numpy(), s[k].double().numpy()))
-    if detect.mirror_tta:
-        out = [merge_views(*out[i], *_mirrored(*out[n + i]), detect.score_threshold) for i in range(n)]
     return out
-
-
-def _mirrored(boxes: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Boxes of the mirrored view in the original frame: y -> -y, heading -> -heading."""
-    b = boxes.copy()
-    b[:, 1], b[:, 4] = -b[:, 1], -b[:, 4]
-    return b, scores
-
-
-def merge_views(b1: np.ndarray, s1: np.ndarray, b2: np.ndarray, s2: np.ndarray, threshold: float,
-                gate_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Merge the boxes (K, 5: x, y, l, w, heading) and scores of two views of one frame (test-time
-    augmentation). Pairs closer than `gate_m` (centres; greedy, nearest first) become one box: centre and
-    size averaged, heading the circular mean when the two agree within 90 deg (else the better-scored
-    one's), score the mean. A box seen in one view only keeps half its score and stays if that reaches
-    `threshold`. The rule treats both views alike, so the merged detector is exactly mirror-equivariant."""
-    d = np.hypot(b1[:, None, 0] - b2[None, :, 0], b1[:, None, 1] - b2[None, :, 1])
-    used1, used2 = np.zeros(len(b1), bool), np.zeros(len(b2), bool)
-    rows, scores = [], []
-    for flat in np.argsort(d, axis=None, kind="stable"):
-        i, j = divmod(int(flat), len(b2))
-        if d[i, j] > gate_m:
-            break
-        if used1[i] or used2[j]:
-            continue
-        used1[i] = used2[j] = True
-        box = 0.5 * (b1[i] + b2[j])
-        dh = (b2[j, 4] - b1[i, 4] + math.pi) % (2 * math.pi) - math.pi
-        if abs(dh) <= 0.5 * math.pi:
-            box[4] = (b1[i, 4] + 0.5 * dh + math.pi) % (2 * math.pi) - math.pi
-        else:
-            box[4] = b1[i, 4] if s1[i] >= s2[j] else b2[j, 4]
-        rows.append(box)
-        scores.append(0.5 * (s1[i] + s2[j]))
-    for b, s, used in ((b1, s1, used1), (b2, s2, used2)):
-        for i in np.flatnonzero(~used & (0.5 * s >= threshold)):
-            rows.append(b[i])
-            scores.append(0.5 * s[i])
-    if not rows:
-        return np.zeros((0, 5)), np.zeros(0)
-    boxes, scores = np.array(rows), np.array(scores)
-    order = np.lexsort((boxes[:, 1], boxes[:, 0], -scores))
-    return boxes[order], scores[order]
 
 
 def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointCloud], bev: BEVConfig, dilation: int,
@@ -161,12 +143,21 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
     """The whole per-frame pipeline after any input variant, batched: (boxes (K, 5),
     scores (K,), speeds (K,) m/s) per point cloud. `sensor`: the set-up, for the mount yaws
     of multi-sensor clouds in the heading fix (None: one radar)."""
+    views = detect.views()
+    angles = [a for mirror, a in views if not mirror]  # a mirrored view is the flipped image of a rotated one
     out = []
     for k in range(0, len(pcs), batch_size):
         chunk = pcs[k:k + batch_size]
-        x = torch.from_numpy(np.stack([dilate(project(pc, config=bev), dilation) for pc in chunk]))
+        x = torch.from_numpy(np.stack([dilate(project(view_cloud(pc, False, a) if a else pc, config=bev), dilation)
+                                       for a in angles for pc in chunk]))
         x = x.contiguous(memory_format=torch.channels_last)
-        for pc, (boxes, scores) in zip(chunk, detect_boxes(model, x, bev, detect)):
+        found = _view_boxes(model, x, bev, detect)  # view-major: views[v] of chunk[i] at v * len(chunk) + i
+        n = len(chunk)
+        merged = [found[i] if len(views) == 1 else
+                  merge_views([(unview_boxes(found[v * n + i][0], mirror, a), found[v * n + i][1])
+                               for v, (mirror, a) in enumerate(views)], detect.score_threshold)
+                  for i in range(n)]
+        for pc, (boxes, scores) in zip(chunk, merged):
             if detect.suppress_ghosts and boxes.shape[0] > 1:
                 keep = suppress_double_bounce(boxes, scores, sensor)
                 boxes, scores = boxes[keep], scores[keep]

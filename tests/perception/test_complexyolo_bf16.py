@@ -52,55 +52,6 @@ def test_from_checkpoint_loads_a_file_once_per_version(tmp_path):
     np.testing.assert_array_equal(c.boxes(pc)[0], before)
 
 
-def _mirror(pc):
-    from perception.types import PointCloud
-
-    d = pc.data.copy()
-    d["y"], d["azimuth"] = -d["y"], -d["azimuth"]
-    return PointCloud(d, pc.t)
-
-
-def test_mirror_tta_makes_the_detector_mirror_equivariant():
-    det = ComplexYOLODetector.from_pretrained("rdl")
-    sim = RadarSimulator(RDL, "detection", seed=2)
-    cars = [VehicleTarget(9.0, 2.0, math.pi - 0.2, 20 / 3.6), VehicleTarget(13.0, -4.0, math.pi, 5.0, object_id=1)]
-    frames = [sim.scan(cars, t=0.05 * i) for i in range(4)]
-
-    def mirrored_gap(config):
-        det.detect = config
-        worst = 0.0
-        for (b, _, v), (bm, _, vm) in zip(det.frames(frames), det.frames([_mirror(pc) for pc in frames])):
-            assert len(b) == len(bm)
-            bm = bm[np.lexsort((bm[:, 1] * -1, bm[:, 0]))]
-            b = b[np.lexsort((b[:, 1], b[:, 0]))]
-            gap = np.abs(np.concatenate([b[:, 0] - bm[:, 0], b[:, 1] + bm[:, 1], b[:, 2:4].ravel() - bm[:, 2:4].ravel(),
-                                         np.angle(np.exp(1j * (b[:, 4] + bm[:, 4])))]))
-            worst = max(worst, float(gap.max(initial=0.0)))
-        return worst
-
-    plain = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=False))
-    tta = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=True))
-    assert tta < 1e-6 < plain  # the network alone is not equivariant; the merged views are
-    boxes = det.frames(frames)[0][0]  # and the merged detector still finds both cars
-    for car in cars:
-        assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
-
-
-def test_merge_views_rule():
-    from perception.complexyolo.detector import merge_views
-
-    a = np.array([[10.0, 1.0, 4.4, 1.8, 0.1], [20.0, 0.0, 4.0, 2.0, 0.0]])
-    b = np.array([[10.2, 1.2, 4.6, 1.8, 0.3], [5.0, 5.0, 4.0, 2.0, 1.0]])
-    boxes, scores = merge_views(a, np.array([0.9, 0.5]), b, np.array([0.7, 0.9]), threshold=0.3)
-    np.testing.assert_allclose(boxes[0], [10.1, 1.1, 4.5, 1.8, 0.2])  # the pair, averaged
-    np.testing.assert_allclose(scores, [0.8, 0.45])  # then the unmatched (5, 5) at half score; (20, 0) is dropped
-    np.testing.assert_allclose(boxes[1], b[1])
-    flipped = b.copy()
-    flipped[0, 4] = 0.1 + math.pi  # heading disagreement of 180 deg: the better-scored view's heading
-    boxes, _ = merge_views(a, np.array([0.9, 0.5]), flipped, np.array([0.7, 0.9]), threshold=0.3)
-    assert boxes[0, 4] == 0.1
-
-
 def test_detector_scenes_benchmark_reports_recalls(capsys):
     from benchmarks.detector_scenes import main, scenes
 

@@ -304,6 +304,7 @@ def test_cli_bench_detector_prints_ratios(capsys):
     assert "baseline: one 3->16 3x3 conv" in text and "small preset, channels_last" in text
     assert "frames/s" in text and "paper preset" not in text
     assert "bfloat16 autocast" in text and "DetectConfig(bf16=True)" in text
+    assert "with 2-view TTA" in text and "with 6-view TTA" in text and "with 10-view TTA" in text
 
 
 def test_cosine_learning_rate_schedule():

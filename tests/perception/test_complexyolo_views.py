@@ -1,0 +1,158 @@
+"""Views of a frame (mirror, rotation about the sensor) and test-time augmentation over them."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from perception.complexyolo import ComplexYOLODetector, DetectConfig
+from perception.complexyolo.views import (
+    merge_views,
+    unview_boxes,
+    view_boxes,
+    view_cloud,
+)
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.sensors import RDL
+
+
+@pytest.fixture(scope="module")
+def frames():
+    sim = RadarSimulator(RDL, "detection", seed=2)
+    cars = [VehicleTarget(9.0, 2.0, math.pi - 0.2, 20 / 3.6), VehicleTarget(13.0, -4.0, math.pi, 5.0, object_id=1)]
+    return cars, [sim.scan(cars, t=0.05 * i) for i in range(4)]
+
+
+@pytest.mark.parametrize("mirror, theta", [(False, 0.1), (True, -0.05), (True, 0.0)])
+def test_a_view_keeps_range_and_doppler_and_turns_the_geometry(frames, mirror, theta):
+    pc = frames[1][0]
+    v = view_cloud(pc, mirror, theta)
+    np.testing.assert_allclose(np.hypot(v.x, v.y), np.hypot(pc.x, pc.y), rtol=1e-12)
+    assert np.array_equal(v.doppler, pc.doppler) and np.array_equal(v.range, pc.range)
+    # the azimuth follows the moved points: it is still their bearing from the sensor
+    np.testing.assert_allclose(np.angle(np.exp(1j * (v.azimuth - np.arctan2(v.y, v.x)))), 0.0, atol=1e-6)
+    sign = -1.0 if mirror else 1.0
+    np.testing.assert_allclose(np.angle(np.exp(1j * (v.azimuth - (sign * pc.azimuth + theta)))), 0.0, atol=1e-12)
+
+
+def test_boxes_move_with_their_points_and_unview_undoes_view():
+    rng = np.random.default_rng(0)
+    boxes = np.column_stack([rng.uniform(-15, 15, (20, 2)), rng.uniform(1, 5, (20, 2)), rng.uniform(-3, 3, 20)])
+    for mirror in (False, True):
+        for theta in (0.0, 0.07, -0.3):
+            b = view_boxes(boxes, mirror, theta)
+            # the front of a box (centre + l/2 along the heading) lands on the front of the viewed box
+            front = boxes[:, :2] + 0.5 * boxes[:, 2:3] * np.column_stack([np.cos(boxes[:, 4]), np.sin(boxes[:, 4])])
+            y = -front[:, 1] if mirror else front[:, 1]
+            moved = np.column_stack([np.cos(theta) * front[:, 0] - np.sin(theta) * y,
+                                     np.sin(theta) * front[:, 0] + np.cos(theta) * y])
+            np.testing.assert_allclose(b[:, :2] + 0.5 * b[:, 2:3] * np.column_stack([np.cos(b[:, 4]), np.sin(b[:, 4])]),
+                                       moved, atol=1e-12)
+            back = unview_boxes(b, mirror, theta)
+            np.testing.assert_allclose(back[:, :4], boxes[:, :4], atol=1e-12)
+            np.testing.assert_allclose(np.angle(np.exp(1j * (back[:, 4] - boxes[:, 4]))), 0.0, atol=1e-12)
+
+
+def test_merge_views_rule():
+    a = np.array([[10.0, 1.0, 4.4, 1.8, 0.1], [20.0, 0.0, 4.0, 2.0, 0.0]])
+    b = np.array([[10.2, 1.2, 4.6, 1.8, 0.3], [5.0, 5.0, 4.0, 2.0, 1.0]])
+    boxes, scores = merge_views([(a, np.array([0.9, 0.5])), (b, np.array([0.7, 0.9]))], threshold=0.3)
+    np.testing.assert_allclose(boxes[0], [10.1, 1.1, 4.5, 1.8, 0.2])  # the pair, averaged
+    np.testing.assert_allclose(scores, [0.8, 0.45])  # then the unmatched (5, 5) at half score; (20, 0) is dropped
+    np.testing.assert_allclose(boxes[1], b[1])
+    flipped = b.copy()
+    flipped[0, 4] = 0.3 + math.pi  # 180 deg apart: the axis is still averaged, the direction is the better score's
+    boxes, _ = merge_views([(a, np.array([0.9, 0.5])), (flipped, np.array([0.7, 0.9]))], threshold=0.3)
+    assert boxes[0, 4] == pytest.approx(0.2, abs=1e-12)
+    boxes, _ = merge_views([(a, np.array([0.6, 0.5])), (flipped, np.array([0.7, 0.9]))], threshold=0.3)
+    assert boxes[0, 4] == pytest.approx(0.2 - math.pi, abs=1e-12)
+    # one view: the boxes as they are, best first
+    boxes, scores = merge_views([(b, np.array([0.7, 0.9]))], threshold=0.3)
+    np.testing.assert_array_equal(boxes, b[::-1])
+    np.testing.assert_array_equal(scores, [0.9, 0.7])
+    assert merge_views([(a[:0], np.zeros(0))], 0.3)[0].shape == (0, 5)
+
+
+def test_merge_views_direction_is_the_score_majority_and_groups_take_one_box_per_view():
+    car = np.array([8.0, -2.0, 4.5, 1.8, 1.0])
+    views = []
+    for k, (dx, flip, score) in enumerate([(0.0, False, 0.5), (0.1, True, 0.9), (-0.1, True, 0.8), (0.05, False, 0.6)]):
+        box = car + [dx, 0.0, 0.0, 0.0, math.pi if flip else 0.0]
+        near_duplicate = car + [0.3, 0.0, 0.0, 0.0, 0.0]  # a second box of view 0 near the car
+        views.append((np.array([box, near_duplicate]) if k == 0 else box[None], np.array([score, 0.31][:1 + (k == 0)])))
+    boxes, scores = merge_views(views, threshold=0.05)
+    assert boxes.shape == (2, 5)  # the car (one box per view), and view 0's second box on its own
+    np.testing.assert_allclose(boxes[0, :2], [8.0125, -2.0])
+    assert scores[0] == pytest.approx((0.5 + 0.9 + 0.8 + 0.6) / 4)
+    # two views (1.7) say 1 + pi, two (1.1) say 1: the group points along 1 + pi
+    assert np.angle(np.exp(1j * (boxes[0, 4] - (1.0 + math.pi)))) == pytest.approx(0.0, abs=1e-12)
+    assert scores[1] == pytest.approx(0.31 / 4)
+    assert merge_views(views, threshold=0.05, gate_m=0.02)[0].shape[0] == 5  # a gate too tight: none groups
+
+
+def test_merge_views_errors():
+    with pytest.raises(ValueError, match="at least one"):
+        merge_views([], 0.3)
+    with pytest.raises(ValueError, match="2 boxes but 1 scores"):
+        merge_views([(np.zeros((2, 5)), np.zeros(1))], 0.3)
+    with pytest.raises(ValueError, match="gate_m"):
+        merge_views([(np.zeros((0, 5)), np.zeros(0))], 0.3, gate_m=0.0)
+
+
+def test_detect_config_views_and_errors():
+    assert DetectConfig().views() == [(False, 0.0)]
+    assert DetectConfig(mirror_tta=True).views() == [(False, 0.0), (True, -0.0)]
+    views = DetectConfig(mirror_tta=True, rotation_tta_deg=[3]).views()  # a list, as read from a checkpoint
+    a = math.radians(3.0)
+    assert views == [(False, 0.0), (False, a), (False, -a), (True, -0.0), (True, -a), (True, a)]
+    assert DetectConfig(rotation_tta_deg=[3]).rotation_tta_deg == (3.0,)
+    for bad in (3.0, (0.0,), (-2.0,), (50.0,), (math.nan,), (True,), ("3",)):
+        with pytest.raises(ValueError, match="rotation_tta_deg"):
+            DetectConfig(rotation_tta_deg=bad)
+
+
+def _mirror(pc):
+    return view_cloud(pc, True, 0.0)
+
+
+@pytest.mark.parametrize("rotations", [(), (3.0,)])
+def test_mirror_tta_makes_the_detector_mirror_equivariant(frames, rotations):
+    cars, frames = frames
+    det = ComplexYOLODetector.from_pretrained("rdl")
+
+    def mirrored_gap(config):
+        det.detect = config
+        worst = 0.0
+        for (b, _, v), (bm, _, vm) in zip(det.frames(frames), det.frames([_mirror(pc) for pc in frames])):
+            assert len(b) == len(bm)
+            bm = bm[np.lexsort((bm[:, 1] * -1, bm[:, 0]))]
+            b = b[np.lexsort((b[:, 1], b[:, 0]))]
+            gap = np.abs(np.concatenate([b[:, 0] - bm[:, 0], b[:, 1] + bm[:, 1], b[:, 2:4].ravel() - bm[:, 2:4].ravel(),
+                                         np.angle(np.exp(1j * (b[:, 4] + bm[:, 4])))]))
+            worst = max(worst, float(gap.max(initial=0.0)))
+        return worst
+
+    plain = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=False, rotation_tta_deg=rotations))
+    tta = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=True, rotation_tta_deg=rotations))
+    assert tta < 1e-6 < plain  # the network alone is not equivariant; the merged views are
+    boxes = det.frames(frames)[0][0]  # and the merged detector still finds both cars
+    for car in cars:
+        assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
+
+
+def test_rotation_tta_merges_the_rotated_frames_own_detections(frames):
+    # the views are the rotated frames run on their own, turned back, and merged
+    cars, frames = frames
+    plain = dataclasses.replace(DetectConfig(), suppress_ghosts=False, resolve_heading=False, refine_heading=False)
+    det = ComplexYOLODetector.from_pretrained("rdl", detect=plain)
+    a = math.radians(4.0)
+    own = {t: det.frames([view_cloud(pc, False, t) for pc in frames]) for t in (0.0, a, -a)}
+    det.detect = dataclasses.replace(plain, rotation_tta_deg=(4.0,))
+    for i, (boxes, scores, _) in enumerate(det.frames(frames)):
+        views = [(unview_boxes(own[t][i][0], False, t), own[t][i][1]) for t in (0.0, a, -a)]
+        expected, expected_scores = merge_views(views, plain.score_threshold)
+        np.testing.assert_allclose(boxes, expected, atol=1e-9)
+        np.testing.assert_allclose(scores, expected_scores, atol=1e-9)
+        for car in cars:
+            assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
