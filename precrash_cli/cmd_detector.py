@@ -97,6 +97,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         overrides["score_threshold"] = args.score_threshold
     if args.rotation_tta:
         overrides["rotation_tta_deg"] = tuple(args.rotation_tta)
+    if args.tta_view_threshold is not None:
+        overrides["tta_view_threshold"] = args.tta_view_threshold
     if overrides:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
@@ -308,6 +310,9 @@ def register(groups) -> None:
     e.add_argument("--rotation-tta", type=float, nargs="+", metavar="DEG",
                    help="also merge views rotated about the sensor by +-DEG each (DetectConfig.rotation_tta_deg; "
                         "two more network runs per angle, four with --mirror-tta)")
+    e.add_argument("--tta-view-threshold", type=float, metavar="SCORE",
+                   help="with TTA, the score a view's box needs to join the merge (DetectConfig.tta_view_threshold; "
+                        "default: the score threshold, which the merged score must reach)")
     e.add_argument("--json", help="also write the metrics as JSON (perception.evaluation format)")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)

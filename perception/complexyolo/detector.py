@@ -79,6 +79,9 @@ class DetectConfig:
     # test-time views rotated about the sensor by +-each angle (deg), each mirrored too with mirror_tta;
     # the network runs once per view and `views.merge_views` merges them (`detect_frames`)
     rotation_tta_deg: tuple[float, ...] = ()
+    # with several views: the score a view's box needs to join the merge (None: score_threshold); the
+    # merged score must still reach score_threshold. Lower, a car some views miss keeps its box (README)
+    tta_view_threshold: float | None = None
     suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
     refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
     refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
@@ -90,6 +93,9 @@ class DetectConfig:
             raise ValueError(f"nms_iou must be in [0, 1], got {self.nms_iou!r}")
         if int(self.max_candidates) < 1:
             raise ValueError(f"max_candidates must be >= 1, got {self.max_candidates!r}")
+        if self.tta_view_threshold is not None and not (isinstance(self.tta_view_threshold, (int, float))
+                                                        and 0.0 < self.tta_view_threshold < 1.0):
+            raise ValueError(f"tta_view_threshold must be None or in (0, 1), got {self.tta_view_threshold!r}")
         angles = self.rotation_tta_deg
         if isinstance(angles, (int, float)) or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
                                                        and math.isfinite(a) and 0.0 < a <= 45.0 for a in angles):
@@ -100,6 +106,11 @@ class DetectConfig:
         """The test-time views (mirror, rotation rad) the network runs on, the frame itself first."""
         angles = [0.0] + [sign * math.radians(a) for a in self.rotation_tta_deg for sign in (1.0, -1.0)]
         return [(False, a) for a in angles] + ([(True, -a) for a in angles] if self.mirror_tta else [])
+
+    def view_threshold(self) -> float:
+        """The score a box of one view needs (before any merge)."""
+        several = self.mirror_tta or self.rotation_tta_deg
+        return self.tta_view_threshold if several and self.tta_view_threshold is not None else self.score_threshold
 
 
 def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
@@ -125,8 +136,9 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
         heads = model(images)
     boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
     out = []
+    threshold = detect.view_threshold()
     for b, s in zip(boxes, scores):
-        keep = s >= detect.score_threshold
+        keep = s >= threshold
         b, s = b[keep], s[keep]
         if s.numel() > detect.max_candidates:
             top = s.topk(detect.max_candidates).indices

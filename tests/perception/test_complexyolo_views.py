@@ -110,6 +110,13 @@ def test_detect_config_views_and_errors():
     for bad in (3.0, (0.0,), (-2.0,), (50.0,), (math.nan,), (True,), ("3",)):
         with pytest.raises(ValueError, match="rotation_tta_deg"):
             DetectConfig(rotation_tta_deg=bad)
+    # the per-view threshold applies only where there are several views
+    assert DetectConfig(tta_view_threshold=0.1).view_threshold() == 0.3
+    assert DetectConfig(mirror_tta=True, tta_view_threshold=0.1).view_threshold() == 0.1
+    assert DetectConfig(rotation_tta_deg=(3.0,)).view_threshold() == 0.3
+    for bad in (0.0, 1.0, "0.1", math.nan):
+        with pytest.raises(ValueError, match="tta_view_threshold"):
+            DetectConfig(tta_view_threshold=bad)
 
 
 def _mirror(pc):
@@ -141,14 +148,16 @@ def test_mirror_tta_makes_the_detector_mirror_equivariant(frames, rotations):
         assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
 
 
-def test_rotation_tta_merges_the_rotated_frames_own_detections(frames):
-    # the views are the rotated frames run on their own, turned back, and merged
+@pytest.mark.parametrize("view_threshold", [None, 0.1])
+def test_rotation_tta_merges_the_rotated_frames_own_detections(frames, view_threshold):
+    # the views are the rotated frames run on their own (from the view threshold on), turned back, and merged
     cars, frames = frames
     plain = dataclasses.replace(DetectConfig(), suppress_ghosts=False, resolve_heading=False, refine_heading=False)
-    det = ComplexYOLODetector.from_pretrained("rdl", detect=plain)
+    det = ComplexYOLODetector.from_pretrained("rdl", detect=dataclasses.replace(
+        plain, score_threshold=view_threshold or plain.score_threshold))
     a = math.radians(4.0)
     own = {t: det.frames([view_cloud(pc, False, t) for pc in frames]) for t in (0.0, a, -a)}
-    det.detect = dataclasses.replace(plain, rotation_tta_deg=(4.0,))
+    det.detect = dataclasses.replace(plain, rotation_tta_deg=(4.0,), tta_view_threshold=view_threshold)
     for i, (boxes, scores, _) in enumerate(det.frames(frames)):
         views = [(unview_boxes(own[t][i][0], False, t), own[t][i][1]) for t in (0.0, a, -a)]
         expected, expected_scores = merge_views(views, plain.score_threshold)
