@@ -25,8 +25,9 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import numbers
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,24 +94,26 @@ class DetectConfig:
             raise ValueError(f"nms_iou must be in [0, 1], got {self.nms_iou!r}")
         if int(self.max_candidates) < 1:
             raise ValueError(f"max_candidates must be >= 1, got {self.max_candidates!r}")
-        if self.tta_view_threshold is not None and not (isinstance(self.tta_view_threshold, (int, float))
-                                                        and 0.0 < self.tta_view_threshold < 1.0):
-            raise ValueError(f"tta_view_threshold must be None or in (0, 1), got {self.tta_view_threshold!r}")
+        v = self.tta_view_threshold
+        if v is not None and not (isinstance(v, numbers.Real) and not isinstance(v, bool) and 0.0 < v < 1.0):
+            raise ValueError(f"tta_view_threshold must be None or in (0, 1), got {v!r}")
         angles = self.rotation_tta_deg
-        if isinstance(angles, (int, float)) or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                                                       and math.isfinite(a) and 0.0 < a <= 45.0 for a in angles):
+        if isinstance(angles, (str, bytes)) or not isinstance(angles, Iterable):
             raise ValueError(f"rotation_tta_deg must be a sequence of angles in (0, 45] deg, got {angles!r}")
-        object.__setattr__(self, "rotation_tta_deg", tuple(float(a) for a in angles))  # a list from a checkpoint
+        angles = tuple(angles)  # a list from a checkpoint, or any iterable
+        if not all(isinstance(a, numbers.Real) and not isinstance(a, bool) and math.isfinite(a) and 0.0 < a <= 45.0
+                   for a in angles) or len(set(angles)) < len(angles):
+            raise ValueError(f"rotation_tta_deg must be distinct angles in (0, 45] deg, got {angles!r}")
+        object.__setattr__(self, "rotation_tta_deg", tuple(float(a) for a in angles))
 
     def views(self) -> list[tuple[bool, float]]:
         """The test-time views (mirror, rotation rad) the network runs on, the frame itself first."""
         angles = [0.0] + [sign * math.radians(a) for a in self.rotation_tta_deg for sign in (1.0, -1.0)]
         return [(False, a) for a in angles] + ([(True, -a) for a in angles] if self.mirror_tta else [])
 
-    def view_threshold(self) -> float:
-        """The score a box of one view needs (before any merge)."""
-        several = self.mirror_tta or self.rotation_tta_deg
-        return self.tta_view_threshold if several and self.tta_view_threshold is not None else self.score_threshold
+    def view_threshold(self, merging: bool) -> float:
+        """The score a box of one view needs: `tta_view_threshold` where views are merged, else `score_threshold`."""
+        return self.tta_view_threshold if merging and self.tta_view_threshold is not None else self.score_threshold
 
 
 def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
@@ -118,7 +121,7 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
     """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS, the
     mirrored image's merged in with `detect.mirror_tta` (rotated views need the point cloud: `detect_frames`)."""
     n = images.shape[0]
-    out = _view_boxes(model, images, bev, detect)
+    out = _view_boxes(model, images, bev, detect, detect.view_threshold(detect.mirror_tta))
     if detect.mirror_tta:
         out = [merge_views([out[i], (unview_boxes(out[n + i][0], True, 0.0), out[n + i][1])], detect.score_threshold)
                for i in range(n)]
@@ -126,9 +129,9 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
 
 
 @torch.inference_mode()
-def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect: DetectConfig
+def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect: DetectConfig, threshold: float
                 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Boxes and scores of every image after threshold and NMS, in the image's own coordinates; with
+    """Boxes and scores of every image after `threshold` and NMS, in the image's own coordinates; with
     `detect.mirror_tta` those of the mirrored images follow, B more."""
     if detect.mirror_tta:  # y -> -y is a flip of the image columns (the origin sits between two columns)
         images = torch.cat([images, images.flip(-1)]).contiguous(memory_format=torch.channels_last)
@@ -136,7 +139,6 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
         heads = model(images)
     boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
     out = []
-    threshold = detect.view_threshold()
     for b, s in zip(boxes, scores):
         keep = s >= threshold
         b, s = b[keep], s[keep]
@@ -163,7 +165,8 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
         x = torch.from_numpy(np.stack([dilate(project(view_cloud(pc, False, a) if a else pc, config=bev), dilation)
                                        for a in angles for pc in chunk]))
         x = x.contiguous(memory_format=torch.channels_last)
-        found = _view_boxes(model, x, bev, detect)  # view-major: views[v] of chunk[i] at v * len(chunk) + i
+        # view-major: views[v] of chunk[i] at v * len(chunk) + i
+        found = _view_boxes(model, x, bev, detect, detect.view_threshold(len(views) > 1))
         n = len(chunk)
         merged = [found[i] if len(views) == 1 else
                   merge_views([(unview_boxes(found[v * n + i][0], mirror, a), found[v * n + i][1])

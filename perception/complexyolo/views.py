@@ -12,6 +12,7 @@ runs the network on several and merges their boxes with `merge_views`.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -75,7 +76,7 @@ def merge_views(views: Sequence[tuple[np.ndarray, np.ndarray]], threshold: float
     mirror pairs give a mirror-equivariant detector. Returns (boxes, scores), best first."""
     if not views:
         raise ValueError("views must hold at least one (boxes, scores) pair")
-    if not (isinstance(gate_m, (int, float)) and math.isfinite(gate_m) and gate_m > 0):
+    if not (isinstance(gate_m, numbers.Real) and math.isfinite(gate_m) and gate_m > 0):
         raise ValueError(f"gate_m must be a finite number > 0, got {gate_m!r}")
     boxes = [np.asarray(b, dtype=np.float64).reshape(-1, 5) for b, _ in views]
     scores = [np.asarray(s, dtype=np.float64).reshape(-1) for _, s in views]
@@ -96,7 +97,7 @@ def merge_views(views: Sequence[tuple[np.ndarray, np.ndarray]], threshold: float
             if w == v or not len(boxes[w]):
                 continue
             d = np.hypot(boxes[w][:, 0] - seed[0], boxes[w][:, 1] - seed[1])
-            d[used[w]] = np.inf
+            d[used[w] | ~np.isfinite(d)] = np.inf  # a box with a NaN centre joins nothing
             j = int(np.argmin(d))
             if d[j] <= gate_m:
                 used[w][j] = True

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from perception.complexyolo import ComplexYOLODetector, DetectConfig
 from perception.complexyolo.views import (
@@ -91,6 +92,23 @@ def test_merge_views_direction_is_the_score_majority_and_groups_take_one_box_per
     assert merge_views(views, threshold=0.05, gate_m=0.02)[0].shape[0] == 5  # a gate too tight: none groups
 
 
+def test_merge_views_direction_follows_the_majority_against_the_seed():
+    car = np.array([8.0, -2.0, 4.5, 1.8, 0.0])
+    back = car + [0.0, 0.0, 0.0, 0.0, math.pi]
+    views = [(car[None], np.array([0.9])), (back[None], np.array([0.6])), (back[None], np.array([0.6]))]
+    boxes, scores = merge_views(views, threshold=0.1)
+    assert np.angle(np.exp(1j * (boxes[0, 4] - math.pi))) == pytest.approx(0.0, abs=1e-12)  # 1.2 against 0.9
+    assert scores[0] == pytest.approx(0.7)
+
+
+def test_merge_views_a_nan_box_joins_nothing():
+    a = np.array([[10.0, 0.0, 4.5, 1.8, 0.0]])
+    b = np.array([[np.nan, np.nan, 4.5, 1.8, 0.0], [10.1, 0.0, 4.5, 1.8, 0.0]])
+    boxes, scores = merge_views([(a, np.array([0.9])), (b, np.array([0.2, 0.9]))], threshold=0.3)
+    assert boxes.shape == (1, 5) and scores[0] == pytest.approx(0.9)
+    np.testing.assert_allclose(boxes[0, :2], [10.05, 0.0])
+
+
 def test_merge_views_errors():
     with pytest.raises(ValueError, match="at least one"):
         merge_views([], 0.3)
@@ -107,16 +125,49 @@ def test_detect_config_views_and_errors():
     a = math.radians(3.0)
     assert views == [(False, 0.0), (False, a), (False, -a), (True, -0.0), (True, -a), (True, a)]
     assert DetectConfig(rotation_tta_deg=[3]).rotation_tta_deg == (3.0,)
-    for bad in (3.0, (0.0,), (-2.0,), (50.0,), (math.nan,), (True,), ("3",)):
+    assert DetectConfig(rotation_tta_deg=iter([np.float32(3.0), 5])).rotation_tta_deg == (3.0, 5.0)
+    for bad in (3.0, None, "3", (0.0,), (-2.0,), (50.0,), (math.nan,), (True,), ("3",), (3.0, 3)):
         with pytest.raises(ValueError, match="rotation_tta_deg"):
             DetectConfig(rotation_tta_deg=bad)
-    # the per-view threshold applies only where there are several views
-    assert DetectConfig(tta_view_threshold=0.1).view_threshold() == 0.3
-    assert DetectConfig(mirror_tta=True, tta_view_threshold=0.1).view_threshold() == 0.1
-    assert DetectConfig(rotation_tta_deg=(3.0,)).view_threshold() == 0.3
+    # the per-view threshold applies only where views are merged
+    assert DetectConfig(tta_view_threshold=0.1).view_threshold(merging=False) == 0.3
+    assert DetectConfig(tta_view_threshold=np.float32(0.25)).view_threshold(merging=True) == 0.25
+    assert DetectConfig().view_threshold(merging=True) == 0.3
     for bad in (0.0, 1.0, "0.1", math.nan):
         with pytest.raises(ValueError, match="tta_view_threshold"):
             DetectConfig(tta_view_threshold=bad)
+
+
+def test_tta_view_threshold_lets_views_below_the_score_threshold_join(frames, monkeypatch):
+    # rotated views made weak (scores halved, all under the 0.5 threshold): without a lower view threshold
+    # a group holds the plain view only and scores at most 1/3; with views from 0.1 it scores 2/3 of the car's
+    import perception.complexyolo.detector as detector
+
+    decode, factor = detector.decode, {"rotated": 0.5}
+
+    def weak(*args, **kwargs):
+        boxes, scores = decode(*args, **kwargs)
+        n = len(scores) // 3  # images view-major: the plain view of every frame first
+        return boxes, [s * (1.0 if k < n else factor["rotated"]) for k, s in enumerate(scores)]
+
+    monkeypatch.setattr(detector, "decode", weak)
+    cars, frames = frames
+    det = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(score_threshold=0.5, rotation_tta_deg=(3.0,)))
+    assert all(len(b) == 0 for b, _, _ in det.frames(frames))
+    det.detect = dataclasses.replace(det.detect, tta_view_threshold=0.1)
+    for boxes, scores, _ in det.frames(frames):
+        assert np.all(scores >= 0.5)
+        for car in cars:
+            assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
+    # detect_boxes merges the mirror only: with rotations alone it runs one view, cut at the score threshold
+    from perception.bev import dilate, project
+
+    image = torch.from_numpy(np.stack([dilate(project(frames[0], config=det.bev), det.dilation)]))
+    image = image.contiguous(memory_format=torch.channels_last)  # one image: the stub halves its scores
+    ((boxes, _),) = detector.detect_boxes(det.model, image, det.bev, det.detect)
+    assert len(boxes) == 0  # not cut at 0.1
+    ((boxes, _),) = detector.detect_boxes(det.model, image, det.bev, dataclasses.replace(det.detect, score_threshold=0.2))
+    assert len(boxes) >= 2  # the two cars are there at half score
 
 
 def _mirror(pc):
@@ -148,18 +199,18 @@ def test_mirror_tta_makes_the_detector_mirror_equivariant(frames, rotations):
         assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
 
 
-@pytest.mark.parametrize("view_threshold", [None, 0.1])
-def test_rotation_tta_merges_the_rotated_frames_own_detections(frames, view_threshold):
-    # the views are the rotated frames run on their own (from the view threshold on), turned back, and merged
+@pytest.mark.parametrize("mirror", [False, True])
+def test_tta_merges_the_views_own_detections(frames, mirror):
+    # every view is the viewed frame run on its own, turned back; the detector merges exactly those
     cars, frames = frames
     plain = dataclasses.replace(DetectConfig(), suppress_ghosts=False, resolve_heading=False, refine_heading=False)
-    det = ComplexYOLODetector.from_pretrained("rdl", detect=dataclasses.replace(
-        plain, score_threshold=view_threshold or plain.score_threshold))
-    a = math.radians(4.0)
-    own = {t: det.frames([view_cloud(pc, False, t) for pc in frames]) for t in (0.0, a, -a)}
-    det.detect = dataclasses.replace(plain, rotation_tta_deg=(4.0,), tta_view_threshold=view_threshold)
+    det = ComplexYOLODetector.from_pretrained("rdl", detect=plain)
+    tta = dataclasses.replace(plain, rotation_tta_deg=(4.0,), mirror_tta=mirror)
+    own = {view: det.frames([view_cloud(pc, *view) for pc in frames]) for view in tta.views()}
+    assert len(own) == (6 if mirror else 3)
+    det.detect = tta
     for i, (boxes, scores, _) in enumerate(det.frames(frames)):
-        views = [(unview_boxes(own[t][i][0], False, t), own[t][i][1]) for t in (0.0, a, -a)]
+        views = [(unview_boxes(own[view][i][0], *view), own[view][i][1]) for view in tta.views()]
         expected, expected_scores = merge_views(views, plain.score_threshold)
         np.testing.assert_allclose(boxes, expected, atol=1e-9)
         np.testing.assert_allclose(scores, expected_scores, atol=1e-9)
