@@ -107,14 +107,21 @@ register_perceiver("imm-eot", _tracker_factory("imm-eot"), needs_pointcloud=True
 # the variants transform the input at run time (perception.microdoppler.make_variant), the
 # model being the one trained on native data, as in the paper.
 
-def _complexyolo_factory(variant: str, weights_suffix: str = "") -> Callable[[PerceptionContext], Perceiver]:
+def _complexyolo_factory(variant: str, weights_suffix: str = "", **detect: object
+                         ) -> Callable[[PerceptionContext], Perceiver]:
+    """`detect`: DetectConfig fields set over the checkpoint's."""
     def make(ctx: PerceptionContext) -> Perceiver:
+        import dataclasses
+
         from perception.complexyolo.detector import ComplexYOLODetector, pretrained_path
 
         # FileNotFoundError naming the missing file, what exists and the training command
         path = pretrained_path(ctx.sensor.name + weights_suffix)
-        return ComplexYOLODetector.from_checkpoint(
+        det = ComplexYOLODetector.from_checkpoint(
             path, variant=variant, seed=int(ctx.rng.integers(2**31)), sensor=ctx.sensor, ego_motion=ctx.ego_motion)
+        if detect:
+            det.detect = dataclasses.replace(det.detect, **detect)
+        return det
 
     return make
 
@@ -127,3 +134,6 @@ register_perceiver("complexyolo-wheelext", _complexyolo_factory("wheelext"), nee
                    doc="ComplexYOLO on the WheelExt variant (wheel detections removed at run time)")
 register_perceiver("complexyolo-nodil", _complexyolo_factory("native", "-nodil"), needs_pointcloud=True,
                    doc="ComplexYOLO trained and run without radar-image dilation (weights <sensor>-nodil.pt)")
+register_perceiver("complexyolo-tta", _complexyolo_factory("native", mirror_tta=True, rotation_tta_deg=(3.0, 5.0)),
+                   needs_pointcloud=True,
+                   doc="ComplexYOLO with test-time augmentation: 10 views (mirror, +-3, +-5 deg), 10 network runs")

@@ -12,7 +12,7 @@ import perception.complexyolo.detector as detmod
 import precrash_env  # noqa: F401
 from precrash_env.perceivers import perceiver_names, perceiver_spec
 
-NAMES = ("complexyolo", "complexyolo-chassis", "complexyolo-wheelext", "complexyolo-nodil")
+NAMES = ("complexyolo", "complexyolo-chassis", "complexyolo-wheelext", "complexyolo-nodil", "complexyolo-tta")
 
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
@@ -46,7 +46,7 @@ def _steps_and_frames_near_the_target(env) -> tuple[int, int]:
     return steps, near
 
 
-@pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-wheelext", "complexyolo-nodil"])
+@pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-wheelext", "complexyolo-nodil", "complexyolo-tta"])
 def test_overlap_episode_with_the_detector_rdl(perception):
     # a target 20 km/h, 1.5 s from contact: inside the 20 m BEV image from the first frame
     config = {"sensor": "rdl", "perception": perception, "max_duration_s": 1.0,
@@ -58,6 +58,7 @@ def test_overlap_episode_with_the_detector_rdl(perception):
     assert type(base.perceiver).__name__ == "ComplexYOLODetector"
     assert base.perceiver.variant_name == ("wheelext" if perception.endswith("wheelext") else "native")
     assert base.perceiver.dilation == (1 if perception.endswith("nodil") else 3)
+    assert len(base.perceiver.detect.views()) == (10 if perception.endswith("tta") else 1)
     steps, near = _steps_and_frames_near_the_target(env)
     assert steps >= 5
     assert near >= steps // 2  # the shipped weights find the target in the env's own radar frames
