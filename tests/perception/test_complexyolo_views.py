@@ -166,7 +166,8 @@ def test_tta_view_threshold_lets_views_below_the_score_threshold_join(frames, mo
     image = image.contiguous(memory_format=torch.channels_last)  # one image: the stub halves its scores
     ((boxes, _),) = detector.detect_boxes(det.model, image, det.bev, det.detect)
     assert len(boxes) == 0  # not cut at 0.1
-    ((boxes, _),) = detector.detect_boxes(det.model, image, det.bev, dataclasses.replace(det.detect, score_threshold=0.2))
+    lower = dataclasses.replace(det.detect, score_threshold=0.2)
+    ((boxes, _),) = detector.detect_boxes(det.model, image, det.bev, lower)
     assert len(boxes) >= 2  # the two cars are there at half score
 
 
