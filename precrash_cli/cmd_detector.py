@@ -109,6 +109,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
             detect = dataclasses.replace(ref, **overrides)
         except ValueError as err:
             raise SystemExit(f"{name}: {err}") from None
+        if args.tta_view_threshold is not None and len(detect.views()) == 1:
+            raise SystemExit(f"{name}: --tta-view-threshold needs views to merge (--mirror-tta or --rotation-tta)")
 
     def make(variant, dilation):
         kw = dict(variant=variant, dilation=dilation, sensor=sensor, detect=detect)

@@ -8,7 +8,7 @@ the radar frame of every cycle; the oracle reads ground truth instead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -111,8 +111,6 @@ def _complexyolo_factory(variant: str, weights_suffix: str = "", **detect: objec
                          ) -> Callable[[PerceptionContext], Perceiver]:
     """`detect`: DetectConfig fields set over the checkpoint's."""
     def make(ctx: PerceptionContext) -> Perceiver:
-        import dataclasses
-
         from perception.complexyolo.detector import ComplexYOLODetector, pretrained_path
 
         # FileNotFoundError naming the missing file, what exists and the training command
@@ -120,7 +118,7 @@ def _complexyolo_factory(variant: str, weights_suffix: str = "", **detect: objec
         det = ComplexYOLODetector.from_checkpoint(
             path, variant=variant, seed=int(ctx.rng.integers(2**31)), sensor=ctx.sensor, ego_motion=ctx.ego_motion)
         if detect:
-            det.detect = dataclasses.replace(det.detect, **detect)
+            det.detect = replace(det.detect, **detect)
         return det
 
     return make

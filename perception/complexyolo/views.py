@@ -27,29 +27,25 @@ def wrap_angle(a):
     return np.arctan2(np.sin(a), np.cos(a))
 
 
+def _view(x, y, angle, mirror: bool, theta: float):
+    """(x, y, angle) of points or boxes seen in view (mirror, theta); new arrays, the given ones unchanged."""
+    if mirror:
+        y, angle = -y, -angle
+    c, s = np.cos(theta), np.sin(theta)
+    return c * x - s * y, s * x + c * y, wrap_angle(angle + theta)
+
+
 def view_cloud(pc: PointCloud, mirror: bool, theta: float) -> PointCloud:
     """The point cloud seen in view (mirror, theta): x, y, azimuth changed; every other field kept."""
     d = pc.data.copy()
-    if mirror:
-        d["y"] = -d["y"]
-        d["azimuth"] = -d["azimuth"]
-    c, s = np.cos(theta), np.sin(theta)
-    x, y = d["x"].copy(), d["y"].copy()
-    d["x"], d["y"] = c * x - s * y, s * x + c * y
-    d["azimuth"] = wrap_angle(d["azimuth"] + theta)
+    d["x"], d["y"], d["azimuth"] = _view(d["x"], d["y"], d["azimuth"], mirror, theta)
     return PointCloud(d, pc.t)
 
 
 def view_boxes(boxes: np.ndarray, mirror: bool, theta: float) -> np.ndarray:
     """Boxes (K, 5: x, y, length, width, heading) seen in view (mirror, theta); a new array."""
     b = np.array(boxes, dtype=np.float64).reshape(-1, 5)
-    if mirror:
-        b[:, 1] = -b[:, 1]
-        b[:, 4] = -b[:, 4]
-    c, s = np.cos(theta), np.sin(theta)
-    x, y = b[:, 0].copy(), b[:, 1].copy()
-    b[:, 0], b[:, 1] = c * x - s * y, s * x + c * y
-    b[:, 4] = wrap_angle(b[:, 4] + theta)
+    b[:, 0], b[:, 1], b[:, 4] = _view(b[:, 0], b[:, 1], b[:, 4], mirror, theta)
     return b
 
 

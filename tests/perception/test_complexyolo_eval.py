@@ -117,13 +117,16 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
         main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--score-threshold", "1.5"])
     out = tmp_path / "m.json"
     assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--bf16", "--mirror-tta",
-                 "--rotation-tta", "3", "--tta-view-threshold", "0.005", "--no-speed-refinement", "--no-heading-refinement", "--threads", "1",
+                 "--rotation-tta", "3", "--tta-view-threshold", "0.005", "--no-speed-refinement",
+                 "--no-heading-refinement", "--threads", "1",
                  "--json", str(out)]) == 0
     detect = json.loads(out.read_text())["meta"]["detect"]
     assert detect["bf16"] is True and detect["mirror_tta"] is True and detect["score_threshold"] == 0.01
     assert detect["rotation_tta_deg"] == [3.0] and detect["tta_view_threshold"] == 0.005
     with pytest.raises(SystemExit, match="rotation_tta_deg"):
         main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--rotation-tta", "60"])
+    with pytest.raises(SystemExit, match="needs views to merge"):
+        main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--tta-view-threshold", "0.1"])
     assert detect["refine_speed"] is False and detect["refine_heading"] is False
     assert DetectConfig().refine_speed and DetectConfig().refine_heading  # on unless turned off
 
