@@ -60,11 +60,11 @@ def kernel(*arg_types, vectorised: bool = False) -> Callable:
 
     def compile_now(fn: Callable) -> Callable:
         if threading.current_thread() is not threading.main_thread():
-            return numba.njit(tuple(arg_types), **options)(fn)
+            return _typed_generators(numba.njit(tuple(arg_types), **options)(fn))
         caught: list[int] = []
         previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in _HELD}
         try:
-            return numba.njit(tuple(arg_types), **options)(fn)
+            return _typed_generators(numba.njit(tuple(arg_types), **options)(fn))
         finally:
             for s, handler in previous.items():
                 signal.signal(s, signal.SIG_DFL if handler is None else handler)
@@ -72,6 +72,19 @@ def kernel(*arg_types, vectorised: bool = False) -> Callable:
                 signal.raise_signal(s)
 
     return compile_now
+
+
+def _typed_generators(dispatcher):
+    """The dispatcher, typing a `np.random.Generator` argument as GENERATOR at once: numba's native typeof
+    does not know the class and falls back to the generic Python `typeof` on every call (~3 us of a
+    kernel call's ~7 us with a generator; the rest is unboxing its ctypes interface)."""
+    generic = dispatcher.typeof_pyval
+
+    def typeof_pyval(val):
+        return GENERATOR if type(val) is np.random.Generator else generic(val)
+
+    dispatcher.typeof_pyval = typeof_pyval
+    return dispatcher
 
 
 def helper(fn: Callable | None = None, *, inline_ir: bool = False) -> Callable:

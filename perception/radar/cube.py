@@ -28,10 +28,7 @@ import numpy as np
 import scipy.fft
 
 from perception.jit import (
-    F8,
-    F8_1D_RO,
     compiled_calls,
-    kernel,
 )
 from perception.memo import by_identity
 from perception.radar import kernels
@@ -68,7 +65,7 @@ class LinkBudget:
             rcs, r, az = (np.array(v) for v in np.broadcast_arrays(rcs, r, az))  # (copies: broadcast views warn)
         factor = _amplitude_factor(self, sensor)
         with compiled_calls():
-            out = _received_amplitude(rcs.reshape(-1), r.reshape(-1), az.reshape(-1), factor)
+            out = kernels.received_amplitude(rcs.reshape(-1), r.reshape(-1), az.reshape(-1), factor)
         return out.reshape(rcs.shape)[()] if rcs.ndim != 1 else out
 
     def unit_snr(self, sensor: RadarSensor, range_m: np.ndarray, azimuth: np.ndarray, gain: float) -> np.ndarray:
@@ -76,7 +73,7 @@ class LinkBudget:
         at least 1e-30 (1-D float64 arrays; the inverse of the radar equation divides by it)."""
         r, az = np.asarray(range_m, np.float64), np.asarray(azimuth, np.float64)
         with compiled_calls():
-            return _unit_snr(r, az, _amplitude_factor(self, sensor), float(gain))
+            return kernels.unit_snr(r, az, _amplitude_factor(self, sensor), float(gain))
 
 
 @by_identity
@@ -87,25 +84,6 @@ def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
     g = 10 ** (link.antenna_gain_dbi / 10)
     k = pt * g * g * sensor.wavelength_m ** 2 / ((4 * math.pi) ** 3 * 10 ** (link.system_loss_db / 10))
     return float(np.sqrt(k / link.noise_power_w(sensor)))
-
-
-@kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8)
-def _received_amplitude(rcs_amplitude, path_range, azimuth, factor):
-    """`LinkBudget.amplitude`: rcs_amplitude max(cos az, 0) factor / max(R, 0.1)^2 per element."""
-    out = np.empty(len(rcs_amplitude))
-    for i in range(len(out)):
-        m = max(path_range[i], 0.1)
-        out[i] = rcs_amplitude[i] * max(np.cos(azimuth[i]), 0.0) * factor / (m * m)
-    return out
-
-
-@kernel(F8_1D_RO, F8_1D_RO, F8, F8)
-def _unit_snr(range_m, azimuth, factor, gain):
-    """`LinkBudget.unit_snr`."""
-    unit = _received_amplitude(np.ones(len(range_m)), range_m, azimuth, factor)
-    for i in range(len(unit)):
-        unit[i] = max(unit[i] * unit[i] * gain, 1e-30)
-    return unit
 
 
 def chirp_times(sensor: RadarSensor) -> np.ndarray:

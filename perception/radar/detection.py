@@ -19,10 +19,12 @@ Labels come from the cell's strongest scatterer.
 The power map, its main-lobe smear and the peak test are evaluated on the
 occupied cells and their neighbours only (`kernels.smeared_peaks`), with the same
 floating-point operations as the dense-map filters, so a frame costs
-O(scatterers) and the results equal the dense computation bit for bit
-(tests/perception/test_radar_speed_equivalence.py). The cell arithmetic and the
-draws run compiled (`perception.radar.kernels`, numba), in the order and with the
-roundings of the numpy version they replaced (tests/perception/test_radar_kernels.py).
+O(scatterers) and the results equal the dense computation to rounding
+(tests/perception/test_radar_speed_equivalence.py). A sensor's whole frame is one
+compiled call (`kernels.detection_frame`, numba): per-call overhead was most of a
+series radar's frame. It draws in the order of the numpy version it replaced and
+gives its values to rounding (libm's arctan2, modulus and log10 round differently
+from numpy's SIMD ones in the last bit; tests/perception/test_radar_kernels.py).
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ from perception.jit import compiled_calls
 from perception.memo import by_identity
 from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
-from perception.radar.cube import LinkBudget
+from perception.radar.cube import LinkBudget, _amplitude_factor
 from perception.scene import Scatterers
-from perception.sensors import RadarSensor
+from perception.sensors import Mount, RadarSensor
 
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
 # CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
@@ -82,11 +84,12 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
                  link: LinkBudget) -> np.ndarray:
     """RCS (dBsm) from the radar equation inverted at the measured range and azimuth and the reported SNR.
 
-    One home for both fidelities. The SNR is the CFAR's (cell power over its noise estimate), so a cell
-    whose training ring holds the target's own returns reports a lower SNR and RCS, as the sensor does."""
-    snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
-    unit = link.unit_snr(sensor, range_m, azimuth, sensor.n_samples * sensor.n_chirps)
-    return 10 * np.log10(np.maximum(snr, 1e-12) / unit)
+    One home for both fidelities (`kernels.rcs_estimate`). The SNR is the CFAR's (cell power over its noise
+    estimate), so a cell whose training ring holds the target's own returns reports a lower SNR and RCS, as the
+    sensor does."""
+    with compiled_calls():
+        return kernels.rcs_estimate(*(np.asarray(v, np.float64) for v in (snr_db, range_m, azimuth)),
+                                    _amplitude_factor(link, sensor), float(sensor.n_samples * sensor.n_chirps))
 
 
 @functools.lru_cache(maxsize=16)
@@ -101,87 +104,71 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
     return (v + v_max) % (2 * v_max) - v_max
 
 
-def _in_view(sc: Scatterers, sensor: RadarSensor, link: LinkBudget, times: np.ndarray, sensor_z: float,
-             window_loss_db: float):
-    """The scatterers the model sees, at times[0] (mid-CPI): (path range, aliased radial velocity, azimuth,
-    amplitude in the map's units, exp(j phase) as real and imaginary parts, radial velocity (N, T) at every
-    one of `times`, object_id, part, wheel_index). The kinematics are the Scatterers methods' values bit for
-    bit, from one compiled pass."""
-    with compiled_calls():
-        ranges, px, py, vr = kernels.kinematics(*sc.motion_arrays(), np.asarray(times, np.float64), float(sensor_z))
-        r = ranges[:, 0]
-        az = np.arctan2(py, px)
-        amp = link.amplitude(sensor, sc.amplitude, r, az) * _amplitude_gain(sensor, window_loss_db)
-        return kernels.visible(r, vr, az, amp, np.asarray(sc.phase, np.float64), np.asarray(sc.object_id, np.int32),
-                               np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
-                               float(sensor.max_range_m), float(sensor.fov_half_rad),
-                               float(sensor.max_unambiguous_velocity_mps))
-
-
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
            t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76,
-           peaks: str = "local-max") -> dict[str, np.ndarray]:
+           peaks: str = "local-max", max_detections: int | None = None) -> dict[str, np.ndarray]:
     """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB, the CFAR's: over its noise
     estimate), power_db (cell power over the thermal noise, dB: what ranks a sensor's output list),
     object_id, part, wheel_index.
 
     peaks="local-max" models the 3x3 peak search of the signal chain; peaks="all" models its
-    dense mode, where every cell above the CFAR threshold is a detection at its cell centre."""
-    if peaks == "all":
-        return _detect_dense(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db)
-    n_r, n_d = sensor.n_samples, sensor.n_chirps
-    dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    slots, touched, buf = _scratch_maps(n_r, n_d)
+    dense mode, where every cell above the CFAR threshold is a detection at its cell centre.
+    max_detections: keep the strongest that many (by cell power, in their original order), as a series
+    radar's output list.
+
+    One compiled call (`kernels.detection_frame`). The dense mode: a rotating wheel point sweeps its Doppler
+    during the CPI, so its energy spreads over the cells it crosses (power 1/n in each of n cells, as for a chirp
+    under the Doppler FFT; the Hann window weights the middle of the CPI: the sweep over its central half
+    counts), then the smear, CA-CFAR on every smeared cell, azimuth noise and false alarms. The peak mode: 3x3
+    peaks of the smeared map, the CFAR ring over the smeared map (the smear keeps the ring's total power times
+    (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits), interpolation noise
+    (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor, and false alarms anywhere in the
+    map."""
     with compiled_calls():  # (signal handlers wait for its end)
-        r, v, az, amp, e_re, e_im, _, object_id, part, wheel_index = _in_view(
-            sc, sensor, link, np.array([t0 + 0.5 * sensor.cpi_s]), sensor_z, window_loss_db)
-        # coherent sum per cell, and the strongest member for labels and azimuth
-        occ, f_re, f_im, best = kernels.point_cells(r, v, amp, e_re, e_im, n_r, n_d, float(dr), float(dv),
-                                                    float(vmax), slots, touched)
-        power = np.abs(f_re + 1j * f_im) ** 2  # relative to the noise power of one cell
-        # 3x3 peaks of the smeared map; the CFAR ring over the smeared map: the smear keeps the ring's total
-        # power times (1 + 2 side lobes)^2, and the mean over 264 cells barely changes with where it sits;
-        # interpolation noise (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor;
-        # false alarms: noise above the CFAR threshold, anywhere in the map
-        rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.peak_detections(
-            rng, occ, power, best, r, v, az, object_id, part, wheel_index, n_r, n_d, _SIDE_LOBE,
-            _GUARD, _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax,
-            sensor.beamwidth_rad, math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d,
-            slots, buf)
-    return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)
+        out = kernels.detection_frame(*_frame_args(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db, peaks,
+                                                   max_detections))
+    return dict(zip(_DETECTION_KEYS, out))
 
 
-def _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor: RadarSensor,
-                   link: LinkBudget) -> dict[str, np.ndarray]:
-    """The kernels' outputs as `detect`'s dict (SNR and power in dB, the RCS estimate)."""
-    snr_db = 10 * np.log10(np.maximum(snr_lin, 1e-12))
-    return {"power_db": 10 * np.log10(np.maximum(power_lin, 1e-12)), "range": rng_m, "azimuth": az_m, "doppler": dop,
-            "rcs": rcs_estimate(snr_db, rng_m, az_m, sensor, link), "snr": snr_db,
-            "object_id": oid, "part": part, "wheel_index": wheel}
+def detect_points(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
+                  mount: Mount, sensor_index: int, t0: float = 0.0, window_loss_db: float = 1.76,
+                  peaks: str = "local-max", max_detections: int | None = None) -> np.ndarray:
+    """`detect` from the mount's pose (sensor height mount.z) as PointCloud records (`perception.types.
+    POINT_DTYPE`) in the set-up's frame, `sensor` field `sensor_index`: the simulator's frame of one mount."""
+    with compiled_calls():
+        return kernels.detection_points(*_frame_args(sensor, sc, link, rng, pfa, t0, mount.z, window_loss_db, peaks,
+                                                     max_detections), *_mount_pose(mount), int(sensor_index))
 
 
-def _detect_dense(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
-                  t0: float, sensor_z: float, window_loss_db: float) -> dict[str, np.ndarray]:
-    """Every cell whose main-lobe-smeared power passes the CA-CFAR decision becomes a detection at the
-    cell centre (FFT bin i sits at i cells); labels and azimuth come from its strongest contribution.
-    The cell arithmetic and the draws run compiled (`kernels`); numpy keeps the transcendental functions
-    whose SIMD roundings libm does not reproduce (arctan2, the complex modulus, log10)."""
+def _frame_args(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
+                t0: float, sensor_z: float, window_loss_db: float, peaks: str, max_detections: int | None) -> tuple:
+    """`kernels.detection_frame`'s arguments."""
+    if peaks not in ("all", "local-max"):
+        raise ValueError(f"peaks must be 'all' or 'local-max', got {peaks!r}")
+    if max_detections is not None and not (isinstance(max_detections, int) and max_detections >= 1):
+        raise ValueError(f"max_detections must be None or an int >= 1, got {max_detections!r}")
+    return (rng, *sc.motion_arrays(), np.asarray(sc.amplitude, np.float64), np.asarray(sc.phase, np.float64),
+            np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
+            float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db), int(peaks == "all"),
+            max_detections or 0, *_scratch_maps(sensor.n_samples, sensor.n_chirps))
+
+
+@by_identity
+def _frame_constants(sensor: RadarSensor, link: LinkBudget, pfa: float, window_loss_db: float) -> tuple:
+    """The sensor's and the model's constants in `kernels.detection_frame`'s order, from the CPI to the CFAR
+    window (kept per (sensor, link) object)."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
-    dr, dv, vmax = sensor.range_resolution_m, sensor.doppler_resolution_mps, sensor.max_unambiguous_velocity_mps
-    slots, touched, buf = _scratch_maps(n_r, n_d)
-    # a rotating wheel point sweeps its Doppler during the CPI: its energy spreads over the
-    # cells it crosses (power 1/n in each of n cells, as for a chirp under the Doppler FFT)
-    # (the Hann window weights the middle of the CPI: count the sweep over its central half)
-    with compiled_calls():  # (signal handlers wait for its end)
-        r, v, az, amp, e_re, e_im, vr, object_id, part, wheel_index = _in_view(
-            sc, sensor, link, t0 + np.array([0.5, 0.25, 0.75]) * sensor.cpi_s, sensor_z, window_loss_db)
-        occ, f_re, f_im, best = kernels.sweep_cells(r, v, vr[:, 1], vr[:, 2], amp, e_re, e_im, n_r, n_d,
-                                                    float(dr), float(dv), float(vmax), slots, touched)
-        power = np.abs(f_re + 1j * f_im) ** 2  # coherent sum per cell
-        # smear, CA-CFAR on every smeared cell (strong returns in the training ring raise the noise estimate),
-        # azimuth noise, false alarms
-        rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel = kernels.dense_detections(
-            rng, occ, power, best, az, object_id, part, wheel_index, n_r, n_d, _SIDE_LOBE, _GUARD,
-            _OUTER, sensor.n_virtual, _false_alarm_floor(pfa, sensor.n_virtual), dr, dv, vmax, sensor.beamwidth_rad,
-            math.radians(sensor.azimuth_accuracy_deg), sensor.fov_half_rad, pfa * n_r * n_d, buf)
-    return _as_detections(rng_m, az_m, dop, snr_lin, power_lin, oid, part, wheel, sensor, link)
+    return (float(sensor.cpi_s), _amplitude_factor(link, sensor), _amplitude_gain(sensor, window_loss_db), n_r, n_d,
+            float(sensor.range_resolution_m), float(sensor.doppler_resolution_mps),
+            float(sensor.max_unambiguous_velocity_mps), float(sensor.max_range_m), float(sensor.fov_half_rad),
+            float(sensor.beamwidth_rad), math.radians(sensor.azimuth_accuracy_deg), int(sensor.n_virtual),
+            _false_alarm_floor(pfa, sensor.n_virtual), pfa * n_r * n_d, _SIDE_LOBE, _GUARD, _OUTER)
+
+
+@by_identity
+def _mount_pose(m: Mount) -> tuple[float, float, float, float]:
+    """(x, y, cos yaw, sin yaw) of a mount."""
+    return float(m.x), float(m.y), math.cos(m.yaw), math.sin(m.yaw)
+
+
+_DETECTION_KEYS = ("range", "azimuth", "doppler", "rcs", "snr", "power_db", "object_id", "part", "wheel_index")

@@ -3,10 +3,10 @@
 The dense model's cost is a few thousand scatterer-cell entries per frame; as numpy array passes it
 was ~100 small calls (sorts, unique, bincount, integral images), ~2 ms a frame. These loops do the same
 floating-point operations in the same order (sums in scatterer order, ties to the first entry, the same
-integral image), so the model's output is unchanged bit for bit (tests/perception/test_radar_speed_equivalence.py
-keeps the numpy version as the reference). arctan2, the complex modulus and log10 stay in numpy, whose
-SIMD versions round differently from libm's; the kernels' cos, sin, exp and hypot give numpy's values here
-(the equivalence tests would show a machine where they do not).
+integral image), so the model's output is unchanged (tests/perception/test_radar_speed_equivalence.py
+keeps the numpy version as the reference): bit for bit but for arctan2, the complex modulus and log10, whose
+numpy SIMD versions round differently from libm's in the last bit (`detection_frame` makes a sensor's frame
+one call, so those are libm's too); the kernels' cos, sin, exp and hypot give numpy's values here.
 
 The range-Doppler cell table is sparse: an int32 slot per cell (0: empty, else the row + 1 of the
 call's own accumulator array, in the order the cells were first hit) and a uint8 touched flag per cell
@@ -35,6 +35,7 @@ from perception.jit import (
     F8,
     F8_1D,
     F8_1D_C,
+    F8_1D_RO,
     F8_2D_C,
     GENERATOR,
     I1_1D,
@@ -974,3 +975,105 @@ def peak_detections(rng, occ, power, best, r, v, az, object_id, part, wheel_inde
         snr_out[i] = power_out[i] = threshold + fa_excess[q]
         i += 1
     return rng_m, az_m, dop, snr_out, power_out, oid, prt, whl
+
+
+@kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8)
+def received_amplitude(rcs_amplitude, path_range, azimuth, factor):
+    """The radar equation (`cube.LinkBudget.amplitude`): rcs_amplitude max(cos az, 0) factor / max(R, 0.1)^2 per
+    element."""
+    out = np.empty(len(rcs_amplitude))
+    for i in range(len(out)):
+        m = max(path_range[i], 0.1)
+        out[i] = rcs_amplitude[i] * max(np.cos(azimuth[i]), 0.0) * factor / (m * m)
+    return out
+
+
+@kernel(F8_1D_RO, F8_1D_RO, F8, F8)
+def unit_snr(range_m, azimuth, factor, gain):
+    """`cube.LinkBudget.unit_snr`: the SNR of 1 m^2 after a coherent `gain`, at least 1e-30."""
+    unit = received_amplitude(np.ones(len(range_m)), range_m, azimuth, factor)
+    for i in range(len(unit)):
+        unit[i] = max(unit[i] * unit[i] * gain, 1e-30)
+    return unit
+
+
+@kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8, F8)
+def rcs_estimate(snr_db, range_m, azimuth, factor, gain):
+    """`detection.rcs_estimate`: 10 log10(SNR / unit_snr) at the measured range and azimuth, the SNR at least
+    1e-12."""
+    unit = unit_snr(range_m, azimuth, factor, gain)
+    out = np.empty(len(unit))
+    for i in range(len(out)):
+        out[i] = 10.0 * np.log10(max(10.0 ** (snr_db[i] / 10.0), 1e-12) / unit[i])
+    return out
+
+
+#: `detection_frame`'s arguments after the scatterers, time and sensor height: the sensor's and the model's
+#: constants (`detection._frame_constants`), then dense, max_detections and the scratch
+_FRAME_TAIL = (F8, F8, F8, I8, I8, F8, F8, F8, F8, F8, F8, F8, I8, F8, F8, F8, I8, I8, I8, I8, I4_1D_C, U1_1D_C, F8_1D_C)
+
+
+@kernel(GENERATOR, *(F8_1D,) * 11, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, *_FRAME_TAIL)
+def detection_frame(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id,
+                    part, wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax,
+                    max_range, fov_half, beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard,
+                    outer, dense, max_detections, slots, touched, buf):
+    """One sensor's frame of the detection model (`detection.detect`), in one call: the scatterers' kinematics
+    and radar equation, those in view, the coherent cell sums (dense: swept over the Doppler cells of the CPI's
+    central half), the decisions and measurements (`dense_detections` or `peak_detections`, drawing from
+    `rng`), then dB, the RCS estimate and, if max_detections > 0, the strongest that many by cell power (ties
+    to the first, original order kept). amplitude_factor: the radar equation's 1 m^2 at 1 m (`cube.
+    _amplitude_factor`); map_gain: the power map's amplitude gain (`detection._amplitude_gain`).
+    Returns per detection: range, azimuth, Doppler, RCS (dBsm), SNR (dB), cell power (dB), object_id, part,
+    wheel_index."""
+    times = np.array([t0 + 0.5 * cpi, t0 + 0.25 * cpi, t0 + 0.75 * cpi]) if dense else np.array([t0 + 0.5 * cpi])
+    ranges, px, py, vr_all = kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, sensor_z)
+    r_mid = ranges[:, 0].copy()
+    az_all = np.arctan2(py, px)
+    amp = received_amplitude(rcs_amplitude, r_mid, az_all, amplitude_factor)
+    for i in range(len(amp)):
+        amp[i] *= map_gain
+    r, v, az, a, e_re, e_im, vr, oid, prt, whl = visible(r_mid, vr_all, az_all, amp, phase, object_id, part,
+                                                         wheel_index, max_range, fov_half, vmax)
+    if dense:
+        occ, f_re, f_im, best = sweep_cells(r, v, vr[:, 1].copy(), vr[:, 2].copy(), a, e_re, e_im, n_r, n_d, dr, dv,
+                                            vmax, slots, touched)
+    else:
+        occ, f_re, f_im, best = point_cells(r, v, a, e_re, e_im, n_r, n_d, dr, dv, vmax, slots, touched)
+    power = np.empty(len(occ))
+    for k in range(len(occ)):
+        power[k] = np.hypot(f_re[k], f_im[k]) ** 2  # (numpy's |z|^2, to its rounding)
+    if dense:
+        rng_m, az_m, dop, snr_lin, power_lin, d_oid, d_prt, d_whl = dense_detections(
+            rng, occ, power, best, az, oid, prt, whl, n_r, n_d, side_lobe, guard, outer, n_virtual, threshold, dr, dv,
+            vmax, beamwidth, azimuth_floor, fov_half, fa_mean, buf)
+    else:
+        rng_m, az_m, dop, snr_lin, power_lin, d_oid, d_prt, d_whl = peak_detections(
+            rng, occ, power, best, r, v, az, oid, prt, whl, n_r, n_d, side_lobe, guard, outer, n_virtual, threshold,
+            dr, dv, vmax, beamwidth, azimuth_floor, fov_half, fa_mean, slots, buf)
+    n = len(rng_m)
+    snr_db, power_db = np.empty(n), np.empty(n)
+    for i in range(n):
+        snr_db[i] = 10.0 * np.log10(max(snr_lin[i], 1e-12))
+        power_db[i] = 10.0 * np.log10(max(power_lin[i], 1e-12))
+    if 0 < max_detections < n:  # a series radar's output list
+        keep = np.sort(np.argsort(-power_db, kind="mergesort")[:max_detections])
+        rng_m, az_m, dop, snr_db, power_db = rng_m[keep], az_m[keep], dop[keep], snr_db[keep], power_db[keep]
+        d_oid, d_prt, d_whl = d_oid[keep], d_prt[keep], d_whl[keep]
+    rcs = rcs_estimate(snr_db, rng_m, az_m, amplitude_factor, float(n_r * n_d))
+    return rng_m, az_m, dop, rcs, snr_db, power_db, d_oid, d_prt, d_whl
+
+
+@kernel(GENERATOR, *(F8_1D,) * 11, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, *_FRAME_TAIL, F8, F8, F8, F8, I8)
+def detection_points(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id,
+                     part, wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax,
+                     max_range, fov_half, beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard,
+                     outer, dense, max_detections, slots, touched, buf, mount_x, mount_y, cos_yaw, sin_yaw, sensor):
+    """`detection_frame` as PointCloud records in the set-up's frame (`fused_points`): the simulator's frame of
+    one mount in one call."""
+    rng_m, az_m, dop, rcs, snr_db, _, oid, prt, whl = detection_frame(
+        rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id, part,
+        wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax, max_range, fov_half,
+        beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard, outer, dense, max_detections,
+        slots, touched, buf)
+    return fused_points(rng_m, az_m, dop, rcs, snr_db, oid, prt, whl, mount_x, mount_y, cos_yaw, sin_yaw, sensor)

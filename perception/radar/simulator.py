@@ -12,7 +12,7 @@ from perception.jit import compiled_calls
 from perception.radar import dsp, kernels
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
 from perception.radar.cube import LinkBudget, range_doppler_power
-from perception.radar.detection import detect, rcs_estimate
+from perception.radar.detection import detect_points, rcs_estimate
 from perception.scene import (
     PointTarget,
     Scatterers,
@@ -116,11 +116,15 @@ class RadarSimulator:
         chunks = []
         for k, mount in enumerate(self.sensor.mounts):
             sc = self.scatterers(targets, mount, ego_velocity)
-            det = self._signal(sc, mount) if self.fidelity == "signal" else detect(
-                self.sensor, sc, self.link, self.rng, self.processing.pfa, sensor_z=mount.z,
-                peaks=self.processing.peaks)
-            chunks.append(_fuse(_strongest(det, self.processing.max_detections), mount, k))
-        data = chunks[0] if len(chunks) == 1 else np.concatenate(chunks) if chunks else np.zeros(0, POINT_DTYPE)
+            if self.fidelity == "signal":
+                chunks.append(_fuse(_strongest(self._signal(sc, mount), self.processing.max_detections), mount, k))
+            else:
+                chunks.append(detect_points(self.sensor, sc, self.link, self.rng, self.processing.pfa, mount, k,
+                                            peaks=self.processing.peaks,
+                                            max_detections=self.processing.max_detections))
+        # (joined as bytes: numpy's concatenate of structured arrays promotes their fields, ~20 us a frame)
+        data = chunks[0] if len(chunks) == 1 else np.concatenate(
+            [c.view(np.uint8) for c in chunks]).view(POINT_DTYPE) if chunks else np.zeros(0, POINT_DTYPE)
         data.flags.writeable = False  # this frame's own array: PointCloud keeps it without a copy
         return PointCloud(data, t)
 

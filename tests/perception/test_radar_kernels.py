@@ -1,8 +1,10 @@
 """The compiled (numba) detection model and scene against the numpy versions they replaced.
 
-- `detection._detect_dense` (kernels: kinematics, sweep, smear, ring mean, CFAR draws) against the numpy
-  dense model it replaced, frozen below: bit-for-bit equal outputs and the same RNG draws, on random scenes
-  (cars, point targets beyond the unambiguous velocity, clutter, mirror ghosts, Doppler wrap, both sensors).
+- `detection.detect`'s dense mode (`kernels.detection_frame`: kinematics, sweep, smear, ring mean, CFAR draws)
+  against the numpy dense model it replaced, frozen below: the same detections, labels and RNG draws, the
+  values equal to rounding (the frame's arctan2, modulus and log10 are libm's, numpy's SIMD ones round
+  differently in the last bit), on random scenes (cars, point targets beyond the unambiguous velocity,
+  clutter, mirror ghosts, Doppler wrap, both sensors).
 - `kernels.ring_mean` against the dense map's uniform filters; the helpers against numpy's rules.
 - `scene.vehicle_scatterers` (one compiled pass) against the numpy version: the same draws in the same
   order, the same points to rounding.
@@ -308,17 +310,30 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
     return build_scene(targets, cfg, rs, sensor.fov_half_rad, 0.3, ego_velocity=(rs.uniform(0, 10), 0.0))
 
 
+def _assert_same_detections(got: dict, want: dict) -> None:
+    """The same detections in the same order with the same labels; values equal to a few roundings (the SNR and
+    RCS to 1e-7 dB: the CFAR ring's integral image turns a rounding of a strong cell into an absolute error of
+    the weak rings beside it; seen: 2e-9 dB)."""
+    assert got.keys() == want.keys()
+    for k in want:
+        assert got[k].dtype == want[k].dtype, k
+        if k in ("snr", "rcs"):
+            np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-7, err_msg=k)
+        elif got[k].dtype.kind == "f":
+            np.testing.assert_allclose(got[k], want[k], rtol=1e-12, atol=1e-12, err_msg=k)
+        else:
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+
+
 @pytest.mark.parametrize("seed", range(40))
-def test_compiled_dense_model_is_the_numpy_one_bit_for_bit(seed):
+def test_compiled_dense_model_is_the_numpy_one(seed):
     sensor = SRR if seed % 4 == 0 else RDL
     sc = _random_scene(seed, sensor)
     r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
     got = detect(sensor, sc, LINK, r1, 1e-5, sensor_z=0.3, peaks="all")
     want = _numpy_dense_model(sensor, sc, LINK, r2, 1e-5, 0.0, 0.3, 1.76)
-    assert got.keys() == want.keys()
-    for k in want:
-        assert got[k].dtype == want[k].dtype, k
-        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    assert len(want["range"]) > 0
+    _assert_same_detections(got, want)
     assert r1.random() == r2.random()  # the same draws, in the same order
 
 
@@ -332,8 +347,7 @@ def test_compiled_dense_model_on_empty_and_out_of_view_scenes_and_a_small_sensor
             got = detect(sensor, sc, LINK, np.random.default_rng(1), 1e-3, peaks="all")
             want = _numpy_dense_model(sensor, sc, LINK, np.random.default_rng(1), 1e-3, 0.0, 0.0, 1.76)
             assert len(want["range"]) > 0  # false alarms at this Pfa
-            for k in want:
-                np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+            _assert_same_detections(got, want)
             assert np.all(got["part"] == int(Part.CLUTTER))
 
 

@@ -131,18 +131,21 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
 
 
 def _assert_same(a: dict, b: dict) -> None:
-    """Bit for bit, except the CFAR ring mean (integral image vs uniform filters: rounding only)."""
+    """The same detections and labels; values to rounding (the CFAR ring mean: integral image vs uniform
+    filters; the compiled frame's libm arctan2, modulus and log10 vs numpy's SIMD ones)."""
     assert a.keys() == b.keys()
     for k in a:
         assert a[k].dtype == b[k].dtype, k
         if k in ("snr", "rcs"):
             np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
+        elif a[k].dtype.kind == "f":
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-12, err_msg=k)
         else:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 @pytest.mark.parametrize("seed", range(40))
-def test_sparse_detect_is_the_dense_one_bit_for_bit(seed):
+def test_sparse_detect_is_the_dense_one(seed):
     sensor = SRR if seed % 4 == 0 else RDL
     sc = _random_scene(seed, sensor)
     r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)

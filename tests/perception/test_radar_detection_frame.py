@@ -1,0 +1,99 @@
+"""The detection model's one-call frame (`kernels.detection_frame` / `detection_points`) against the steps it
+fused: the output-list cut of the simulator, the fusion into records, the argument checks, and the generator
+typing of the kernels."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from perception.jit import GENERATOR, kernel
+from perception.radar import RadarSimulator, VehicleTarget
+from perception.radar.cube import LinkBudget
+from perception.radar.detection import detect, detect_points
+from perception.radar.simulator import _fuse, _strongest
+from perception.scene import SceneConfig, build_scene
+from perception.sensors import RDL, SRR
+
+LINK = LinkBudget()
+
+
+def _scene(seed: int, sensor):
+    rs = np.random.default_rng(seed)
+    cars = [VehicleTarget(rs.uniform(3, 25), rs.uniform(-5, 5), rs.uniform(-math.pi, math.pi), rs.uniform(0, 20),
+                          object_id=i) for i in range(3)]
+    return build_scene(cars, SceneConfig(clutter_density_per_m2=0.02), rs, sensor.fov_half_rad, 0.5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("peaks", ["local-max", "all"])
+def test_output_list_cut_keeps_the_strongest_in_their_order(seed, peaks):
+    sensor = SRR if seed % 2 else RDL
+    sc = _scene(seed, sensor)
+    full = detect(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, sensor_z=0.5, peaks=peaks)
+    n = max(1, len(full["range"]) // 3)
+    assert len(full["range"]) > n  # the cut removes detections
+    cut = detect(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, sensor_z=0.5, peaks=peaks, max_detections=n)
+    want = _strongest(full, n)  # the simulator's cut of the signal chain's list
+    assert len(cut["range"]) == n
+    for k in want:
+        np.testing.assert_array_equal(cut[k], want[k], err_msg=k)
+    assert np.min(cut["power_db"]) >= np.max(np.delete(full["power_db"], np.isin(full["range"], cut["range"])))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_records_are_the_detections_fused_from_the_mount(seed):
+    sensor = SRR
+    for k, mount in enumerate(sensor.mounts):
+        sc = _scene(seed, sensor)
+        det = detect(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, sensor_z=mount.z, max_detections=6)
+        pts = detect_points(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, mount, k, max_detections=6)
+        want = _fuse(det, mount, k)
+        assert pts.dtype == want.dtype and len(pts) == len(want) > 0
+        for name in want.dtype.names:
+            np.testing.assert_array_equal(pts[name], want[name], err_msg=name)
+        # the fused position is the detection's polar position turned and moved by the mount's pose
+        c, s = math.cos(mount.yaw), math.sin(mount.yaw)
+        xl, yl = det["range"] * np.cos(det["azimuth"]), det["range"] * np.sin(det["azimuth"])
+        np.testing.assert_allclose(pts["x"], mount.x + c * xl - s * yl, atol=1e-12)
+        np.testing.assert_allclose(pts["y"], mount.y + s * xl + c * yl, atol=1e-12)
+
+
+def test_simulator_frames_are_the_mounts_records_in_order():
+    targets = [VehicleTarget(6.0, 3.0, 2.5, 8.0)]
+    sim = RadarSimulator(SRR, "detection", seed=3)
+    pc = sim.scan(targets)
+    again = RadarSimulator(SRR, "detection", seed=3)
+    parts = []
+    for k, mount in enumerate(SRR.mounts):
+        sc = again.scatterers(targets, mount)
+        parts.append(detect_points(SRR, sc, again.link, again.rng, again.processing.pfa, mount, k,
+                                   max_detections=again.processing.max_detections))
+    want = np.concatenate(parts)
+    assert len(pc) == len(want) > 0
+    for name in want.dtype.names:
+        np.testing.assert_array_equal(pc.data[name], want[name], err_msg=name)
+
+
+@pytest.mark.parametrize("kw, match", [({"peaks": "max"}, "peaks"), ({"max_detections": 0}, "max_detections"),
+                                       ({"max_detections": 2.5}, "max_detections")])
+def test_bad_arguments_are_refused(kw, match):
+    sc = _scene(0, RDL)
+    with pytest.raises(ValueError, match=match):
+        detect(RDL, sc, LINK, np.random.default_rng(0), 1e-5, **kw)
+
+
+def test_kernels_type_a_generator_at_once_and_still_refuse_other_objects():
+    @kernel(GENERATOR, numba.types.int64)
+    def draws(rng, n):
+        return rng.random(n)
+
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    np.testing.assert_array_equal(draws(a, 4), b.random(4))  # numpy's own stream
+    with pytest.raises(TypeError):
+        draws(np.random.RandomState(5), 4)
+    with pytest.raises(TypeError):
+        draws(None, 4)
