@@ -14,6 +14,7 @@ from perception.jit import GENERATOR, kernel
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.radar.cube import LinkBudget
 from perception.radar.detection import detect, detect_points
+from perception.radar.kernels import _gamma_constants, noncentral_chisquare
 from perception.radar.simulator import _fuse, _strongest
 from perception.scene import SceneConfig, build_scene
 from perception.sensors import RDL, SRR
@@ -97,3 +98,32 @@ def test_kernels_type_a_generator_at_once_and_still_refuse_other_objects():
         draws(np.random.RandomState(5), 4)
     with pytest.raises(TypeError):
         draws(None, 4)
+
+
+@kernel(GENERATOR, numba.types.float64, numba.types.float64[:])
+def _hoisted_noncentral_chisquare(rng, df, nonc):
+    b, c = _gamma_constants((df - 1) / 2.0)
+    out = np.empty(len(nonc))
+    for k in range(len(nonc)):
+        out[k] = noncentral_chisquare(rng, df, nonc[k], b, c)
+    return out
+
+
+@pytest.mark.parametrize("df", [32.0, 16.0, 5.0, 3.0, 2.0, 1.5])
+def test_hoisted_noncentral_chisquare_is_numpys_draw_for_draw(df):
+    rs = np.random.default_rng(int(df * 10))
+    # zero, tiny, cell-sized and huge non-centralities, and a NaN (numpy's own answers for the last two kinds)
+    nonc = np.concatenate([[0.0, 1e-300, np.nan], rs.exponential(50.0, 3000), rs.uniform(1e5, 1e7, 50)])
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    got = _hoisted_noncentral_chisquare(a, df, nonc)
+    want = np.array([b.noncentral_chisquare(df, v) if np.isfinite(v) else np.nan for v in nonc])
+    np.testing.assert_array_equal(got, want)
+    assert a.random() == b.random()  # the same draws consumed
+    assert np.isnan(got[2]) and got[0] > 0
+
+
+def test_hoisted_noncentral_chisquare_follows_the_law():
+    from scipy import stats
+    nonc = np.full(20000, 40.0)
+    got = _hoisted_noncentral_chisquare(np.random.default_rng(11), 32.0, nonc)
+    assert stats.kstest(got, stats.ncx2(32, 40.0).cdf).pvalue > 1e-3
