@@ -211,6 +211,17 @@ class Scatterers:
         x, y, _ = self.positions(t)
         return np.arctan2(y, x)
 
+    def as_set(self) -> tuple[np.ndarray, ...]:
+        """The kernels' scatterer set, own arrays: (the float fields as the rows of one (12, N) array, in
+        x, y, z, vx, vy, ux, uy, rho, phi0, omega, amplitude, phase order; object_id int32, part int8,
+        wheel_index int8, path_factor)."""
+        return _pack(self)
+
+    @staticmethod
+    def from_set(scatter_set: tuple[np.ndarray, ...]) -> "Scatterers":
+        """The Scatterers of a kernels' set (`as_set`, `scene_set`), viewing its arrays."""
+        return _unpack(*scatter_set)
+
     def select(self, mask: np.ndarray) -> "Scatterers":
         return Scatterers(**{k: getattr(self, k)[mask] for k in self.__dataclass_fields__})
 
@@ -662,6 +673,16 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     (they still occlude); for a sensor that cannot see there, it saves their cost. The box is grown by what
     the car moves relative to the sensor in cull_horizon_s (at least the coherent interval the scatterers are
     evaluated over). Not with mirror ghosts, whose images may fall in view. One compiled pass (`_scene`)."""
+    return _unpack(*scene_set(targets, cfg, rng, fov_half_rad, sensor_z, ego_velocity, cull_half_angle_rad,
+                              cull_range_m, cull_horizon_s))
+
+
+def scene_set(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
+              fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
+              ego_velocity: tuple[float, float] = (0.0, 0.0), cull_half_angle_rad: float | None = None,
+              cull_range_m: float | None = None, cull_horizon_s: float = 0.1) -> tuple[np.ndarray, ...]:
+    """`build_scene` as the kernels' scatterer set (`Scatterers.as_set`), without the Scatterers object: what a
+    compiled consumer of the scene takes (the detection model's frame)."""
     cull = (cull_half_angle_rad is not None or cull_range_m is not None) and cfg.mirror_line_y is None
     half = math.pi if cull_half_angle_rad is None else cull_half_angle_rad
     ego_speed = math.hypot(*ego_velocity)
@@ -680,7 +701,6 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     vehicle, wheel_points = _vehicle_params(cfg)
     mirror = cfg.mirror_line_y is not None
     with compiled_calls():
-        return _unpack(*_scene(rng, rows, vehicle, wheel_points, int(cfg.double_bounce_points),
-                               10 ** (cfg.double_bounce_db / 20), int(mirror), float(cfg.mirror_line_y or 0.0),
-                               10 ** (cfg.mirror_reflection_db / 20),
-                               *_clutter_args(cfg, fov_half_rad, ego_velocity)))
+        return _scene(rng, rows, vehicle, wheel_points, int(cfg.double_bounce_points),
+                      10 ** (cfg.double_bounce_db / 20), int(mirror), float(cfg.mirror_line_y or 0.0),
+                      10 ** (cfg.mirror_reflection_db / 20), *_clutter_args(cfg, fov_half_rad, ego_velocity))

@@ -125,31 +125,32 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
     (Cramér-Rao form, std = cell / sqrt(2 SNR) / 1.8) plus the accuracy floor, and false alarms anywhere in the
     map."""
     with compiled_calls():  # (signal handlers wait for its end)
-        out = kernels.detection_frame(*_frame_args(sensor, sc, link, rng, pfa, t0, sensor_z, window_loss_db, peaks,
-                                                   max_detections))
+        out = kernels.detection_frame(*_frame_args(sensor, sc.as_set(), link, rng, pfa, t0, sensor_z, window_loss_db,
+                                                   peaks, max_detections))
     return dict(zip(_DETECTION_KEYS, out))
 
 
-def detect_points(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
-                  mount: Mount, sensor_index: int, t0: float = 0.0, window_loss_db: float = 1.76,
-                  peaks: str = "local-max", max_detections: int | None = None) -> np.ndarray:
+def detect_points(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: LinkBudget,
+                  rng: np.random.Generator, pfa: float, mount: Mount, sensor_index: int, t0: float = 0.0,
+                  window_loss_db: float = 1.76, peaks: str = "local-max",
+                  max_detections: int | None = None) -> np.ndarray:
     """`detect` from the mount's pose (sensor height mount.z) as PointCloud records (`perception.types.
-    POINT_DTYPE`) in the set-up's frame, `sensor` field `sensor_index`: the simulator's frame of one mount."""
+    POINT_DTYPE`) in the set-up's frame, `sensor` field `sensor_index`: the simulator's frame of one mount.
+    The scatterers as the kernels' set (`perception.scene.scene_set`, `Scatterers.as_set`)."""
     with compiled_calls():
-        return kernels.detection_points(*_frame_args(sensor, sc, link, rng, pfa, t0, mount.z, window_loss_db, peaks,
-                                                     max_detections), *_mount_pose(mount), int(sensor_index))
+        return kernels.detection_points(*_frame_args(sensor, scatter_set, link, rng, pfa, t0, mount.z, window_loss_db,
+                                                     peaks, max_detections), *_mount_pose(mount), int(sensor_index))
 
 
-def _frame_args(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
-                t0: float, sensor_z: float, window_loss_db: float, peaks: str, max_detections: int | None) -> tuple:
+def _frame_args(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: LinkBudget, rng: np.random.Generator,
+                pfa: float, t0: float, sensor_z: float, window_loss_db: float, peaks: str,
+                max_detections: int | None) -> tuple:
     """`kernels.detection_frame`'s arguments."""
     if peaks not in ("all", "local-max"):
         raise ValueError(f"peaks must be 'all' or 'local-max', got {peaks!r}")
     if max_detections is not None and not (isinstance(max_detections, int) and max_detections >= 1):
         raise ValueError(f"max_detections must be None or an int >= 1, got {max_detections!r}")
-    return (rng, *sc.motion_arrays(), np.asarray(sc.amplitude, np.float64), np.asarray(sc.phase, np.float64),
-            np.asarray(sc.object_id, np.int32), np.asarray(sc.part, np.int8), np.asarray(sc.wheel_index, np.int8),
-            float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db), int(peaks == "all"),
+    return (rng, *scatter_set, float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db), int(peaks == "all"),
             max_detections or 0, *_scratch_maps(sensor.n_samples, sensor.n_chirps))
 
 

@@ -1046,11 +1046,10 @@ def rcs_estimate(snr_db, range_m, azimuth, factor, gain):
 _FRAME_TAIL = (F8, F8, F8, I8, I8, F8, F8, F8, F8, F8, F8, F8, I8, F8, F8, F8, I8, I8, I8, I8, I4_1D_C, U1_1D_C, F8_1D_C)
 
 
-@kernel(GENERATOR, *(F8_1D,) * 11, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, *_FRAME_TAIL)
-def detection_frame(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id,
-                    part, wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax,
-                    max_range, fov_half, beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard,
-                    outer, dense, max_detections, slots, touched, buf):
+@kernel(GENERATOR, F8_2D_C, I4_1D, I1_1D, I1_1D, F8_1D, F8, F8, *_FRAME_TAIL)
+def detection_frame(rng, floats, object_id, part, wheel_index, path_factor, t0, sensor_z, cpi, amplitude_factor,
+                    map_gain, n_r, n_d, dr, dv, vmax, max_range, fov_half, beamwidth, azimuth_floor, n_virtual,
+                    threshold, fa_mean, side_lobe, guard, outer, dense, max_detections, slots, touched, buf):
     """One sensor's frame of the detection model (`detection.detect`), in one call: the scatterers' kinematics
     and radar equation, those in view, the coherent cell sums (dense: swept over the Doppler cells of the CPI's
     central half), the decisions and measurements (`dense_detections` or `peak_detections`, drawing from
@@ -1058,15 +1057,17 @@ def detection_frame(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor,
     to the first, original order kept). amplitude_factor: the radar equation's 1 m^2 at 1 m (`cube.
     _amplitude_factor`); map_gain: the power map's amplitude gain (`detection._amplitude_gain`).
     Returns per detection: range, azimuth, Doppler, RCS (dBsm), SNR (dB), cell power (dB), object_id, part,
-    wheel_index."""
+    wheel_index. The scatterers as the kernels' set (`perception.scene.Scatterers.as_set`)."""
     times = np.array([t0 + 0.5 * cpi, t0 + 0.25 * cpi, t0 + 0.75 * cpi]) if dense else np.array([t0 + 0.5 * cpi])
-    ranges, px, py, vr_all = kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, sensor_z)
+    f = floats
+    ranges, px, py, vr_all = kinematics(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], path_factor, times,
+                                        sensor_z)
     r_mid = ranges[:, 0].copy()
     az_all = np.arctan2(py, px)
-    amp = received_amplitude(rcs_amplitude, r_mid, az_all, amplitude_factor)
+    amp = received_amplitude(f[10], r_mid, az_all, amplitude_factor)
     for i in range(len(amp)):
         amp[i] *= map_gain
-    r, v, az, a, e_re, e_im, vr, oid, prt, whl = visible(r_mid, vr_all, az_all, amp, phase, object_id, part,
+    r, v, az, a, e_re, e_im, vr, oid, prt, whl = visible(r_mid, vr_all, az_all, amp, f[11], object_id, part,
                                                          wheel_index, max_range, fov_half, vmax)
     if dense:
         occ, f_re, f_im, best = sweep_cells(r, v, vr[:, 1].copy(), vr[:, 2].copy(), a, e_re, e_im, n_r, n_d, dr, dv,
@@ -1097,16 +1098,15 @@ def detection_frame(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor,
     return rng_m, az_m, dop, rcs, snr_db, power_db, d_oid, d_prt, d_whl
 
 
-@kernel(GENERATOR, *(F8_1D,) * 11, F8_1D, F8_1D, I4_1D, I1_1D, I1_1D, F8, F8, *_FRAME_TAIL, F8, F8, F8, F8, I8)
-def detection_points(rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id,
-                     part, wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax,
-                     max_range, fov_half, beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard,
-                     outer, dense, max_detections, slots, touched, buf, mount_x, mount_y, cos_yaw, sin_yaw, sensor):
+@kernel(GENERATOR, F8_2D_C, I4_1D, I1_1D, I1_1D, F8_1D, F8, F8, *_FRAME_TAIL, F8, F8, F8, F8, I8)
+def detection_points(rng, floats, object_id, part, wheel_index, path_factor, t0, sensor_z, cpi, amplitude_factor,
+                     map_gain, n_r, n_d, dr, dv, vmax, max_range, fov_half, beamwidth, azimuth_floor, n_virtual,
+                     threshold, fa_mean, side_lobe, guard, outer, dense, max_detections, slots, touched, buf, mount_x,
+                     mount_y, cos_yaw, sin_yaw, sensor):
     """`detection_frame` as PointCloud records in the set-up's frame (`fused_points`): the simulator's frame of
     one mount in one call."""
     rng_m, az_m, dop, rcs, snr_db, _, oid, prt, whl = detection_frame(
-        rng, x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, rcs_amplitude, phase, object_id, part,
-        wheel_index, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r, n_d, dr, dv, vmax, max_range, fov_half,
-        beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe, guard, outer, dense, max_detections,
-        slots, touched, buf)
+        rng, floats, object_id, part, wheel_index, path_factor, t0, sensor_z, cpi, amplitude_factor, map_gain, n_r,
+        n_d, dr, dv, vmax, max_range, fov_half, beamwidth, azimuth_floor, n_virtual, threshold, fa_mean, side_lobe,
+        guard, outer, dense, max_detections, slots, touched, buf)
     return fused_points(rng_m, az_m, dop, rcs, snr_db, oid, prt, whl, mount_x, mount_y, cos_yaw, sin_yaw, sensor)

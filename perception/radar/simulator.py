@@ -18,7 +18,7 @@ from perception.scene import (
     Scatterers,
     SceneConfig,
     VehicleTarget,
-    build_scene,
+    scene_set,
 )
 from perception.sensors import Mount, RadarSensor
 from perception.types import POINT_DTYPE, Part, PointCloud
@@ -69,8 +69,9 @@ def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | Ve
     c, s = math.cos(m.yaw), math.sin(m.yaw)
     dx, dy = target.x - m.x, target.y - m.y
     x, y = c * dx + s * dy, -s * dx + c * dy
-    if isinstance(target, VehicleTarget):
-        return replace(target, x=x, y=y, heading=target.heading - m.yaw)
+    if isinstance(target, VehicleTarget):  # (the constructor, not dataclasses.replace: 2 us less per target)
+        return VehicleTarget(x, y, target.heading - m.yaw, target.speed, target.length, target.width,
+                             target.yaw_rate, target.object_id)
     if isinstance(target, PointTarget):
         return replace(target, x=x, y=y, vx=c * target.vx + s * target.vy, vy=-s * target.vx + c * target.vy)
     raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(target).__name__}")
@@ -100,6 +101,11 @@ class RadarSimulator:
     def scatterers(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
                    ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
         """The scene seen from one mount, in that mount's frame."""
+        return Scatterers.from_set(self._scatter_set(targets, mount, ego_velocity))
+
+    def _scatter_set(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
+                     ego_velocity: tuple[float, float]) -> tuple[np.ndarray, ...]:
+        """`scatterers` as the kernels' set (`perception.scene.scene_set`)."""
         c, s = math.cos(mount.yaw), math.sin(mount.yaw)
         ev = (c * ego_velocity[0] + s * ego_velocity[1], -s * ego_velocity[0] + c * ego_velocity[1])
         local = [_to_mount(t, mount) for t in targets]
@@ -109,18 +115,18 @@ class RadarSimulator:
         view = dict(cull_half_angle_rad=0.5 * math.pi, cull_horizon_s=self.sensor.cpi_s)
         if self.fidelity == "detection":
             view.update(cull_half_angle_rad=self.sensor.fov_half_rad, cull_range_m=self.sensor.max_range_m)
-        return build_scene(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev, **view)
+        return scene_set(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev, **view)
 
     def scan(self, targets: Sequence[PointTarget | VehicleTarget], t: float = 0.0,
              ego_velocity: tuple[float, float] = (0.0, 0.0)) -> PointCloud:
         chunks = []
         for k, mount in enumerate(self.sensor.mounts):
-            sc = self.scatterers(targets, mount, ego_velocity)
             if self.fidelity == "signal":
+                sc = self.scatterers(targets, mount, ego_velocity)
                 chunks.append(_fuse(_strongest(self._signal(sc, mount), self.processing.max_detections), mount, k))
-            else:
-                chunks.append(detect_points(self.sensor, sc, self.link, self.rng, self.processing.pfa, mount, k,
-                                            peaks=self.processing.peaks,
+            else:  # (the kernels' scatterer set straight into the frame's kernel)
+                chunks.append(detect_points(self.sensor, self._scatter_set(targets, mount, ego_velocity), self.link,
+                                            self.rng, self.processing.pfa, mount, k, peaks=self.processing.peaks,
                                             max_detections=self.processing.max_detections))
         # (joined as bytes: numpy's concatenate of structured arrays promotes their fields, ~20 us a frame)
         data = chunks[0] if len(chunks) == 1 else np.concatenate(

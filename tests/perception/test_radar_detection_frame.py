@@ -16,7 +16,7 @@ from perception.radar.cube import LinkBudget
 from perception.radar.detection import detect, detect_points
 from perception.radar.kernels import _gamma_constants, noncentral_chisquare
 from perception.radar.simulator import _fuse, _strongest
-from perception.scene import SceneConfig, build_scene
+from perception.scene import Scatterers, SceneConfig, build_scene, scene_set
 from perception.sensors import RDL, SRR
 
 LINK = LinkBudget()
@@ -51,7 +51,7 @@ def test_records_are_the_detections_fused_from_the_mount(seed):
     for k, mount in enumerate(sensor.mounts):
         sc = _scene(seed, sensor)
         det = detect(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, sensor_z=mount.z, max_detections=6)
-        pts = detect_points(sensor, sc, LINK, np.random.default_rng(seed), 1e-5, mount, k, max_detections=6)
+        pts = detect_points(sensor, sc.as_set(), LINK, np.random.default_rng(seed), 1e-5, mount, k, max_detections=6)
         want = _fuse(det, mount, k)
         assert pts.dtype == want.dtype and len(pts) == len(want) > 0
         for name in want.dtype.names:
@@ -71,7 +71,7 @@ def test_simulator_frames_are_the_mounts_records_in_order():
     parts = []
     for k, mount in enumerate(SRR.mounts):
         sc = again.scatterers(targets, mount)
-        parts.append(detect_points(SRR, sc, again.link, again.rng, again.processing.pfa, mount, k,
+        parts.append(detect_points(SRR, sc.as_set(), again.link, again.rng, again.processing.pfa, mount, k,
                                    max_detections=again.processing.max_detections))
     want = np.concatenate(parts)
     assert len(pc) == len(want) > 0
@@ -127,3 +127,18 @@ def test_hoisted_noncentral_chisquare_follows_the_law():
     nonc = np.full(20000, 40.0)
     got = _hoisted_noncentral_chisquare(np.random.default_rng(11), 32.0, nonc)
     assert stats.kstest(got, stats.ncx2(32, 40.0).cdf).pvalue > 1e-3
+
+
+def test_scene_set_is_build_scene_as_the_kernels_set():
+    cars = [VehicleTarget(7.0, 1.0, 0.4, 9.0, object_id=2)]
+    cfg = SceneConfig(clutter_density_per_m2=0.05)
+    sc = build_scene(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad, 0.3)
+    floats, oid, part, wheel, pf = scene_set(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad, 0.3)
+    assert floats.shape == (12, len(sc)) and floats.flags.c_contiguous
+    back = Scatterers.from_set(sc.as_set())
+    for name in Scatterers.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(back, name), getattr(sc, name), err_msg=name)
+    for name, got in zip(("object_id", "part", "wheel_index", "path_factor"), (oid, part, wheel, pf)):
+        np.testing.assert_array_equal(got, getattr(sc, name), err_msg=name)
+    np.testing.assert_array_equal(floats[0], sc.x)
+    np.testing.assert_array_equal(floats[11], sc.phase)
