@@ -40,12 +40,7 @@ from perception.tracking.imm import (
 )
 from perception.tracking.kalman import kalman_update
 from perception.tracking.management import ManagementConfig, TrackCounters
-from perception.tracking.measurement import (
-    Cluster,
-    ClusterConfig,
-    ground_radial_velocity,
-    summarise,
-)
+from perception.tracking.measurement import Cluster, ClusterConfig, ground_radial_velocity, summarise
 from perception.tracking.models import IW, CAModel, CTModel, CVModel, MotionModel
 from perception.tracking.rmm import clamp_extent, rmm_predict_extent, rmm_update
 from perception.types import ObjectEstimate
