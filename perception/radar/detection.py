@@ -87,9 +87,11 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
     One home for both fidelities (`kernels.rcs_estimate`). The SNR is the CFAR's (cell power over its noise
     estimate), so a cell whose training ring holds the target's own returns reports a lower SNR and RCS, as the
     sensor does."""
+    snr_db, range_m, azimuth = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (snr_db, range_m, azimuth)))
     with compiled_calls():
-        return kernels.rcs_estimate(*(np.asarray(v, np.float64) for v in (snr_db, range_m, azimuth)),
-                                    _amplitude_factor(link, sensor), float(sensor.n_samples * sensor.n_chirps))
+        out = kernels.rcs_estimate(*(np.ascontiguousarray(v).reshape(-1) for v in (snr_db, range_m, azimuth)),
+                                   _amplitude_factor(link, sensor), float(sensor.n_samples * sensor.n_chirps))
+    return out.reshape(snr_db.shape)
 
 
 @functools.lru_cache(maxsize=16)

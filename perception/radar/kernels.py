@@ -558,7 +558,7 @@ def kinematics(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, times, se
     """Per scatterer (the model of `perception.scene.Scatterers`): path range at each of `times`, horizontal
     position at times[0], and radial velocity (positive receding, times the path factor) at each of `times`, in
     one pass: (range (N, T), x (N,), y (N,), radial velocity (N, T)). The same operations as the Scatterers
-    methods, bit for bit (the azimuth is left to numpy's arctan2, whose rounding differs from libm's), but for
+    methods, bit for bit (the azimuth is left to the caller: numpy's arctan2 and libm's round differently), but for
     the sign of a zero: a body point skips its rotation terms, so a velocity of -0.0 (static clutter seen from
     a standing ego) stays -0.0 where their +0.0 made it +0.0; the aliased velocity is the same."""
     n, nt = len(x), len(times)
@@ -1024,6 +1024,8 @@ def received_amplitude(rcs_amplitude, path_range, azimuth, factor):
 @kernel(F8_1D_RO, F8_1D_RO, F8, F8)
 def unit_snr(range_m, azimuth, factor, gain):
     """`cube.LinkBudget.unit_snr`: the SNR of 1 m^2 after a coherent `gain`, at least 1e-30."""
+    if len(range_m) != len(azimuth):
+        raise ValueError("unit_snr: range_m and azimuth must have one length")
     unit = received_amplitude(np.ones(len(range_m)), range_m, azimuth, factor)
     for i in range(len(unit)):
         unit[i] = max(unit[i] * unit[i] * gain, 1e-30)
@@ -1033,7 +1035,9 @@ def unit_snr(range_m, azimuth, factor, gain):
 @kernel(F8_1D_RO, F8_1D_RO, F8_1D_RO, F8, F8)
 def rcs_estimate(snr_db, range_m, azimuth, factor, gain):
     """`detection.rcs_estimate`: 10 log10(SNR / unit_snr) at the measured range and azimuth, the SNR at least
-    1e-12."""
+    1e-12. The three arrays have one length."""
+    if not len(snr_db) == len(range_m) == len(azimuth):
+        raise ValueError("rcs_estimate: snr_db, range_m and azimuth must have one length")
     unit = unit_snr(range_m, azimuth, factor, gain)
     out = np.empty(len(unit))
     for i in range(len(out)):

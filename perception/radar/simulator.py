@@ -69,9 +69,11 @@ def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | Ve
     c, s = math.cos(m.yaw), math.sin(m.yaw)
     dx, dy = target.x - m.x, target.y - m.y
     x, y = c * dx + s * dy, -s * dx + c * dy
-    if isinstance(target, VehicleTarget):  # (the constructor, not dataclasses.replace: 2 us less per target)
+    if type(target) is VehicleTarget:  # (the constructor, not dataclasses.replace: 2 us less per target)
         return VehicleTarget(x, y, target.heading - m.yaw, target.speed, target.length, target.width,
                              target.yaw_rate, target.object_id)
+    if isinstance(target, VehicleTarget):
+        return replace(target, x=x, y=y, heading=target.heading - m.yaw)
     if isinstance(target, PointTarget):
         return replace(target, x=x, y=y, vx=c * target.vx + s * target.vy, vy=-s * target.vx + c * target.vy)
     raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(target).__name__}")

@@ -4,6 +4,7 @@ typing of the kernels."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numba
@@ -100,7 +101,8 @@ def test_kernels_type_a_generator_at_once_and_still_refuse_other_objects():
         draws(None, 4)
 
 
-@kernel(GENERATOR, numba.types.float64, numba.types.float64[:])
+# (numba.njit without the disk cache: a cached test kernel would not see an edit of the helper it inlines)
+@numba.njit((GENERATOR, numba.types.float64, numba.types.float64[:]))
 def _hoisted_noncentral_chisquare(rng, df, nonc):
     b, c = _gamma_constants((df - 1) / 2.0)
     out = np.empty(len(nonc))
@@ -142,3 +144,33 @@ def test_scene_set_is_build_scene_as_the_kernels_set():
         np.testing.assert_array_equal(got, getattr(sc, name), err_msg=name)
     np.testing.assert_array_equal(floats[0], sc.x)
     np.testing.assert_array_equal(floats[11], sc.phase)
+
+
+@pytest.mark.parametrize("peaks", ["local-max", "all"])
+def test_frame_time_moves_the_scatterers(peaks):
+    """A frame at t0 sees the scatterers where they are at t0: the same detections as the frame at 0 of the
+    scatterers moved on by t0 (bodies along their velocity, wheel points turned by omega t0)."""
+    t0 = 0.37
+    sc = _scene(3, RDL)
+    moved = dataclasses.replace(sc, x=sc.x + sc.vx * t0, y=sc.y + sc.vy * t0, phi0=sc.phi0 - sc.omega * t0)
+    at_t0 = detect(RDL, sc, LINK, np.random.default_rng(1), 1e-5, t0=t0, sensor_z=0.5, peaks=peaks)
+    want = detect(RDL, moved, LINK, np.random.default_rng(1), 1e-5, sensor_z=0.5, peaks=peaks)
+    at_0 = detect(RDL, sc, LINK, np.random.default_rng(1), 1e-5, sensor_z=0.5, peaks=peaks)
+    assert len(at_t0["range"]) == len(want["range"]) > 0
+    np.testing.assert_array_equal(at_t0["object_id"], want["object_id"])
+    np.testing.assert_allclose(at_t0["range"], want["range"], atol=1e-9)
+    np.testing.assert_allclose(at_t0["doppler"], want["doppler"], atol=1e-9)
+    # the cars moved ~2-7 m meanwhile: not the frame at 0
+    assert len(at_0["range"]) != len(at_t0["range"]) or not np.allclose(at_0["range"], at_t0["range"])
+
+
+def test_rcs_estimate_broadcasts_and_refuses_unequal_lengths_in_the_kernel():
+    from perception.radar import kernels
+    from perception.radar.detection import rcs_estimate
+    one = rcs_estimate(20.0, np.array([5.0, 10.0, 20.0]), 0.0, RDL, LINK)
+    each = [rcs_estimate(np.array([20.0]), np.array([r]), np.array([0.0]), RDL, LINK)[0] for r in (5.0, 10.0, 20.0)]
+    np.testing.assert_array_equal(one, each)
+    # the radar equation: the same SNR at twice the range is 40 log10(2) dB more RCS
+    np.testing.assert_allclose(np.diff(one), 40 * np.log10(2), atol=1e-9)
+    with pytest.raises(ValueError, match="one length"):
+        kernels.rcs_estimate(np.zeros(1), np.ones(3), np.zeros(3), 1.0, 1.0)

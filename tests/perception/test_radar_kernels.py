@@ -28,7 +28,6 @@ from perception.radar.detection import (
     _false_alarm_floor,
     _scratch_maps,
     detect,
-    rcs_estimate,
     wrap_velocity,
 )
 from perception.scene import (
@@ -61,6 +60,14 @@ def _cfar_decision(rng: np.random.Generator, power: np.ndarray, ring_mean: np.nd
     noise = 1.0 + ring_mean / g
     return measured > _false_alarm_floor(pfa, n_virtual) * noise, measured / noise
 
+
+
+def _numpy_rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, sensor: RadarSensor,
+                        link: LinkBudget) -> np.ndarray:
+    """The RCS estimate as numpy computed it: the radar equation inverted at the reported SNR."""
+    snr = 10 ** (np.asarray(snr_db, dtype=np.float64) / 10)
+    unit = link.unit_snr(sensor, range_m, azimuth, sensor.n_samples * sensor.n_chirps)
+    return 10 * np.log10(np.maximum(snr, 1e-12) / unit)
 
 
 def _false_alarm_snr(rng: np.random.Generator, n: int, pfa: float, n_virtual: int) -> np.ndarray:
@@ -209,7 +216,7 @@ def _numpy_dense_model(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rn
         "range": all_r,
         "azimuth": all_az,
         "doppler": np.concatenate([hits["doppler"], rng.integers(0, n_d, n_fa) * dv - vmax]),
-        "rcs": rcs_estimate(snr_db, all_r, all_az, sensor, link),
+        "rcs": _numpy_rcs_estimate(snr_db, all_r, all_az, sensor, link),
         "snr": snr_db,
         "object_id": np.concatenate([hits["object_id"], np.full(n_fa, -1, np.int32)]),
         "part": np.concatenate([hits["part"], np.full(n_fa, int(Part.CLUTTER), np.int8)]),
@@ -312,13 +319,13 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
 
 def _assert_same_detections(got: dict, want: dict) -> None:
     """The same detections in the same order with the same labels; values equal to a few roundings (the SNR and
-    RCS to 1e-7 dB: the CFAR ring's integral image turns a rounding of a strong cell into an absolute error of
-    the weak rings beside it; seen: 2e-9 dB)."""
+    RCS to 1e-5 dB: the CFAR ring's integral image turns a rounding of a strong cell into an absolute error of
+    the weak rings beside it; seen: 4e-7 dB, a 103 dB point 2 cm from the sensor)."""
     assert got.keys() == want.keys()
     for k in want:
         assert got[k].dtype == want[k].dtype, k
         if k in ("snr", "rcs"):
-            np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-7, err_msg=k)
+            np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-5, err_msg=k)
         elif got[k].dtype.kind == "f":
             np.testing.assert_allclose(got[k], want[k], rtol=1e-12, atol=1e-12, err_msg=k)
         else:

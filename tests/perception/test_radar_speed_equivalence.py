@@ -1,7 +1,7 @@
 """The fast radar paths against their references.
 
 - `detect` (sparse main-lobe smear and peak test over the occupied cells) against the dense-map
-  implementation it replaced, frozen below: bit-for-bit equal outputs and the same RNG draws.
+  implementation it replaced, frozen below: the same detections, labels and RNG draws, the values to rounding.
 - `synthesize_cube` (non-uniform FFT over fast time, blocks of chirps in threads) against the exact sum of
   tones (the matrix-product reference with one chirp per block): relative error of the noise-free cube.
 - The cube noise: i.i.d. circular complex Gaussian, unit variance; the same generator state gives the
@@ -136,8 +136,8 @@ def _assert_same(a: dict, b: dict) -> None:
     assert a.keys() == b.keys()
     for k in a:
         assert a[k].dtype == b[k].dtype, k
-        if k in ("snr", "rcs"):
-            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
+        if k in ("snr", "rcs"):  # (the integral image's cancellation: seen up to 4e-7 dB, see test_radar_kernels)
+            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-5, err_msg=k)
         elif a[k].dtype.kind == "f":
             np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-12, err_msg=k)
         else:
