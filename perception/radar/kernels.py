@@ -923,26 +923,26 @@ def smeared_peaks(occ, power, n_r, n_d, side_lobe, slots):
         slots[occ[k]] = k + 1
     is_peak = np.zeros(n, np.bool_)
     here = np.empty(n)
-    q = np.empty(3)
-    # the cell itself, then its eight neighbours (the maximum does not depend on their order)
-    d_row = np.array([0, -1, -1, -1, 0, 0, 1, 1, 1])
-    d_col = np.array([0, -1, 0, 1, -1, 1, -1, 0, 1])
+    q = np.empty(5)
+    # per neighbour row (the cell's own first; rows past the edges are the edge row, the "nearest" mode), the
+    # range smear at the five columns around the cell, then the Doppler smear at the three middle ones: the
+    # same operations per smeared value as smearing each of the nine neighbours alone, in 45 lookups, not 81
+    # (the maximum does not depend on the neighbours' order)
     for k in range(n):
         row = occ[k] // n_d
         col = occ[k] - row * n_d
         top = 0.0
-        for pos in range(9):
-            rr = min(max(row + d_row[pos], 0), n_r - 1)
-            cc = _mod(col + d_col[pos], n_d)
-            for j in range(3):
-                c = _mod(cc + j - 1, n_d)
+        for dr in range(3):
+            rr = min(max(row + (0, -1, 1)[dr], 0), n_r - 1)
+            for j in range(5):
+                c = _mod(col + j - 2, n_d)
                 below = held[slots[(rr - 1) * n_d + c]] if rr > 0 else 0.0
                 above = held[slots[(rr + 1) * n_d + c]] if rr < n_r - 1 else 0.0
                 q[j] = held[slots[rr * n_d + c]] * 1.0 + (below + above) * side_lobe
-            value = q[1] * 1.0 + (q[0] + q[2]) * side_lobe
-            if pos == 0:
-                here[k] = top = value
-            else:
+            for j in range(1, 4):
+                value = q[j] * 1.0 + (q[j - 1] + q[j + 1]) * side_lobe
+                if dr == 0 and j == 2:
+                    here[k] = value
                 top = max(top, value)
         is_peak[k] = here[k] == top and here[k] > 0
     for k in range(n):
