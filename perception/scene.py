@@ -698,9 +698,14 @@ def scene_set(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, 
                       tgt.object_id)
         else:
             raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
+    with compiled_calls():
+        return _scene(rng, rows, *_scene_constants(cfg), *_clutter_args(cfg, fov_half_rad, ego_velocity))
+
+
+@by_identity
+def _scene_constants(cfg: SceneConfig) -> tuple:
+    """`_scene`'s arguments after the target rows, up to the clutter's (kept per configuration object)."""
     vehicle, wheel_points = _vehicle_params(cfg)
     mirror = cfg.mirror_line_y is not None
-    with compiled_calls():
-        return _scene(rng, rows, vehicle, wheel_points, int(cfg.double_bounce_points),
-                      10 ** (cfg.double_bounce_db / 20), int(mirror), float(cfg.mirror_line_y or 0.0),
-                      10 ** (cfg.mirror_reflection_db / 20), *_clutter_args(cfg, fov_half_rad, ego_velocity))
+    return (vehicle, wheel_points, int(cfg.double_bounce_points), 10 ** (cfg.double_bounce_db / 20), int(mirror),
+            float(cfg.mirror_line_y or 0.0), 10 ** (cfg.mirror_reflection_db / 20))
