@@ -152,8 +152,8 @@ def _frame_args(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: 
         raise ValueError(f"peaks must be 'all' or 'local-max', got {peaks!r}")
     if max_detections is not None and not (isinstance(max_detections, int) and max_detections >= 1):
         raise ValueError(f"max_detections must be None or an int >= 1, got {max_detections!r}")
-    return (rng, *scatter_set, float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db), int(peaks == "all"),
-            max_detections or 0, *_scratch_maps(sensor.n_samples, sensor.n_chirps))
+    return (rng, *scatter_set, float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db),
+            int(peaks == "all"), max_detections or 0, *_scratch_maps(sensor.n_samples, sensor.n_chirps))
 
 
 @by_identity

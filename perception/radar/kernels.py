@@ -1047,7 +1047,8 @@ def rcs_estimate(snr_db, range_m, azimuth, factor, gain):
 
 #: `detection_frame`'s arguments after the scatterers, time and sensor height: the sensor's and the model's
 #: constants (`detection._frame_constants`), then dense, max_detections and the scratch
-_FRAME_TAIL = (F8, F8, F8, I8, I8, F8, F8, F8, F8, F8, F8, F8, I8, F8, F8, F8, I8, I8, I8, I8, I4_1D_C, U1_1D_C, F8_1D_C)
+_FRAME_TAIL = (F8, F8, F8, I8, I8, F8, F8, F8, F8, F8, F8, F8, I8, F8, F8, F8, I8, I8, I8, I8,
+               I4_1D_C, U1_1D_C, F8_1D_C)
 
 
 @kernel(GENERATOR, F8_2D_C, I4_1D, I1_1D, I1_1D, F8_1D, F8, F8, *_FRAME_TAIL)
@@ -1066,7 +1067,7 @@ def detection_frame(rng, floats, object_id, part, wheel_index, path_factor, t0, 
     f = floats
     ranges, px, py, vr_all = kinematics(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], path_factor, times,
                                         sensor_z)
-    r_mid = ranges[:, 0].copy()
+    r_mid = ranges[:, 0]  # (strided views: the kernels below take any layout)
     az_all = np.arctan2(py, px)
     amp = received_amplitude(f[10], r_mid, az_all, amplitude_factor)
     for i in range(len(amp)):
@@ -1074,7 +1075,7 @@ def detection_frame(rng, floats, object_id, part, wheel_index, path_factor, t0, 
     r, v, az, a, e_re, e_im, vr, oid, prt, whl = visible(r_mid, vr_all, az_all, amp, f[11], object_id, part,
                                                          wheel_index, max_range, fov_half, vmax)
     if dense:
-        occ, f_re, f_im, best = sweep_cells(r, v, vr[:, 1].copy(), vr[:, 2].copy(), a, e_re, e_im, n_r, n_d, dr, dv,
+        occ, f_re, f_im, best = sweep_cells(r, v, vr[:, 1], vr[:, 2], a, e_re, e_im, n_r, n_d, dr, dv,
                                             vmax, slots, touched)
     else:
         occ, f_re, f_im, best = point_cells(r, v, a, e_re, e_im, n_r, n_d, dr, dv, vmax, slots, touched)
