@@ -1,7 +1,8 @@
 """ComplexYOLO speed on this CPU: inference ms per 416 x 416 frame (batch 1, eval,
 channels_last) of the small and paper presets, next to a baseline measured in the same
 process (one plain 3 -> 16 3x3 conv layer at 416 x 416); the full per-frame detector path
-(projection + dilation + network + decode + NMS) of the small preset; training throughput
+(projection + dilation + network + decode + NMS) of the small preset; the box refiner's second stage
+on the car's detections (`refine.BoxRefiner`, ms per box); training throughput
 (frames/s, batch 8, small preset, loss and backward included).
 
 Run: `precrash bench detector` or `python -m benchmarks.bench_detector`. Medians.
@@ -22,10 +23,10 @@ from perception.complexyolo.data import Sample, make_batch
 from perception.complexyolo.detector import ComplexYOLODetector, DetectConfig
 from perception.complexyolo.loss import yolo_loss
 from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.refine import BoxRefiner
 from perception.complexyolo.velocity import VelocityMLP
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
-
 
 #: test-time augmentation settings measured: name -> DetectConfig fields (views: `DetectConfig.views`)
 TTA = {"tta2": {"mirror_tta": True}, "tta6": {"mirror_tta": True, "rotation_tta_deg": (3.0,)},
@@ -81,6 +82,8 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
             out[f"detector_frame_{name}{'_bf16' if bf16 else ''}_ms"] = _median_ms(lambda: det.update(pc, 0.0),
                                                                                 max(1, repeats // 4))
     out["detections"] = float(len(pc))
+    refiner, car = BoxRefiner().eval(), np.array([[8.0, 2.5, 4.5, 1.8, math.pi]])
+    out["refiner_box_ms"] = _median_ms(lambda: refiner.refine(pc, car, np.array([0.9])), repeats)
     # training throughput
     bev = BEVConfig()
     batch = [Sample(pc, np.array([[8.0, 2.5, 4.5, 1.8, math.pi]]), np.array([20 / 3.6]))] * 8
@@ -125,6 +128,8 @@ def format_results(r: dict[str, float]) -> str:
         label = f"  with {len(DetectConfig(**config).views())}-view TTA (fp32 / bf16)"
         fp32, bf16 = r[f"detector_frame_{name}_ms"], r[f"detector_frame_{name}_bf16_ms"]
         lines.append(f"{label:48s} {fp32:9.2f} {fp32 / base:11.1f}   bf16 {bf16:.2f} ms")
+    lines.append(f"{'box refiner, one car (%d detections)' % r['detections']:48s} {r['refiner_box_ms']:9.2f} "
+                 f"{r['refiner_box_ms'] / base:11.1f}")
     lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s, "
                  f"bfloat16 autocast {r['train_bf16_frames_per_s']:.1f} frames/s")
     return "\n".join(lines)

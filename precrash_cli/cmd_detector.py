@@ -10,17 +10,21 @@ import os
 __all__ = ["register"]
 
 
+def _set_threads(args: argparse.Namespace, name: str) -> None:
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit(f"{name}: --threads must be >= 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
 def cmd_train_detector(args: argparse.Namespace) -> int:
     from perception.complexyolo.checkpoint import CheckpointError
     from perception.complexyolo.train import TrainOptions, train
     from perception.datasets.h5 import DatasetError
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise SystemExit(f"precrash train-detector: --threads must be >= 1, got {args.threads}")
-        import torch
-
-        torch.set_num_threads(args.threads)
+    _set_threads(args, "precrash train-detector")
     try:
         options = TrainOptions(preset=args.preset, dilation=args.dilation, epochs=args.epochs,
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
@@ -68,12 +72,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     name = "precrash eval-detector"
     if (args.checkpoint is None) == (args.pretrained is None):
         raise SystemExit(f"{name}: give exactly one of --checkpoint PATH or --pretrained rdl|srr")
-    if args.threads is not None:
-        if args.threads < 1:
-            raise SystemExit(f"{name}: --threads must be >= 1, got {args.threads}")
-        import torch
-
-        torch.set_num_threads(args.threads)
+    _set_threads(args, name)
     if any(d < 1 or d % 2 == 0 for d in args.dilation or []):
         raise SystemExit(f"{name}: --dilation values must be odd integers >= 1, got {args.dilation}")
     try:
@@ -91,7 +90,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     detect = None
     flags = ((args.no_heading_fix, "resolve_heading", False), (args.bf16, "bf16", True),
              (args.mirror_tta, "mirror_tta", True), (args.no_ghost_filter, "suppress_ghosts", False),
-             (args.no_speed_refinement, "refine_speed", False), (args.no_heading_refinement, "refine_heading", False))
+             (args.no_speed_refinement, "refine_speed", False), (args.no_heading_refinement, "refine_heading", False),
+             (args.no_box_refinement, "refine_box", False))
     overrides = {field: value for given, field, value in flags if given}
     if args.score_threshold is not None:
         overrides["score_threshold"] = args.score_threshold
@@ -232,6 +232,21 @@ def cmd_refit_velocity(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fit_refiner(args: argparse.Namespace) -> int:
+    from perception.complexyolo.checkpoint import CheckpointError
+    from perception.complexyolo.train import fit_refiner
+    from perception.datasets.h5 import DatasetError
+
+    _set_threads(args, "precrash fit-refiner")
+    try:
+        path = fit_refiner(_weights_path(args.weights, "--weights"), args.data, args.out, seed=args.seed,
+                           epochs=args.epochs)
+    except (ValueError, FileNotFoundError, CheckpointError, DatasetError) as err:
+        raise SystemExit(f"precrash fit-refiner: {err}") from None
+    print(f"wrote {path}")
+    return 0
+
+
 def cmd_export_detector(args: argparse.Namespace) -> int:
     from perception.complexyolo.checkpoint import CheckpointError, export_weights
 
@@ -307,6 +322,8 @@ def register(groups) -> None:
                    help="report the velocity MLP's speed as it is (DetectConfig.refine_speed)")
     e.add_argument("--no-heading-refinement", action="store_true",
                    help="keep the network's heading (after the flip check) as it is (DetectConfig.refine_heading)")
+    e.add_argument("--no-box-refinement", action="store_true",
+                   help="keep the network's boxes (no second stage on the detections, DetectConfig.refine_box)")
     e.add_argument("--mirror-tta", action="store_true",
                    help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
     e.add_argument("--rotation-tta", type=float, nargs="+", metavar="DEG",
@@ -335,6 +352,18 @@ def register(groups) -> None:
                    help="fit on the recorded speeds only (without it the MLP is also taught other speeds by "
                         "scaling each box's Doppler, up to where the sensor aliases the wheel tops)")
     r.set_defaults(func=cmd_refit_velocity)
+
+    f = groups.top.add_parser("fit-refiner", help="fit the box refiner (second stage on the detections) of "
+                              "detector weights on recorded runs")
+    f.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
+    f.add_argument("--data", required=True, nargs="+",
+                   help="HDF5 runs from `precrash record`, one file or several of one sensor set-up (their train "
+                        "splits are used)")
+    f.add_argument("--out", required=True, help="weights written (atomically) with the refiner")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--epochs", type=int, default=20)
+    f.add_argument("--threads", type=int, help="torch threads")
+    f.set_defaults(func=cmd_fit_refiner)
 
     b = groups.bench.add_parser("detector", help="ComplexYOLO inference ms per 416x416 frame and training frames/s")
     b.add_argument("--repeats", type=int, default=20)

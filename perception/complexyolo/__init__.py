@@ -5,7 +5,7 @@ encode / decode), anchors (k-means on rotated IoU), loss, data (HDF5 runs, augme
 velocity (MLP; speed refined on the chassis's Doppler), heading (Doppler direction fix of
 180-degree flips; heading refined on the chassis's velocity profile), multipath (double-bounce ghost
 boxes), views (mirror and rotation views of a frame, merging the boxes of several: test-time
-augmentation), train (loop),
+augmentation), refine (second stage: the box moved and turned on its detections), train (loop),
 checkpoint (format, export), detector (`ComplexYOLODetector`), evaluate (the paper's
 Tables II-IV on recorded runs). Shipped weights: perception/weights/<sensor>.pt.
 """

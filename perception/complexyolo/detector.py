@@ -7,7 +7,8 @@ the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.p
 -> double-bounce ghost boxes dropped (`multipath.suppress_double_bounce`) -> heading direction
 from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
 -> velocity MLP -> speed and heading refined on the chassis's Doppler (`velocity.refine_speeds`,
-`heading.refine_headings`) -> `ObjectEstimate` (sensor frame, m, rad, m/s).
+`heading.refine_headings`) -> the box moved and turned on its detections by the weights' box refiner
+(`refine.BoxRefiner`, where they hold one) -> `ObjectEstimate` (sensor frame, m, rad, m/s).
 
 Sensor motion. The network, the heading fix and the velocity MLP were trained with a
 standing sensor (the paper's RDL set-up): Doppler = radial velocity over ground. Without
@@ -47,14 +48,15 @@ from perception.complexyolo.heading import (
 )
 from perception.complexyolo.model import ComplexYOLO
 from perception.complexyolo.multipath import suppress_double_bounce
+from perception.complexyolo.refine import BoxRefiner, RefinerConfig
 from perception.complexyolo.rotated import rotated_nms
 from perception.complexyolo.velocity import VelocityMLP, refine_speeds
 from perception.complexyolo.views import merge_views, unview_boxes, view_cloud
 from perception.sensors import RadarSensor
 from perception.types import ObjectEstimate, PointCloud
 
-__all__ = ["PRETRAINED", "WEIGHTS_DIR", "ComplexYOLODetector", "DetectConfig", "detect_boxes", "detect_frames",
-           "estimates_from_boxes", "pretrained_path"]
+__all__ = ["PRETRAINED", "REFINER_KEYS", "WEIGHTS_DIR", "ComplexYOLODetector", "DetectConfig", "detect_boxes",
+           "detect_frames", "estimates_from_boxes", "pretrained_path", "refiner_from_checkpoint"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 # shipped weights: name -> file in WEIGHTS_DIR; "<sensor>-nodil" were trained without dilation
@@ -86,6 +88,7 @@ class DetectConfig:
     suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
     refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
     refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
+    refine_box: bool = True  # box moved and turned on its detections by the weights' refiner (`refine`), if any
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -152,11 +155,14 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
 
 def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointCloud], bev: BEVConfig, dilation: int,
                   detect: DetectConfig = DetectConfig(), sensor: RadarSensor | None = None,
-                  heading: HeadingConfig | None = None, batch_size: int = 8
+                  heading: HeadingConfig | None = None, batch_size: int = 8, refiner: BoxRefiner | None = None
                   ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The whole per-frame pipeline after any input variant, batched: (boxes (K, 5),
     scores (K,), speeds (K,) m/s) per point cloud. `sensor`: the set-up, for the mount yaws
-    of multi-sensor clouds in the heading fix (None: one radar)."""
+    of multi-sensor clouds in the heading fix (None: one radar); `refiner`: the second stage
+    (`refine.BoxRefiner`, applied where `detect.refine_box`; None: none)."""
+    if refiner is not None and not isinstance(refiner, BoxRefiner):
+        raise TypeError(f"refiner must be a BoxRefiner or None, got {type(refiner).__name__}")
     views = detect.views()
     angles = [a for mirror, a in views if not mirror]  # a mirrored view is the flipped image of a rotated one
     out = []
@@ -183,6 +189,8 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
                 speeds = refine_speeds(pc, boxes, speeds, sensor)
             if detect.refine_heading and boxes.shape[0]:
                 boxes = refine_headings(pc, boxes, speeds, sensor)
+            if detect.refine_box and refiner is not None and boxes.shape[0]:  # last: validation runs prefer it
+                boxes = refiner.refine(pc, boxes, scores, sensor)
             out.append((boxes, scores, speeds))
     return out
 
@@ -209,7 +217,8 @@ class ComplexYOLODetector:
                  detect: DetectConfig = DetectConfig(),
                  variant: str | Callable[[PointCloud], PointCloud] | None = None, seed: int = 0,
                  sensor: RadarSensor | None = None, heading: HeadingConfig | None = None,
-                 ego_motion: Callable[[], tuple[float, float, float]] | None = None) -> None:
+                 ego_motion: Callable[[], tuple[float, float, float]] | None = None,
+                 refiner: BoxRefiner | None = None) -> None:
         if not isinstance(model, ComplexYOLO):
             raise TypeError(f"model must be a ComplexYOLO, got {type(model).__name__}")
         if not isinstance(velocity, VelocityMLP):
@@ -220,6 +229,9 @@ class ComplexYOLODetector:
         self.model = (model if model.inference_ready
                       else copy.deepcopy(model).eval().fuse_batchnorm().to(memory_format=torch.channels_last))
         self.velocity = velocity.eval()
+        if refiner is not None and not isinstance(refiner, BoxRefiner):
+            raise TypeError(f"refiner must be a BoxRefiner or None, got {type(refiner).__name__}")
+        self.refiner = refiner.eval() if refiner is not None else None
         self.bev = bev
         self.dilation = int(dilation)
         self.detect = detect
@@ -268,7 +280,7 @@ class ComplexYOLODetector:
         if ego is not None:
             pc = ego_compensated(pc, ego, self.sensor)
         ((boxes, scores, speeds),) = detect_frames(self.model, self.velocity, [pc], self.bev, self.dilation,
-                                                   self.detect, self.sensor, self.heading)
+                                                   self.detect, self.sensor, self.heading, refiner=self.refiner)
         return boxes, scores, speeds
 
     def _ego_velocity(self) -> tuple[float, float] | None:
@@ -287,7 +299,7 @@ class ComplexYOLODetector:
         pcs = [self._variant(pc) if self._variant is not None else pc for pc in pointclouds]
         pcs = ego_compensated_frames(pcs, ego_motion, self.sensor)
         return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,
-                             self.heading)
+                             self.heading, refiner=self.refiner)
 
     def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
         boxes, scores, speeds = self.boxes(pointcloud)
@@ -301,12 +313,13 @@ class ComplexYOLODetector:
                         ego_motion: Callable[[], tuple[float, float, float]] | None = None) -> ComplexYOLODetector:
         """Load a checkpoint written by training (`perception.complexyolo.train`).
 
-        `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant)."""
-        model, vel, ck = _inference_network(path)
+        `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant). The box refiner
+        comes with the file (`precrash fit-refiner`); a file without one detects without it."""
+        model, vel, refiner, ck = _inference_network(path)
         bev = bev_from_dict(ck["bev"])
         det = detect or DetectConfig(**ck["detect"])
         return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed,
-                   sensor, heading, ego_motion)
+                   sensor, heading, ego_motion, refiner)
 
     @classmethod
     def from_pretrained(cls, name: str, variant=None, **kwargs) -> ComplexYOLODetector:
@@ -325,14 +338,27 @@ def networks_from_checkpoint(ck: dict) -> tuple[ModelConfig, ComplexYOLO, Veloci
     return mcfg, model, velocity
 
 
+#: checkpoint keys of the box refiner: weights, `RefinerConfig` fields, how it was fitted
+REFINER_KEYS = ("refiner", "refiner_config", "refiner_fit")
+
+
+def refiner_from_checkpoint(ck: dict) -> BoxRefiner | None:
+    """The box refiner of a loaded checkpoint, or None where it holds none."""
+    if "refiner" not in ck:
+        return None
+    refiner = BoxRefiner(RefinerConfig(**ck["refiner_config"]))
+    refiner.load_state_dict(ck["refiner"])
+    return refiner.eval()
+
+
 #: Loaded checkpoints, folded for inference, by (real path, mtime, size): an env builds a detector on every reset
-_NETWORKS: dict[tuple[str, int, int], tuple[ComplexYOLO, VelocityMLP, dict]] = {}
+_NETWORKS: dict[tuple[str, int, int], tuple[ComplexYOLO, VelocityMLP, BoxRefiner | None, dict]] = {}
 _NETWORKS_MAX = 4
 
 
-def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, VelocityMLP, dict]:
-    """(inference-ready model, velocity MLP, checkpoint fields bev / dilation / detect) of `path`, loaded once
-    per process and file version; detectors share them (inference does not change them)."""
+def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, VelocityMLP, BoxRefiner | None, dict]:
+    """(inference-ready model, velocity MLP, box refiner or None, checkpoint fields bev / dilation / detect) of
+    `path`, loaded once per process and file version; detectors share them (inference does not change them)."""
     if not os.path.isfile(path):
         load_checkpoint(path)  # raises the FileNotFoundError that names the file
     st = os.stat(path)
@@ -344,7 +370,8 @@ def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, Veloc
         model = model.eval().fuse_batchnorm().to(memory_format=torch.channels_last)
         if len(_NETWORKS) >= _NETWORKS_MAX:
             _NETWORKS.pop(next(iter(_NETWORKS)))
-        hit = _NETWORKS[key] = (model, vel.eval(), {k: ck[k] for k in ("bev", "dilation", "detect")})
+        hit = _NETWORKS[key] = (model, vel.eval(), refiner_from_checkpoint(ck),
+                                {k: ck[k] for k in ("bev", "dilation", "detect")})
     return hit
 
 

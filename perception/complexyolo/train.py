@@ -46,14 +46,22 @@ from perception.complexyolo.data import (
     make_batch,
 )
 from perception.complexyolo.detector import (
+    REFINER_KEYS,
     DetectConfig,
     bev_from_dict,
     bev_to_dict,
     detect_frames,
     networks_from_checkpoint,
+    refiner_from_checkpoint,
 )
 from perception.complexyolo.loss import LossWeights, yolo_loss
 from perception.complexyolo.model import ComplexYOLO
+from perception.complexyolo.refine import (
+    BoxRefiner,
+    RefinerConfig,
+    RefinerJitter,
+    fit_box_refiner,
+)
 from perception.complexyolo.velocity import (
     SpeedAugmentation,
     VelocityMLP,
@@ -63,7 +71,8 @@ from perception.complexyolo.velocity import (
 from perception.datasets.h5 import open_info
 from perception.sensors import RadarSensor, get_sensor
 
-__all__ = ["TrainOptions", "best_path", "evaluate_samples", "match_metrics", "refit_velocity", "selection_score",
+__all__ = ["TrainOptions", "best_path", "evaluate_samples", "fit_refiner", "match_metrics", "refit_velocity",
+           "selection_score",
            "train"]
 
 
@@ -169,12 +178,13 @@ def match_metrics(truth: list[np.ndarray], truth_speed: list[np.ndarray], est: l
 
 def evaluate_samples(model: ComplexYOLO, velocity: VelocityMLP, samples: list[Sample], bev: BEVConfig,
                      dilation: int, detect: DetectConfig = DetectConfig(), batch_size: int = 8,
-                     sensor: RadarSensor | None = None) -> dict[str, float]:
-    """`match_metrics` of the detector (and velocity MLP) on `samples` (no augmentation); `sensor`: the
-    set-up of the data (its mount yaws for the heading check of multi-sensor clouds; None: one radar)."""
+                     sensor: RadarSensor | None = None, refiner: BoxRefiner | None = None) -> dict[str, float]:
+    """`match_metrics` of the detector (and velocity MLP, and box refiner if any) on `samples` (no
+    augmentation); `sensor`: the set-up of the data (its mount yaws for the heading check of multi-sensor
+    clouds; None: one radar)."""
     model.eval()
     res = detect_frames(model, velocity, [s.pc for s in samples], bev, dilation, detect, sensor=sensor,
-                        batch_size=batch_size)
+                        batch_size=batch_size, refiner=refiner)
     return match_metrics([s.boxes for s in samples], [s.speeds for s in samples], [r[0] for r in res],
                          [r[2] for r in res])
 
@@ -222,6 +232,32 @@ def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str]
     payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
     payload["velocity"] = velocity.state_dict()
     payload["velocity_refit"] = {"data": names, "seed": int(seed), "speed_augment": bool(speed_augment)}
+    return save_checkpoint(out, payload)
+
+
+def fit_refiner(weights: str | os.PathLike[str], data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+                out: str | os.PathLike[str], seed: int = 0, epochs: int = 20, config: RefinerConfig = RefinerConfig(),
+                jitter: RefinerJitter = RefinerJitter(), log: Callable[[str], None] = print) -> Path:
+    """Fit the box refiner (`refine.fit_box_refiner`) of `weights` (a checkpoint or exported weights) on the
+    ground-truth boxes of the training runs of `data` (one dataset or several of one sensor set-up) and write
+    the weights with it to `out` atomically; everything else is kept, and the fit is noted under
+    "refiner_fit". The refiner never sees the network's boxes, so it stays valid when the network is
+    trained on (`train-detector --init` / `--resume` carry it). Returns the path written."""
+    ck = load_checkpoint(weights)
+    (samples,), sensor, paths = _recorded(data, bev_from_dict(ck["bev"]), ("train",))
+    names = "+".join(os.fspath(p) for p in paths)
+    frames = [(s.pc, s.boxes) for s in samples if s.boxes.shape[0]]
+    if not frames:
+        raise ValueError(f"{names}: no training frame holds a target box to fit the box refiner on")
+    refiner, stats = fit_box_refiner(frames, seed, config, jitter, sensor, epochs=epochs, log=log)
+    log(f"box refiner fitted on {stats['samples']} displaced truth boxes: centre error "
+        f"{stats['rmse_shift_m_before']:.3f} -> {stats['rmse_shift_m']:.3f} m, heading "
+        f"{stats['rmse_turn_deg_before']:.2f} -> {stats['rmse_turn_deg']:.2f} deg (training inputs)")
+    payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
+    payload["refiner"] = refiner.state_dict()
+    payload["refiner_config"] = config.to_dict()
+    payload["refiner_fit"] = {"data": names, "seed": int(seed), "epochs": int(epochs),
+                              "jitter": dataclasses.asdict(jitter), **stats}
     return save_checkpoint(out, payload)
 
 
@@ -279,8 +315,10 @@ def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tup
 
 
 def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None, init=None):
+    carried = {}  # the box refiner of the weights trained on: it does not depend on the network (`fit_refiner`)
     if init is not None:
         mcfg, model, velocity = _from_weights(init, options, train_s, log, sensor)
+        carried = {k: v for k, v in load_checkpoint(init).items() if k in REFINER_KEYS}
         start, history, best = 1, [], {}
         ck = None
     elif resume is not None:
@@ -288,6 +326,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         if "train" not in ck or "optimizer" not in ck["train"]:
             raise CheckpointError(f"{resume}: has no training state (shipped weights cannot be resumed)")
         mcfg, model, velocity = networks_from_checkpoint(ck)
+        carried = {k: v for k, v in ck.items() if k in REFINER_KEYS}
         start = int(ck["train"]["epoch"]) + 1
         history = list(ck["train"]["history"])
         best = dict(ck["train"].get("best", {}))
@@ -307,6 +346,7 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         start, history, best = 1, [], {}
         ck = None
     model = model.to(memory_format=torch.channels_last)
+    refiner = refiner_from_checkpoint(carried)
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)
     if ck is not None:
         opt.load_state_dict(ck["train"]["optimizer"])
@@ -344,13 +384,13 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
         if val_s and (epoch % options.val_every == 0 or epoch == options.epochs):
             entry.update({f"val_{k}": v for k, v in
                           evaluate_samples(model, velocity, val_s, bev, options.dilation, detect,
-                                           sensor=sensor).items()})
+                                           sensor=sensor, refiner=refiner).items()})
         history.append(entry)
         log("  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in entry.items()))
         payload = {
             "model_config": mcfg.to_dict(), "bev": bev_to_dict(bev), "dilation": options.dilation,
             "model": model.state_dict(), "velocity": velocity.state_dict(),
-            "detect": dataclasses.asdict(detect),
+            "detect": dataclasses.asdict(detect), **carried,
             "train": {"epoch": epoch, "history": history, "options": dataclasses.asdict(options),
                       "optimizer": opt.state_dict(), "best": best},
         }
