@@ -361,7 +361,7 @@ def register(groups) -> None:
                         "splits are used)")
     f.add_argument("--out", required=True, help="weights written (atomically) with the refiner")
     f.add_argument("--seed", type=int, default=0)
-    f.add_argument("--epochs", type=int, default=20)
+    f.add_argument("--epochs", type=int, default=40)
     f.add_argument("--threads", type=int, help="torch threads")
     f.set_defaults(func=cmd_fit_refiner)
 

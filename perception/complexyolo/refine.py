@@ -49,14 +49,15 @@ class RefinerConfig:
 
     margin_m: the box is grown by this on each side to collect its detections (covers the
     detector's errors, which are below 1 m in 99 % of the matched held-out frames);
-    max_points: detections per box, strongest SNR first (an RDL car has up to ~700);
+    max_points: detections per box, strongest SNR first (an RDL car has up to ~700; 192 instead of 128
+    measured the same on the validation runs at 1.5 times the cost);
     max_shift_m, max_turn_rad: the largest correction applied."""
 
     margin_m: float = 1.0
-    max_points: int = 256
+    max_points: int = 128
     max_shift_m: float = 1.0
     max_turn_rad: float = math.radians(15.0)
-    hidden: int = 64
+    hidden: int = 32
 
     def __post_init__(self) -> None:
         for name in ("margin_m", "max_shift_m", "max_turn_rad"):
@@ -206,7 +207,7 @@ class RefinerJitter:
 
 
 def fit_box_refiner(frames: Iterable[tuple[PointCloud, np.ndarray]], seed: int, config: RefinerConfig = RefinerConfig(),
-                    jitter: RefinerJitter = RefinerJitter(), sensor: RadarSensor | None = None, epochs: int = 30,
+                    jitter: RefinerJitter = RefinerJitter(), sensor: RadarSensor | None = None, epochs: int = 40,
                     lr: float = 1e-3, batch_size: int = 256, turn_weight: float = 1.0,
                     log=None) -> tuple[BoxRefiner, dict]:
     """Train a `BoxRefiner` on (point cloud, truth boxes (K, 5)) frames: `jitter` draws the inputs once

@@ -236,7 +236,7 @@ def refit_velocity(weights: str | os.PathLike[str], data: str | os.PathLike[str]
 
 
 def fit_refiner(weights: str | os.PathLike[str], data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
-                out: str | os.PathLike[str], seed: int = 0, epochs: int = 20, config: RefinerConfig = RefinerConfig(),
+                out: str | os.PathLike[str], seed: int = 0, epochs: int = 40, config: RefinerConfig = RefinerConfig(),
                 jitter: RefinerJitter = RefinerJitter(), log: Callable[[str], None] = print) -> Path:
     """Fit the box refiner (`refine.fit_box_refiner`) of `weights` (a checkpoint or exported weights) on the
     ground-truth boxes of the training runs of `data` (one dataset or several of one sensor set-up) and write

@@ -217,8 +217,10 @@ def test_the_detector_applies_the_refinements_unless_told_not_to():
     sim = RadarSimulator(RDL, fidelity="detection", seed=10)
     car = VehicleTarget(x=10.0, y=1.0, heading=math.pi - 0.1, speed=V)
     pc = sim.scan([car], t=0.0)
-    on = ComplexYOLODetector.from_pretrained("rdl")
-    off = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(refine_speed=False, refine_heading=False))
+    # the box refiner (`refine`), which turns the box after these, off in both: it is tested on its own
+    on = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(refine_box=False))
+    off = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(refine_speed=False, refine_heading=False,
+                                                                        refine_box=False))
     b_on, _, v_on = on.boxes(pc)
     b_off, _, v_off = off.boxes(pc)
     assert b_on.shape[0] == b_off.shape[0] >= 1

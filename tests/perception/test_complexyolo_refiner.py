@@ -191,3 +191,24 @@ def test_cli_fit_refiner_writes_weights_that_carry_it(tmp_path, capsys):
     assert ck["refiner_config"] == new["refiner_config"]
     with pytest.raises(SystemExit, match="--threads"):
         main(["fit-refiner", "--weights", "rdl", "--data", str(path), "--out", str(out), "--threads", "0"])
+
+
+def test_shipped_rdl_weights_refine_their_boxes_towards_the_cars():
+    """The shipped weights hold a refiner; on new simulated cars it moves the matched boxes closer to
+    the simulator's boxes (held-out runs: README)."""
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    assert isinstance(det.refiner, BoxRefiner)
+    scenes = _scenes(21, 30)
+    pcs = [pc for pc, _ in scenes]
+    errors = {}
+    for on in (False, True):
+        res = detect_frames(det.model, det.velocity, pcs, det.bev, det.dilation,
+                            DetectConfig(refine_box=on), refiner=det.refiner)
+        e = []
+        for (boxes, _, _), (_, truth) in zip(res, scenes):
+            d = np.hypot(boxes[:, 0] - truth[0, 0], boxes[:, 1] - truth[0, 1]) if len(boxes) else np.array([])
+            if d.size and d.min() < 1.5:
+                e.append(d.min())
+        errors[on] = np.sqrt(np.mean(np.square(e)))
+        assert len(e) >= 25
+    assert errors[True] < 0.9 * errors[False], errors

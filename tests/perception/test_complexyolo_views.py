@@ -192,8 +192,10 @@ def test_mirror_tta_makes_the_detector_mirror_equivariant(frames, rotations):
             worst = max(worst, float(gap.max(initial=0.0)))
         return worst
 
-    plain = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=False, rotation_tta_deg=rotations))
-    tta = mirrored_gap(dataclasses.replace(det.detect, mirror_tta=True, rotation_tta_deg=rotations))
+    # the box refiner runs after the merge on the detections, and is not equivariant itself: off here
+    base = dataclasses.replace(det.detect, refine_box=False)
+    plain = mirrored_gap(dataclasses.replace(base, mirror_tta=False, rotation_tta_deg=rotations))
+    tta = mirrored_gap(dataclasses.replace(base, mirror_tta=True, rotation_tta_deg=rotations))
     assert tta < 1e-6 < plain  # the network alone is not equivariant; the merged views are
     boxes = det.frames(frames)[0][0]  # and the merged detector still finds both cars
     for car in cars:
@@ -204,7 +206,8 @@ def test_mirror_tta_makes_the_detector_mirror_equivariant(frames, rotations):
 def test_tta_merges_the_views_own_detections(frames, mirror):
     # every view is the viewed frame run on its own, turned back; the detector merges exactly those
     cars, frames = frames
-    plain = dataclasses.replace(DetectConfig(), suppress_ghosts=False, resolve_heading=False, refine_heading=False)
+    plain = dataclasses.replace(DetectConfig(), suppress_ghosts=False, resolve_heading=False, refine_heading=False,
+                                refine_box=False)
     det = ComplexYOLODetector.from_pretrained("rdl", detect=plain)
     tta = dataclasses.replace(plain, rotation_tta_deg=(4.0,), mirror_tta=mirror)
     own = {view: det.frames([view_cloud(pc, *view) for pc in frames]) for view in tta.views()}
