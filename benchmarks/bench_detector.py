@@ -2,7 +2,8 @@
 channels_last) of the small and paper presets, next to a baseline measured in the same
 process (one plain 3 -> 16 3x3 conv layer at 416 x 416); the full per-frame detector path
 (projection + dilation + network + decode + NMS) of the small preset; the box refiner's second stage
-on the car's detections (`refine.BoxRefiner`, ms per box); training throughput
+on the car's detections (`refine.BoxRefiner`, ms per box, untrained weights: the cost is the same;
+the detector frame above is measured without it, add the two); training throughput
 (frames/s, batch 8, small preset, loss and backward included).
 
 Run: `precrash bench detector` or `python -m benchmarks.bench_detector`. Medians.

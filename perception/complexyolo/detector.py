@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from perception.bev import BEVConfig, dilate, project
-from perception.complexyolo.checkpoint import load_checkpoint
+from perception.complexyolo.checkpoint import CheckpointError, load_checkpoint
 from perception.complexyolo.config import ModelConfig
 from perception.complexyolo.encoding import decode
 from perception.complexyolo.heading import (
@@ -346,8 +346,11 @@ def refiner_from_checkpoint(ck: dict) -> BoxRefiner | None:
     """The box refiner of a loaded checkpoint, or None where it holds none."""
     if "refiner" not in ck:
         return None
-    refiner = BoxRefiner(RefinerConfig(**ck["refiner_config"]))
-    refiner.load_state_dict(ck["refiner"])
+    try:
+        refiner = BoxRefiner(RefinerConfig(**ck["refiner_config"]))
+        refiner.load_state_dict(ck["refiner"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"the checkpoint's box refiner is unreadable: {err!r}") from err
     return refiner.eval()
 
 

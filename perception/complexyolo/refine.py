@@ -60,17 +60,27 @@ class RefinerConfig:
     hidden: int = 32
 
     def __post_init__(self) -> None:
-        for name in ("margin_m", "max_shift_m", "max_turn_rad"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("max_points", "hidden"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        _check_fields(self, ("margin_m", "max_shift_m", "max_turn_rad"), ("max_points", "hidden"))
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def _check_fields(obj, positive: tuple[str, ...], integers: tuple[str, ...], fractions: tuple[str, ...] = ()) -> None:
+    """Validate dataclass fields and store them as plain float / int (numpy scalars would make a checkpoint
+    that `torch.load(weights_only=True)` refuses)."""
+    for name in positive + fractions:
+        v = getattr(obj, name)
+        ok = not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v)
+        if not ok or (name in positive and v <= 0) or (name in fractions and not 0 <= v <= 1):
+            want = "in [0, 1]" if name in fractions else "> 0"
+            raise ValueError(f"{name} must be a finite number {want}, got {v!r}")
+        object.__setattr__(obj, name, float(v))
+    for name in integers:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        object.__setattr__(obj, name, int(v))
 
 
 def _box_frame(pc: PointCloud, box: np.ndarray, los: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -94,6 +104,9 @@ def refiner_inputs(pc: PointCloud, boxes: np.ndarray, scores: np.ndarray, config
     """(points (K, P, 8) float32, mask (K, P) bool, box features (K, 7)) of the boxes (K, 5) in frame
     `pc` (`sensor`: the set-up, for the mount yaws of multi-sensor clouds; None: one radar)."""
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.shape != (b.shape[0],):
+        raise ValueError(f"scores must hold one value per box, shape ({b.shape[0]},), got {scores.shape}")
     k, p = b.shape[0], int(config.max_points)
     pts = np.zeros((k, p, N_POINT_FEATURES), dtype=np.float32)
     mask = np.zeros((k, p), dtype=bool)
@@ -142,12 +155,14 @@ class BoxRefiner(nn.Module):
     @torch.inference_mode()
     def refine(self, pc: PointCloud, boxes: np.ndarray, scores: np.ndarray,
                sensor: RadarSensor | None = None) -> np.ndarray:
-        """The boxes (K, 5) moved and turned by the refiner's clipped corrections."""
+        """The boxes (K, 5) moved and turned by the refiner's clipped corrections; a box without
+        detections stays as it is (the head would answer its bias alone)."""
         b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
         if not b.shape[0]:
             return b.copy()
         pts, mask, feats = refiner_inputs(pc, b, scores, self.config, sensor)
         out = self(torch.from_numpy(pts), torch.from_numpy(mask), torch.from_numpy(feats)).double().numpy()
+        out[~mask.any(1)] = 0.0
         return apply_corrections(b, out, self.config)
 
 
@@ -190,6 +205,9 @@ class RefinerJitter:
     width_m: float = 0.08
     copies: int = 6
 
+    def __post_init__(self) -> None:
+        _check_fields(self, ("shift_m", "turn_deg", "length_m", "width_m"), ("copies",), ("flip_p",))
+
     def draw(self, truth: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(boxes (n, 5), targets (n, 3), scores (n,)) for truth boxes (m, 5), `copies` per truth box."""
         t = np.repeat(np.asarray(truth, dtype=np.float64).reshape(-1, 5), int(self.copies), axis=0)
@@ -216,8 +234,18 @@ def fit_box_refiner(frames: Iterable[tuple[PointCloud, np.ndarray]], seed: int, 
     "rmse_shift_m", "rmse_turn_deg_before", "rmse_turn_deg"} on the training inputs)."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an integer, got {seed!r}")
-    if int(epochs) < 1:
-        raise ValueError(f"epochs must be >= 1, got {epochs!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed!r}")
+    for name, v in (("epochs", epochs), ("batch_size", batch_size)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    for name, v in (("lr", lr), ("turn_weight", turn_weight)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    if not isinstance(config, RefinerConfig):
+        raise TypeError(f"config must be a RefinerConfig, got {type(config).__name__}")
+    if not isinstance(jitter, RefinerJitter):
+        raise TypeError(f"jitter must be a RefinerJitter, got {type(jitter).__name__}")
     rng = np.random.default_rng([int(seed), 11])
     pts, masks, feats, targets = [], [], [], []
     for pc, truth in frames:

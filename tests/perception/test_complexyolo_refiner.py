@@ -212,3 +212,37 @@ def test_shipped_rdl_weights_refine_their_boxes_towards_the_cars():
         errors[on] = np.sqrt(np.mean(np.square(e)))
         assert len(e) >= 25
     assert errors[True] < 0.9 * errors[False], errors
+
+
+def test_a_box_without_detections_stays_and_bad_arguments_are_named(fitted):
+    refiner, _ = fitted
+    pc, truth = _scenes(5, 1)[0]
+    boxes = np.array([[-15.0, 8.0, 4.5, 1.8, 0.4], truth[0] + np.array([0.3, -0.2, 0.0, 0.0, 0.05])])
+    out = refiner.refine(pc, boxes, np.array([0.9, 0.9]))
+    np.testing.assert_array_equal(out[0], boxes[0])  # nothing there: the head's bias alone would move it
+    assert not np.array_equal(out[1], boxes[1])
+    with pytest.raises(ValueError, match="scores"):
+        refiner.refine(pc, boxes, np.array([0.9]))
+    frames = [(pc, truth)]
+    for kw, err in ((dict(batch_size=0), ValueError), (dict(epochs=1.5), ValueError), (dict(turn_weight=-1.0), ValueError),
+                    (dict(seed=-1), ValueError), (dict(config={}), TypeError), (dict(jitter=None), TypeError)):
+        kw = {"seed": 0, **kw}
+        with pytest.raises(err, match=next(k for k in kw if k != "seed") if len(kw) > 1 else "seed"):
+            fit_box_refiner(frames, **kw)
+    for kw in (dict(copies=0), dict(flip_p=1.5), dict(shift_m=-0.1)):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            RefinerJitter(**kw)
+    # numpy scalars are stored as plain numbers (a checkpoint must load with weights_only=True)
+    cfg = RefinerConfig(max_points=np.int64(64), margin_m=np.float32(0.5))
+    assert type(cfg.max_points) is int and type(cfg.margin_m) is float
+
+
+def test_a_corrupt_refiner_entry_is_a_checkpoint_error(tmp_path):
+    from perception.complexyolo.checkpoint import CheckpointError, save_checkpoint
+
+    ck = load_checkpoint(pretrained_path("rdl"))
+    payload = {k: v for k, v in ck.items() if k not in ("format", "format_version")}
+    payload["refiner_config"] = {**payload["refiner_config"], "hidden": 7}  # weights of another width
+    bad = save_checkpoint(tmp_path / "bad.pt", payload)
+    with pytest.raises(CheckpointError, match="box refiner"):
+        ComplexYOLODetector.from_checkpoint(bad)
