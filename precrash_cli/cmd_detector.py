@@ -265,6 +265,16 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refit_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """--weights, --data, --out, --seed of the commands that fit one part of existing weights."""
+    parser.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
+    parser.add_argument("--data", required=True, nargs="+",
+                        help="HDF5 runs from `precrash record`, one file or several of one sensor set-up (their "
+                             "train splits are used)")
+    parser.add_argument("--out", required=True, help=f"weights written (atomically) with {what}")
+    parser.add_argument("--seed", type=int, default=0)
+
+
 def register(groups) -> None:
     t = groups.top.add_parser("train-detector", help="train ComplexYOLO on a recorded HDF5 dataset")
     t.add_argument("--data", required=True, nargs="+",
@@ -342,12 +352,7 @@ def register(groups) -> None:
     x.set_defaults(func=cmd_export_detector)
 
     r = groups.top.add_parser("refit-velocity", help="refit only the velocity MLP of detector weights on recorded runs")
-    r.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
-    r.add_argument("--data", required=True, nargs="+",
-                   help="HDF5 runs from `precrash record`, one file or several of one sensor set-up (their train "
-                        "splits are used)")
-    r.add_argument("--out", required=True, help="weights written (atomically) with the new velocity MLP")
-    r.add_argument("--seed", type=int, default=0)
+    _refit_arguments(r, "the new velocity MLP")
     r.add_argument("--no-speed-augment", action="store_true",
                    help="fit on the recorded speeds only (without it the MLP is also taught other speeds by "
                         "scaling each box's Doppler, up to where the sensor aliases the wheel tops)")
@@ -355,12 +360,7 @@ def register(groups) -> None:
 
     f = groups.top.add_parser("fit-refiner", help="fit the box refiner (second stage on the detections) of "
                               "detector weights on recorded runs")
-    f.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
-    f.add_argument("--data", required=True, nargs="+",
-                   help="HDF5 runs from `precrash record`, one file or several of one sensor set-up (their train "
-                        "splits are used)")
-    f.add_argument("--out", required=True, help="weights written (atomically) with the refiner")
-    f.add_argument("--seed", type=int, default=0)
+    _refit_arguments(f, "the refiner")
     f.add_argument("--epochs", type=int, default=40)
     f.add_argument("--threads", type=int, help="torch threads")
     f.set_defaults(func=cmd_fit_refiner)
