@@ -36,7 +36,7 @@ from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
 
-__all__ = ["BoxRefiner", "RefinerConfig", "RefinerJitter", "box_features", "fit_box_refiner", "refine_boxes",
+__all__ = ["BoxRefiner", "RefinerConfig", "RefinerJitter", "apply_corrections", "box_features", "fit_box_refiner",
            "refiner_inputs"]
 
 N_POINT_FEATURES = 8
@@ -179,16 +179,6 @@ def apply_corrections(boxes: np.ndarray, out: np.ndarray, config: RefinerConfig)
     b[:, 1] += s * du + c * dv
     b[:, 4] = np.angle(np.exp(1j * (b[:, 4] + np.clip(out[:, 2], -config.max_turn_rad, config.max_turn_rad))))
     return b
-
-
-def refine_boxes(refiner: BoxRefiner | None, pc: PointCloud, boxes: np.ndarray, scores: np.ndarray,
-                 sensor: RadarSensor | None = None) -> np.ndarray:
-    """`refiner.refine`, or the boxes unchanged without a refiner."""
-    if refiner is None:
-        return np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
-    if not isinstance(refiner, BoxRefiner):
-        raise TypeError(f"refiner must be a BoxRefiner or None, got {type(refiner).__name__}")
-    return refiner.refine(pc, boxes, scores, sensor)
 
 
 @dataclass(frozen=True)
