@@ -297,8 +297,10 @@ def train(data: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], out: 
                       "+".join(os.fspath(p) for p in paths) if samples is None else "<samples>", sensor, init)
 
 
-def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
-    """Model and velocity MLP of the weights at `path`, checked against `options`."""
+def _from_weights(path, options: TrainOptions, train_s, log, sensor=None
+                  ) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP, dict]:
+    """Model, velocity MLP and box-refiner entries (`REFINER_KEYS`) of the weights at `path`, checked
+    against `options`."""
     ck = load_checkpoint(path)
     if int(ck["dilation"]) != options.dilation:
         raise ValueError(f"init weights {path} were trained with dilation {ck['dilation']}, "
@@ -311,14 +313,13 @@ def _from_weights(path, options: TrainOptions, train_s, log, sensor=None) -> tup
     log(f"initialised from {path}")
     if options.refit_velocity:
         velocity = _fit_velocity(train_s, options.seed, options.speed_augment, sensor, log, "refitted")
-    return mcfg, model, velocity
+    return mcfg, model, velocity, {k: v for k, v in ck.items() if k in REFINER_KEYS}
 
 
 def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, sensor=None, init=None):
     carried = {}  # the box refiner of the weights trained on: it does not depend on the network (`fit_refiner`)
     if init is not None:
-        mcfg, model, velocity = _from_weights(init, options, train_s, log, sensor)
-        carried = {k: v for k, v in load_checkpoint(init).items() if k in REFINER_KEYS}
+        mcfg, model, velocity, carried = _from_weights(init, options, train_s, log, sensor)
         start, history, best = 1, [], {}
         ck = None
     elif resume is not None:
