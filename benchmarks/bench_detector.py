@@ -85,6 +85,7 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
     out["detections"] = float(len(pc))
     refiner, car = BoxRefiner().eval(), np.array([[8.0, 2.5, 4.5, 1.8, math.pi]])
     out["refiner_box_ms"] = _median_ms(lambda: refiner.refine(pc, car, np.array([0.9])), repeats)
+    out["refiner_box_mirror_ms"] = _median_ms(lambda: refiner.refine(pc, car, np.array([0.9]), mirror=True), repeats)
     # training throughput
     bev = BEVConfig()
     batch = [Sample(pc, np.array([[8.0, 2.5, 4.5, 1.8, math.pi]]), np.array([20 / 3.6]))] * 8
@@ -131,6 +132,8 @@ def format_results(r: dict[str, float]) -> str:
         lines.append(f"{label:48s} {fp32:9.2f} {fp32 / base:11.1f}   bf16 {bf16:.2f} ms")
     lines.append(f"{'box refiner, one car (%d detections)' % r['detections']:48s} {r['refiner_box_ms']:9.2f} "
                  f"{r['refiner_box_ms'] / base:11.1f}")
+    lines.append(f"{'  averaged with its mirror image (the default)':48s} {r['refiner_box_mirror_ms']:9.2f} "
+                 f"{r['refiner_box_mirror_ms'] / base:11.1f}")
     lines.append(f"training throughput, small preset, batch 8: {r['train_frames_per_s']:.1f} frames/s, "
                  f"bfloat16 autocast {r['train_bf16_frames_per_s']:.1f} frames/s")
     return "\n".join(lines)

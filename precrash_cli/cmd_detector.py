@@ -91,7 +91,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     flags = ((args.no_heading_fix, "resolve_heading", False), (args.bf16, "bf16", True),
              (args.mirror_tta, "mirror_tta", True), (args.no_ghost_filter, "suppress_ghosts", False),
              (args.no_speed_refinement, "refine_speed", False), (args.no_heading_refinement, "refine_heading", False),
-             (args.no_box_refinement, "refine_box", False))
+             (args.no_box_refinement, "refine_box", False), (args.no_refiner_mirror, "refine_box_mirror", False))
     overrides = {field: value for given, field, value in flags if given}
     if args.score_threshold is not None:
         overrides["score_threshold"] = args.score_threshold
@@ -334,6 +334,9 @@ def register(groups) -> None:
                    help="keep the network's heading (after the flip check) as it is (DetectConfig.refine_heading)")
     e.add_argument("--no-box-refinement", action="store_true",
                    help="keep the network's boxes (no second stage on the detections, DetectConfig.refine_box)")
+    e.add_argument("--no-refiner-mirror", action="store_true",
+                   help="the box refiner's corrections on the boxes' detections alone, not averaged with their "
+                        "mirror image's (DetectConfig.refine_box_mirror)")
     e.add_argument("--mirror-tta", action="store_true",
                    help="merge the frame and its mirror image (DetectConfig.mirror_tta; twice the network cost)")
     e.add_argument("--rotation-tta", type=float, nargs="+", metavar="DEG",

@@ -8,7 +8,8 @@ the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.p
 from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
 -> velocity MLP -> speed and heading refined on the chassis's Doppler (`velocity.refine_speeds`,
 `heading.refine_headings`) -> the box moved and turned on its detections by the weights' box refiner
-(`refine.BoxRefiner`, where they hold one) -> `ObjectEstimate` (sensor frame, m, rad, m/s).
+(`refine.BoxRefiner`, where they hold one; its corrections averaged with those of the mirror image) ->
+`ObjectEstimate` (sensor frame, m, rad, m/s).
 
 Sensor motion. The network, the heading fix and the velocity MLP were trained with a
 standing sensor (the paper's RDL set-up): Doppler = radial velocity over ground. Without
@@ -89,6 +90,7 @@ class DetectConfig:
     refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
     refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
     refine_box: bool = True  # box moved and turned on its detections by the weights' refiner (`refine`), if any
+    refine_box_mirror: bool = True  # the refiner's corrections averaged with those of the mirror image (`refine`)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.score_threshold < 1.0:
@@ -190,7 +192,7 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
             if detect.refine_heading and boxes.shape[0]:
                 boxes = refine_headings(pc, boxes, speeds, sensor)
             if detect.refine_box and refiner is not None and boxes.shape[0]:  # last: validation runs prefer it
-                boxes = refiner.refine(pc, boxes, scores, sensor)
+                boxes = refiner.refine(pc, boxes, scores, sensor, mirror=detect.refine_box_mirror)
             out.append((boxes, scores, speeds))
     return out
 

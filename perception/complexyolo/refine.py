@@ -17,7 +17,9 @@ left), and answers the offset (du, dv) of the true centre and the axial heading 
   network never sees its training boxes, so the refiner learns where a car lies from its
   detections, not the detector's habits on its training frames;
 - the corrections are clipped (`max_shift_m`, `max_turn_rad`): a box far from its car stays where the
-  detector put it rather than be moved onto the detections of another object.
+  detector put it rather than be moved onto the detections of another object;
+- the detector averages them with the refiner's answer on the mirror image of the box's inputs about its
+  axis (`BoxRefiner.refine(..., mirror=True)`): the mean is mirror-equivariant, the refiner alone is not.
 
 Defaults and the held-out figures: README (ComplexYOLO, "Box refinement")."""
 
@@ -41,6 +43,12 @@ __all__ = ["BoxRefiner", "RefinerConfig", "RefinerJitter", "apply_corrections", 
 
 N_POINT_FEATURES = 8
 N_BOX_FEATURES = 7
+# the features whose sign a mirror image about the box's axis flips (v -> -v, every angle to the box's
+# heading -> its negative): the point's v and sin(line of sight - heading), the box's sin(line of sight -
+# heading); the outputs dv and dpsi flip with them
+_MIRRORED_POINT_FEATURES = [1, 6]
+_MIRRORED_BOX_FEATURES = [2]
+_MIRRORED_OUTPUTS = [1, 2]
 
 
 @dataclass(frozen=True)
@@ -154,15 +162,28 @@ class BoxRefiner(nn.Module):
 
     @torch.inference_mode()
     def refine(self, pc: PointCloud, boxes: np.ndarray, scores: np.ndarray,
-               sensor: RadarSensor | None = None) -> np.ndarray:
+               sensor: RadarSensor | None = None, mirror: bool = False) -> np.ndarray:
         """The boxes (K, 5) moved and turned by the refiner's clipped corrections; a box without
-        detections stays as it is (the head would answer its bias alone)."""
+        detections stays as it is (the head would answer its bias alone). `mirror`: the corrections are
+        the mean of the refiner's on the box's inputs and on their mirror image about the box's axis (the
+        refiner is not mirror-equivariant; the mean is, for the cost of a second pass: README)."""
+        if not isinstance(mirror, (bool, np.bool_)):
+            raise TypeError(f"mirror must be a bool, got {type(mirror).__name__}")
         b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
         if not b.shape[0]:
             return b.copy()
-        pts, mask, feats = refiner_inputs(pc, b, scores, self.config, sensor)
-        out = self(torch.from_numpy(pts), torch.from_numpy(mask), torch.from_numpy(feats)).double().numpy()
-        out[~mask.any(1)] = 0.0
+        pts, mask, feats = (torch.from_numpy(a) for a in refiner_inputs(pc, b, scores, self.config, sensor))
+        if mirror:
+            mirrored_pts, mirrored_feats = pts.clone(), feats.clone()
+            mirrored_pts[..., _MIRRORED_POINT_FEATURES] *= -1.0
+            mirrored_feats[:, _MIRRORED_BOX_FEATURES] *= -1.0
+            both = self(torch.cat([pts, mirrored_pts]), torch.cat([mask, mask]), torch.cat([feats, mirrored_feats]))
+            direct, seen_mirrored = both[:b.shape[0]], both[b.shape[0]:]
+            seen_mirrored[:, _MIRRORED_OUTPUTS] *= -1.0
+            out = (0.5 * (direct.double() + seen_mirrored.double())).numpy()
+        else:
+            out = self(pts, mask, feats).double().numpy()
+        out[~mask.numpy().any(1)] = 0.0
         return apply_corrections(b, out, self.config)
 
 

@@ -114,6 +114,28 @@ def test_fitted_refiner_finds_the_car_from_displaced_boxes_on_new_scenes(fitted)
     assert ra < 0.7 * rb, (rb, ra)  # 0.30 -> 0.16 m when written
 
 
+def test_mirror_averaged_refinement_is_mirror_equivariant(fitted):
+    """Averaged with its mirror image's, the correction of a mirrored scene is the mirror of the scene's
+    correction (y -> -y, heading -> -heading): true only if the features the average flips are those the
+    scene's mirror flips. The refiner alone is not equivariant."""
+    from perception.complexyolo.views import view_boxes, view_cloud
+
+    refiner, _ = fitted
+    rng = np.random.default_rng(5)
+    gaps = {True: 0.0, False: 0.0}
+    for pc, truth in _scenes(8, 12):
+        boxes, _targets, scores = RefinerJitter(copies=3).draw(truth, rng)
+        for mirror in (True, False):
+            seen = refiner.refine(view_cloud(pc, True, 0.0), view_boxes(boxes, True, 0.0), scores, mirror=mirror)
+            want = view_boxes(refiner.refine(pc, boxes, scores, mirror=mirror), True, 0.0)
+            heading_gap = np.abs(np.angle(np.exp(1j * (seen[:, 4] - want[:, 4]))))
+            gaps[mirror] = max(gaps[mirror], float(np.abs(seen[:, :2] - want[:, :2]).max()), float(heading_gap.max()))
+    assert gaps[True] < 1e-5, gaps
+    assert gaps[False] > 1e-3, gaps
+    with pytest.raises(TypeError, match="mirror"):
+        refiner.refine(pc, boxes, scores, mirror="yes")
+
+
 def test_fit_is_reproducible_for_a_seed_and_refuses_empty_data():
     frames = _scenes(1, 12)
     a, _ = fit_box_refiner(frames, seed=5, config=SMALL, epochs=2)
