@@ -211,6 +211,15 @@ def test_cli_fit_refiner_writes_weights_that_carry_it(tmp_path, capsys):
     for k, v in new["refiner"].items():
         torch.testing.assert_close(ck["refiner"][k], v, rtol=0, atol=0)
     assert ck["refiner_config"] == new["refiner_config"]
+    # and a resumed run keeps it in the checkpoints it writes
+    resumed = tmp_path / "resumed.pt"
+    train(path, resumed, TrainOptions(epochs=2, train_frames=2, val_frames=0, batch_size=2), resume=trained,
+          progress=False, log=lambda s: None)
+    ck = load_checkpoint(resumed)
+    assert ck["train"]["epoch"] == 2
+    for k, v in new["refiner"].items():
+        torch.testing.assert_close(ck["refiner"][k], v, rtol=0, atol=0)
+    assert ck["refiner_config"] == new["refiner_config"] and ck["refiner_fit"] == new["refiner_fit"]
     with pytest.raises(SystemExit, match="--threads"):
         main(["fit-refiner", "--weights", "rdl", "--data", str(path), "--out", str(out), "--threads", "0"])
 
