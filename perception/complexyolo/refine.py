@@ -43,12 +43,20 @@ __all__ = ["BoxRefiner", "RefinerConfig", "RefinerJitter", "apply_corrections", 
 
 N_POINT_FEATURES = 8
 N_BOX_FEATURES = 7
+
+
+def _signs(n: int, flipped: tuple[int, ...]) -> torch.Tensor:
+    s = torch.ones(n)
+    s[list(flipped)] = -1.0
+    return s
+
+
 # the features whose sign a mirror image about the box's axis flips (v -> -v, every angle to the box's
 # heading -> its negative): the point's v and sin(line of sight - heading), the box's sin(line of sight -
 # heading); the outputs dv and dpsi flip with them
-_MIRRORED_POINT_FEATURES = [1, 6]
-_MIRRORED_BOX_FEATURES = [2]
-_MIRRORED_OUTPUTS = [1, 2]
+_MIRROR_POINT_SIGNS = _signs(N_POINT_FEATURES, (1, 6))
+_MIRROR_BOX_SIGNS = _signs(N_BOX_FEATURES, (2,))
+_MIRROR_OUTPUT_SIGNS = _signs(3, (1, 2)).double()
 
 
 @dataclass(frozen=True)
@@ -166,7 +174,8 @@ class BoxRefiner(nn.Module):
         """The boxes (K, 5) moved and turned by the refiner's clipped corrections; a box without
         detections stays as it is (the head would answer its bias alone). `mirror`: the corrections are
         the mean of the refiner's on the box's inputs and on their mirror image about the box's axis (the
-        refiner is not mirror-equivariant; the mean is, for the cost of a second pass: README)."""
+        refiner is not mirror-equivariant; the mean is, for the cost of a second pass: README); the
+        detector asks for it by default (`DetectConfig.refine_box_mirror`)."""
         if not isinstance(mirror, (bool, np.bool_)):
             raise TypeError(f"mirror must be a bool, got {type(mirror).__name__}")
         b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
@@ -174,13 +183,9 @@ class BoxRefiner(nn.Module):
             return b.copy()
         pts, mask, feats = (torch.from_numpy(a) for a in refiner_inputs(pc, b, scores, self.config, sensor))
         if mirror:
-            mirrored_pts, mirrored_feats = pts.clone(), feats.clone()
-            mirrored_pts[..., _MIRRORED_POINT_FEATURES] *= -1.0
-            mirrored_feats[:, _MIRRORED_BOX_FEATURES] *= -1.0
-            both = self(torch.cat([pts, mirrored_pts]), torch.cat([mask, mask]), torch.cat([feats, mirrored_feats]))
-            direct, seen_mirrored = both[:b.shape[0]], both[b.shape[0]:]
-            seen_mirrored[:, _MIRRORED_OUTPUTS] *= -1.0
-            out = (0.5 * (direct.double() + seen_mirrored.double())).numpy()
+            both = self(torch.cat([pts, pts * _MIRROR_POINT_SIGNS]), torch.cat([mask, mask]),
+                        torch.cat([feats, feats * _MIRROR_BOX_SIGNS])).double()
+            out = (0.5 * (both[:b.shape[0]] + both[b.shape[0]:] * _MIRROR_OUTPUT_SIGNS)).numpy()
         else:
             out = self(pts, mask, feats).double().numpy()
         out[~mask.numpy().any(1)] = 0.0

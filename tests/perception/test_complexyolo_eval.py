@@ -118,7 +118,7 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
     out = tmp_path / "m.json"
     assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--bf16", "--mirror-tta",
                  "--rotation-tta", "3", "--tta-view-threshold", "0.005", "--no-speed-refinement",
-                 "--no-heading-refinement", "--threads", "1",
+                 "--no-heading-refinement", "--no-refiner-mirror", "--threads", "1",
                  "--json", str(out)]) == 0
     detect = json.loads(out.read_text())["meta"]["detect"]
     assert detect["bf16"] is True and detect["mirror_tta"] is True and detect["score_threshold"] == 0.01
@@ -128,7 +128,9 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
     with pytest.raises(SystemExit, match="needs views to merge"):
         main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--tta-view-threshold", "0.1"])
     assert detect["refine_speed"] is False and detect["refine_heading"] is False
+    assert detect["refine_box_mirror"] is False and detect["refine_box"] is True
     assert DetectConfig().refine_speed and DetectConfig().refine_heading  # on unless turned off
+    assert DetectConfig().refine_box_mirror
 
 
 def test_recorded_ego_motion_compensates_the_doppler():

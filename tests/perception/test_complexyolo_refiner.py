@@ -1,5 +1,6 @@
 """Box refiner (second stage on the detections): geometry of the corrections, inputs, learning, files."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -123,8 +124,12 @@ def test_mirror_averaged_refinement_is_mirror_equivariant(fitted):
     refiner, _ = fitted
     rng = np.random.default_rng(5)
     gaps = {True: 0.0, False: 0.0}
+    before, after = [], []
     for pc, truth in _scenes(8, 12):
-        boxes, _targets, scores = RefinerJitter(copies=3).draw(truth, rng)
+        boxes, _targets, scores = RefinerJitter(copies=3, flip_p=0.0).draw(truth, rng)
+        moved = refiner.refine(pc, boxes, scores, mirror=True)
+        before.append(np.hypot(*(boxes[:, :2] - truth[:, :2]).T))
+        after.append(np.hypot(*(moved[:, :2] - truth[:, :2]).T))
         for mirror in (True, False):
             seen = refiner.refine(view_cloud(pc, True, 0.0), view_boxes(boxes, True, 0.0), scores, mirror=mirror)
             want = view_boxes(refiner.refine(pc, boxes, scores, mirror=mirror), True, 0.0)
@@ -132,6 +137,8 @@ def test_mirror_averaged_refinement_is_mirror_equivariant(fitted):
             gaps[mirror] = max(gaps[mirror], float(np.abs(seen[:, :2] - want[:, :2]).max()), float(heading_gap.max()))
     assert gaps[True] < 1e-5, gaps
     assert gaps[False] > 1e-3, gaps
+    rb, ra = (float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (before, after))
+    assert ra < 0.8 * rb, (rb, ra)  # the average still finds the cars (a do-nothing one is equivariant too)
     with pytest.raises(TypeError, match="mirror"):
         refiner.refine(pc, boxes, scores, mirror="yes")
 
@@ -171,6 +178,13 @@ def test_detector_applies_the_refiner_only_where_asked(fitted):
         np.testing.assert_array_equal(p[0], f[0])
         assert o[0].shape == p[0].shape
     assert any(len(p[0]) and not np.array_equal(p[0], o[0]) for p, o in zip(plain, on))
+    # the refiner runs last, on the boxes the detector had, averaged with its mirror image unless told not to
+    one_pass = detect_frames(det.model, det.velocity, pcs, det.bev, det.dilation,
+                             dataclasses.replace(det.detect, refine_box_mirror=False), refiner=refiner)
+    for pc, p, o, q in zip(pcs, plain, on, one_pass):
+        np.testing.assert_array_equal(o[0], refiner.refine(pc, p[0], p[1], mirror=True))
+        np.testing.assert_array_equal(q[0], refiner.refine(pc, p[0], p[1], mirror=False))
+    assert any(len(p[0]) and not np.array_equal(o[0], q[0]) for p, o, q in zip(plain, on, one_pass))
     with pytest.raises(TypeError, match="refiner"):
         detect_frames(det.model, det.velocity, pcs, det.bev, det.dilation, det.detect, refiner="yes")
     with pytest.raises(TypeError, match="refiner"):
