@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from perception.complexyolo.velocity import check_settings
 from perception.microdoppler import line_of_sight_angle
 from perception.sensors import RadarSensor
 from perception.types import PointCloud
@@ -76,27 +77,10 @@ class RefinerConfig:
     hidden: int = 32
 
     def __post_init__(self) -> None:
-        _check_fields(self, ("margin_m", "max_shift_m", "max_turn_rad"), ("max_points", "hidden"))
+        check_settings(self, positive=("margin_m", "max_shift_m", "max_turn_rad"), counts=("max_points", "hidden"))
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _check_fields(obj, positive: tuple[str, ...], integers: tuple[str, ...], fractions: tuple[str, ...] = ()) -> None:
-    """Validate dataclass fields and store them as plain float / int (numpy scalars would make a checkpoint
-    that `torch.load(weights_only=True)` refuses)."""
-    for name in positive + fractions:
-        v = getattr(obj, name)
-        ok = not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v)
-        if not ok or (name in positive and v <= 0) or (name in fractions and not 0 <= v <= 1):
-            want = "in [0, 1]" if name in fractions else "> 0"
-            raise ValueError(f"{name} must be a finite number {want}, got {v!r}")
-        object.__setattr__(obj, name, float(v))
-    for name in integers:
-        v = getattr(obj, name)
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        object.__setattr__(obj, name, int(v))
 
 
 def _box_frame(pc: PointCloud, box: np.ndarray, los: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -222,7 +206,8 @@ class RefinerJitter:
     copies: int = 6
 
     def __post_init__(self) -> None:
-        _check_fields(self, ("shift_m", "turn_deg", "length_m", "width_m"), ("copies",), ("flip_p",))
+        check_settings(self, positive=("shift_m", "turn_deg", "length_m", "width_m"), counts=("copies",),
+                       fractions=("flip_p",))
 
     def draw(self, truth: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(boxes (n, 5), targets (n, 3), scores (n,)) for truth boxes (m, 5), `copies` per truth box."""

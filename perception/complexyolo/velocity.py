@@ -246,17 +246,24 @@ class SpeedRefinement:
             raise ValueError(f"min_cos must be a number in (0, 1], got {v!r}")
 
 
-def check_settings(obj: object, positive: tuple[str, ...] = (), counts: tuple[str, ...] = ()) -> None:
-    """ValueError naming the first field of `obj` in `positive` that is not a finite number > 0, or in
-    `counts` that is not an integer >= 1 (the refinements' settings)."""
-    for name in positive:
+def check_settings(obj: object, positive: tuple[str, ...] = (), counts: tuple[str, ...] = (),
+                   fractions: tuple[str, ...] = ()) -> None:
+    """ValueError naming the first field of `obj` in `positive` that is not a finite number > 0, in
+    `fractions` not one in [0, 1], or in `counts` not an integer >= 1 (the refinements' and the box
+    refiner's settings). The fields are stored back as plain float / int, also on frozen dataclasses:
+    numpy scalars would make a checkpoint that `torch.load(weights_only=True)` refuses."""
+    for name in positive + fractions:
         v = getattr(obj, name)
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        ok = not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v)
+        if not ok or (name in positive and v <= 0) or (name in fractions and not 0 <= v <= 1):
+            raise ValueError(f"{name} must be a finite number {'in [0, 1]' if name in fractions else '> 0'}, "
+                             f"got {v!r}")
+        object.__setattr__(obj, name, float(v))
     for name in counts:
         v = getattr(obj, name)
         if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        object.__setattr__(obj, name, int(v))
 
 
 def snr_weights(snr_db: np.ndarray) -> np.ndarray:
