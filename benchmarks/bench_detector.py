@@ -1,7 +1,8 @@
 """ComplexYOLO speed on this CPU: inference ms per 416 x 416 frame (batch 1, eval,
 channels_last) of the small and paper presets, next to a baseline measured in the same
 process (one plain 3 -> 16 3x3 conv layer at 416 x 416); the full per-frame detector path
-(projection + dilation + network + decode + NMS) of the small preset; the box refiner's second stage
+(projection + dilation + network + decode + NMS) of the small preset, its network in
+`ComplexYOLO.inference_layout`; the box refiner's second stage
 on the car's detections (`refine.BoxRefiner`, ms per box, untrained weights: the cost is the same;
 the detector frame above is measured without it, add the two); training throughput
 (frames/s, batch 8, small preset, loss and backward included).
@@ -65,6 +66,8 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
         out["small_fused_ms"] = _median_ms(lambda: fused(x), repeats)
         with torch.autocast("cpu", dtype=torch.bfloat16):  # DetectConfig(bf16=True)
             out["small_fused_bf16_ms"] = _median_ms(lambda: fused(x), repeats)
+        laid_out, xn = copy.deepcopy(fused).inference_layout(), x.contiguous()  # what the detector runs
+        out["small_layout_ms"] = _median_ms(lambda: laid_out(xn), repeats)
         if paper:
             big = ComplexYOLO(preset("paper")).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
             out["paper_ms"] = _median_ms(lambda: big(x), max(1, repeats // 5))
@@ -122,6 +125,8 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['small_fused_ms'] / base:11.1f}")
     lines.append(f"{'  the same under bfloat16 autocast':48s} {r['small_fused_bf16_ms']:9.2f} "
                  f"{r['small_fused_bf16_ms'] / base:11.1f}")
+    lines.append(f"{'  in the inference layout (NCHW to stage 2)':48s} {r['small_layout_ms']:9.2f} "
+                 f"{r['small_layout_ms'] / base:11.1f}")
     lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "

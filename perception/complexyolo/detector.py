@@ -2,7 +2,7 @@
 
 Pipeline per frame: optional input variant (a callable PointCloud -> PointCloud, e.g.
 the micro-Doppler databases of `perception.microdoppler.make_variant`) -> `bev.project` ->
-`bev.dilate` -> network (channels_last) -> E-RPN decode -> score threshold -> rotated NMS
+`bev.dilate` -> network (`ComplexYOLO.inference_layout`) -> E-RPN decode -> score threshold -> rotated NMS
 -> with test-time augmentation, the same for every view and the views' boxes merged (`views`)
 -> double-bounce ghost boxes dropped (`multipath.suppress_double_bounce`) -> heading direction
 from the Doppler of the box's detections (`heading.resolve_heading`, fixes 180-degree flips)
@@ -139,7 +139,7 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
     """Boxes and scores of every image after `threshold` and NMS, in the image's own coordinates; with
     `detect.mirror_tta` those of the mirrored images follow, B more."""
     if detect.mirror_tta:  # y -> -y is a flip of the image columns (the origin sits between two columns)
-        images = torch.cat([images, images.flip(-1)]).contiguous(memory_format=torch.channels_last)
+        images = torch.cat([images, images.flip(-1)])
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
         heads = model(images)
     boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
@@ -172,7 +172,6 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
         chunk = pcs[k:k + batch_size]
         x = torch.from_numpy(np.stack([dilate(project(view_cloud(pc, False, a) if a else pc, config=bev), dilation)
                                        for a in angles for pc in chunk]))
-        x = x.contiguous(memory_format=torch.channels_last)
         # view-major: views[v] of chunk[i] at v * len(chunk) + i
         found = _view_boxes(model, x, bev, detect, detect.view_threshold(len(views) > 1))
         n = len(chunk)
@@ -228,8 +227,7 @@ class ComplexYOLODetector:
         dilate(np.zeros((1, 1), dtype=np.float32), dilation)  # validates dilation
         # a private, BatchNorm-folded copy (the caller's model stays trainable); a model already folded
         # for inference is shared as it is (from_checkpoint's per-process cache)
-        self.model = (model if model.inference_ready
-                      else copy.deepcopy(model).eval().fuse_batchnorm().to(memory_format=torch.channels_last))
+        self.model = model if model.inference_ready else copy.deepcopy(model).eval().fuse_batchnorm().inference_layout()
         self.velocity = velocity.eval()
         if refiner is not None and not isinstance(refiner, BoxRefiner):
             raise TypeError(f"refiner must be a BoxRefiner or None, got {type(refiner).__name__}")
@@ -372,7 +370,7 @@ def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, Veloc
     if hit is None:
         ck = load_checkpoint(path)
         _, model, vel = networks_from_checkpoint(ck)
-        model = model.eval().fuse_batchnorm().to(memory_format=torch.channels_last)
+        model = model.eval().fuse_batchnorm().inference_layout()
         if len(_NETWORKS) >= _NETWORKS_MAX:
             _NETWORKS.pop(next(iter(_NETWORKS)))
         hit = _NETWORKS[key] = (model, vel.eval(), refiner_from_checkpoint(ck),

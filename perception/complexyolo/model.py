@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from perception.complexyolo.config import N_ANCHORS_PER_SCALE, ModelConfig
 
@@ -28,6 +29,16 @@ def _act(name: str) -> nn.Module:
 class Conv(nn.Sequential):
     def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, act: str = "leaky") -> None:
         super().__init__(nn.Conv2d(c_in, c_out, k, s, k // 2, bias=False), nn.BatchNorm2d(c_out), _act(act))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # functional calls: a module call costs ~5 us, ~1 ms over the ~80 layers of a batch-1 frame
+        conv, norm, act = self._modules.values()
+        x = F.conv2d(x, conv.weight, conv.bias, conv.stride, conv.padding)
+        if not isinstance(norm, nn.Identity):  # (folded away by `fuse_batchnorm`)
+            x = norm(x)
+        if isinstance(act, nn.LeakyReLU):
+            return F.leaky_relu(x, act.negative_slope, inplace=act.inplace)
+        return act(x)
 
 
 class Residual(nn.Module):
@@ -137,13 +148,37 @@ class ComplexYOLO(nn.Module):
         self.batchnorm_folded = True
         return self
 
+    #: the layers that `inference_layout` keeps in the default (NCHW) memory format
+    EARLY_LAYERS = ("stem", "stage1", "stage2")
+
+    @torch.no_grad()
+    def inference_layout(self) -> ComplexYOLO:
+        """Set the memory formats that run fastest at batch 1 on a CPU, in place: the stem and the first two
+        stages (3-16 channels on 416-104 px maps) in NCHW, the rest channels_last. On one thread oneDNN runs
+        1x1 convolutions of so few channels 3-7x slower on channels_last tensors, and converting the
+        3-channel input to it costs ~1.6 ms; from stage 3 on (16-128 channels) channels_last is faster.
+        `forward` then converts its input to NCHW and the second stage's output to channels_last (no-ops
+        where they already are). The outputs equal the all-channels_last model's to float32 rounding
+        (a different summation order). Measured (`precrash bench detector`): ~3 ms of ~25 ms a frame."""
+        self.to(memory_format=torch.channels_last)
+        for name in self.EARLY_LAYERS:
+            getattr(self, name).to(memory_format=torch.contiguous_format)
+        self.layout = (torch.contiguous_format, torch.channels_last)
+        return self
+
     @property
     def inference_ready(self) -> bool:
-        """In eval mode with every BatchNorm folded: what `ComplexYOLODetector` runs (it shares such a model)."""
-        return not self.training and getattr(self, "batchnorm_folded", False)
+        """In eval mode with every BatchNorm folded and the inference layout set: what `ComplexYOLODetector`
+        runs (it shares such a model)."""
+        return not self.training and getattr(self, "batchnorm_folded", False) and getattr(self, "layout", None) is not None
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        layout = getattr(self, "layout", None)
+        if layout is not None:
+            x = x.contiguous(memory_format=layout[0])
         x = self.stage2(self.stage1(self.stem(x)))
+        if layout is not None:
+            x = x.contiguous(memory_format=layout[1])
         f3 = self.stage3(x)
         f4 = self.stage4(f3)
         p5 = self.spp(self.stage5(f4))

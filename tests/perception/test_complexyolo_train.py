@@ -298,6 +298,26 @@ def test_batchnorm_folding_keeps_the_outputs():
         ComplexYOLO(preset("small")).fuse_batchnorm()
 
 
+def test_inference_layout_keeps_the_outputs_and_sets_the_formats():
+    """NCHW early layers, channels_last later ones: the same outputs to float32 rounding, from inputs in
+    either format; the detector's model is in that layout."""
+    torch.manual_seed(3)
+    model = ComplexYOLO(preset("small")).eval().fuse_batchnorm()
+    x = torch.randn(2, 3, 96, 96)
+    with torch.no_grad():
+        ref = model(x)
+        fast = model.inference_layout()
+        for inp in (x, x.contiguous(memory_format=torch.channels_last)):
+            for a, b in zip(ref, fast(inp)):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    assert fast.inference_ready
+    assert fast.stage2.down[0].weight.is_contiguous() and not fast.stage2.down[0].weight.is_contiguous(
+        memory_format=torch.channels_last)
+    assert fast.stage3.down[0].weight.is_contiguous(memory_format=torch.channels_last)
+    det = ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEVConfig(), 3)
+    assert det.model.inference_ready and det.model.layout == (torch.contiguous_format, torch.channels_last)
+
+
 def test_cli_bench_detector_prints_ratios(capsys):
     assert main(["bench", "detector", "--repeats", "1", "--train-steps", "1", "--no-paper"]) == 0
     text = capsys.readouterr().out
@@ -306,6 +326,7 @@ def test_cli_bench_detector_prints_ratios(capsys):
     assert "bfloat16 autocast" in text and "DetectConfig(bf16=True)" in text
     assert "with 2-view TTA" in text and "with 6-view TTA" in text and "with 10-view TTA" in text
     assert "box refiner, one car" in text and "averaged with its mirror image" in text
+    assert "in the inference layout" in text
 
 
 def test_cosine_learning_rate_schedule():
@@ -542,3 +563,19 @@ def test_training_samples_are_ego_compensated_like_evaluation(samples, tmp_path)
     for bad in ({"max_speed": True}, {"v_unambiguous": "16"}, {"max_speed": float("inf")}):
         with pytest.raises(ValueError, match="max_speed|v_unambiguous"):
             SpeedAugmentation(**bad)
+
+
+@pytest.mark.parametrize("act", ["leaky", "mish"])
+def test_conv_layer_functional_forward_is_the_sequential_one(act):
+    """`model.Conv` calls conv and activation functionally: the same values as running its three modules in
+    turn, in training (BatchNorm on batch statistics) and in eval mode."""
+    from perception.complexyolo.model import Conv
+
+    torch.manual_seed(4)
+    layer = Conv(3, 8, 3, 2, act)
+    x = torch.randn(2, 3, 20, 20)
+    for training in (True, False):
+        layer.train(training)
+        want = torch.nn.Sequential.forward(layer, x.clone())
+        got = layer(x.clone())
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
