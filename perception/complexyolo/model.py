@@ -12,6 +12,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from perception.complexyolo.config import N_ANCHORS_PER_SCALE, ModelConfig
+from perception.complexyolo.sparse import SparseEarlyStages
 
 __all__ = ["N_OUT", "ComplexYOLO"]
 
@@ -160,10 +161,14 @@ class ComplexYOLO(nn.Module):
         `forward` then converts its input to NCHW and the second stage's output to channels_last (no-ops
         where they already are). The outputs equal the all-channels_last model's to float32 rounding
         (a different summation order). Measured (`precrash bench detector`): ~3 ms of ~25 ms a frame."""
+        if not getattr(self, "batchnorm_folded", False):
+            raise RuntimeError("inference_layout needs the BatchNorm folded: call model.eval().fuse_batchnorm() first")
         self.to(memory_format=torch.channels_last)
         for name in self.EARLY_LAYERS:
             getattr(self, name).to(memory_format=torch.contiguous_format)
         self.layout = (torch.contiguous_format, torch.channels_last)
+        self.sparse_early = SparseEarlyStages(self, len(self.EARLY_LAYERS) - 1) if self.config.activation == "leaky" \
+            else None
         return self
 
     @property
@@ -173,12 +178,16 @@ class ComplexYOLO(nn.Module):
         return not self.training and getattr(self, "batchnorm_folded", False) and getattr(self, "layout", None) is not None
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        layout = getattr(self, "layout", None)
-        if layout is not None:
-            x = x.contiguous(memory_format=layout[0])
-        x = self.stage2(self.stage1(self.stem(x)))
-        if layout is not None:
-            x = x.contiguous(memory_format=layout[1])
+        layout, sparse = getattr(self, "layout", None), getattr(self, "sparse_early", None)
+        early = sparse(x) if sparse is not None else None  # (None where the dense layers run)
+        if early is not None:
+            x = early
+        else:
+            if layout is not None:
+                x = x.contiguous(memory_format=layout[0])
+            x = self.stage2(self.stage1(self.stem(x)))
+            if layout is not None:
+                x = x.contiguous(memory_format=layout[1])
         f3 = self.stage3(x)
         f4 = self.stage4(f3)
         p5 = self.spp(self.stage5(f4))
