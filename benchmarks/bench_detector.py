@@ -1,6 +1,7 @@
 """ComplexYOLO speed on this CPU: inference ms per 416 x 416 frame (batch 1, eval,
 channels_last) of the small and paper presets, next to a baseline measured in the same
-process (one plain 3 -> 16 3x3 conv layer at 416 x 416); the full per-frame detector path
+process (one plain 3 -> 16 3x3 conv layer at 416 x 416), on a random (dense) image and, in the inference
+layout, on the car frame's BEV image (its first layers sparse, `perception.complexyolo.sparse`); the full per-frame detector path
 (projection + dilation + network + decode + NMS) of the small preset, its network in
 `ComplexYOLO.inference_layout`; the box refiner's second stage
 on the car's detections (`refine.BoxRefiner`, ms per box, untrained weights: the cost is the same;
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 
 from benchmarks.timing import median_ms
-from perception.bev import BEVConfig
+from perception.bev import BEVConfig, dilate, project
 from perception.complexyolo.config import preset
 from perception.complexyolo.data import Sample, make_batch
 from perception.complexyolo.detector import ComplexYOLODetector, DetectConfig
@@ -37,6 +38,11 @@ TTA = {"tta2": {"mirror_tta": True}, "tta6": {"mirror_tta": True, "rotation_tta_
 
 def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
     return median_ms(fn, repeats, warmup)
+
+
+def _car_cloud():
+    """The benchmark's radar frame: one car at 8 m, RDL detection fidelity."""
+    return RadarSimulator(RDL, fidelity="detection", seed=0).scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
 
 
 def run(repeats: int = 20, paper: bool = True, train_steps: int = 5, threads: int = 1) -> dict[str, float]:
@@ -67,15 +73,16 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
         with torch.autocast("cpu", dtype=torch.bfloat16):  # DetectConfig(bf16=True)
             out["small_fused_bf16_ms"] = _median_ms(lambda: fused(x), repeats)
         laid_out, xn = copy.deepcopy(fused).inference_layout(), x.contiguous()  # what the detector runs
-        out["small_layout_ms"] = _median_ms(lambda: laid_out(xn), repeats)
+        out["small_layout_ms"] = _median_ms(lambda: laid_out(xn), repeats)  # (a dense image: no sparse layers)
+        car_image = torch.from_numpy(dilate(project(_car_cloud(), config=BEVConfig()), 3))[None]
+        out["small_sparse_ms"] = _median_ms(lambda: laid_out(car_image), repeats)
         if paper:
             big = ComplexYOLO(preset("paper")).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
             out["paper_ms"] = _median_ms(lambda: big(x), max(1, repeats // 5))
             out["paper_params_m"] = sum(p.numel() for p in big.parameters()) / 1e6
             del big
     out["small_params_m"] = sum(p.numel() for p in small.parameters()) / 1e6
-    sim = RadarSimulator(RDL, fidelity="detection", seed=0)
-    pc = sim.scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
+    pc = _car_cloud()
     det = ComplexYOLODetector(ComplexYOLO(preset("small")), VelocityMLP(), BEVConfig(), 3, DetectConfig(0.3))
     out["detector_frame_ms"] = _median_ms(lambda: det.update(pc, 0.0), repeats)
     det.detect = DetectConfig(0.3, bf16=True)
@@ -127,6 +134,8 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['small_fused_bf16_ms'] / base:11.1f}")
     lines.append(f"{'  in the inference layout (NCHW to stage 2)':48s} {r['small_layout_ms']:9.2f} "
                  f"{r['small_layout_ms'] / base:11.1f}")
+    lines.append(f"{'  the same on the car frame (sparse to stage 2)':48s} {r['small_sparse_ms']:9.2f} "
+                 f"{r['small_sparse_ms'] / base:11.1f}")
     lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "

@@ -27,7 +27,9 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from numba import types
 
+from perception.jit import I8, I8_1D, kernel
 from perception.types import PointCloud
 
 __all__ = ["DEFAULT_BEV", "BEVConfig", "dilate", "metre_to_pixel", "pixel_to_metre", "project"]
@@ -161,7 +163,7 @@ def dilate(img: np.ndarray, size: int) -> np.ndarray:
     `img` has shape (C, H, W) or (H, W); `size` is an odd integer >= 1 (1 is the identity).
     Outside the image counts as empty (0). Ties between +a and -a resolve to +a.
     Vectorised: sparse images (radar BEVs) are dilated from their occupied pixels
-    (`_dilate_sparse`, ~1 ms for a frame); dense ones by separable running max and min over
+    (`_dilate_points` compiled for float32, `_dilate_sparse` otherwise); dense ones by separable running max and min over
     shifted views (the rectangle's max is the max over rows of the max over columns).
     """
     if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 1 or size % 2 == 0:
@@ -174,14 +176,72 @@ def dilate(img: np.ndarray, size: int) -> np.ndarray:
     if size == 1:
         return arr.copy()
     planes = arr.reshape((-1,) + arr.shape[-2:])
-    occupied = np.flatnonzero(np.any(planes != 0, axis=0))
+    compiled = planes.dtype == np.float32
+    if compiled:
+        planes = np.ascontiguousarray(planes)
+        rows, cols = occupied_pixels(planes)
+        occupied = rows * planes.shape[2] + cols
+    else:
+        occupied = np.flatnonzero(np.any(planes != 0, axis=0))
     if occupied.size == 0:
         return np.zeros_like(arr)
     if occupied.size * size * size < planes.shape[1] * planes.shape[2]:
+        if compiled:
+            return _dilate_points(planes, rows, cols, size).reshape(arr.shape)
         return _dilate_sparse(planes, occupied, size).reshape(arr.shape)
     hi = _box_filter(arr, size, np.maximum)
     lo = _box_filter(arr, size, np.minimum)
     return np.where(-lo > hi, lo, hi).astype(arr.dtype, copy=False)
+
+
+_F4_3D_C = types.float32[:, :, ::1]
+
+
+@kernel(_F4_3D_C, vectorised=True)
+def occupied_pixels(image):
+    """(rows, cols) of the pixels of a float32 (C, H, W) image with any non-zero channel, row-major: per row,
+    the channels' flags OR-ed into a byte row (a loop that vectorises), then the row scanned eight bytes at
+    a time (nearly all are zero in a radar BEV)."""
+    c, h, w = image.shape
+    wp = -(-w // 8) * 8
+    flags = np.zeros(wp, np.uint8)
+    words = flags.view(np.uint64)
+    rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            flags[j] = np.uint8(image[0, i, j] != 0.0)
+        for q in range(1, c):
+            for j in range(w):
+                flags[j] |= np.uint8(image[q, i, j] != 0.0)
+        for k in range(wp // 8):
+            if words[k] != 0:
+                for j in range(8 * k, 8 * k + 8):
+                    if flags[j]:
+                        rows[n], cols[n] = i, j
+                        n += 1
+    return rows[:n].copy(), cols[:n].copy()
+
+
+@kernel(_F4_3D_C, I8_1D, I8_1D, I8)
+def _dilate_points(planes, rows, cols, size):
+    """`_dilate_sparse` compiled, for float32 images: each occupied pixel proposes its values to its neighbours,
+    a proposal replacing the held value where its magnitude is larger, or equal with the positive sign (the
+    winner does not depend on the order of the proposals)."""
+    c, h, w = planes.shape
+    r = size // 2
+    out = np.zeros((c, h, w), np.float32)
+    for p in range(len(rows)):
+        y, x = rows[p], cols[p]
+        for ch in range(c):
+            v = planes[ch, y, x]
+            a = abs(v)
+            for ty in range(max(y - r, 0), min(y + r, h - 1) + 1):
+                for tx in range(max(x - r, 0), min(x + r, w - 1) + 1):
+                    held = out[ch, ty, tx]
+                    if a > abs(held) or (a == abs(held) and v > held):
+                        out[ch, ty, tx] = v
+    return out
 
 
 def _dilate_sparse(planes: np.ndarray, occupied: np.ndarray, size: int) -> np.ndarray:

@@ -106,8 +106,9 @@ def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float)
     """Greedy NMS: indices of kept boxes, by descending score.
 
     A box is dropped when its rotated IoU with a higher-scored kept box exceeds
-    `iou_threshold`. The IoU matrix is computed once for all pairs; the greedy pass is one
-    vector operation per kept box.
+    `iou_threshold`. Only the kept boxes' IoUs are computed, each kept box against the lower-scored
+    boxes still in play in one vector operation: the rows of the full IoU matrix that the greedy
+    pass reads (a frame's candidates are mostly duplicates of one car: one row instead of N).
     """
     _check(boxes, "boxes")
     if scores.shape != (boxes.shape[0],):
@@ -117,14 +118,16 @@ def rotated_nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float)
     if boxes.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long)
     order = scores.argsort(descending=True)
-    iou = rotated_iou(boxes[order], boxes[order])
+    ranked = boxes[order]
     n = order.shape[0]
-    suppressed = torch.zeros(n, dtype=torch.bool)
-    over = iou > iou_threshold
+    alive = torch.ones(n, dtype=torch.bool)
     keep = []
     for i in range(n):
-        if suppressed[i]:
+        if not alive[i]:
             continue
         keep.append(i)
-        suppressed |= over[i]
+        rest = torch.nonzero(alive[i + 1:]).squeeze(1) + (i + 1)
+        if rest.numel() == 0:
+            break
+        alive[rest[rotated_iou_aligned(ranked[i], ranked[rest]) > iou_threshold]] = False
     return order[torch.tensor(keep, dtype=torch.long)]

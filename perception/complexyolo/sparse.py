@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from numba import types
 
+from perception.bev import occupied_pixels
 from perception.jit import F8, I8, I8_1D, kernel
 
 _F4_2D_C, _F4_3D_C, _F4_4D_C = types.float32[:, ::1], types.float32[:, :, ::1], types.float32[:, :, :, ::1]
@@ -31,32 +32,6 @@ _I4_2D_C, _U1_2D_C = types.int32[:, ::1], types.uint8[:, ::1]
 
 #: above this share of active pixels at any resolution the dense layers are faster (checked before its layers run)
 DENSE_SHARE = 0.25
-
-
-@kernel(_F4_3D_C, vectorised=True)
-def nonzero_pixels(image):
-    """(rows, cols) of the pixels of a (C, H, W) image with any non-zero channel, row-major: per row, the
-    channels' flags OR-ed into a byte row (a loop that vectorises), then the row scanned eight bytes at a time
-    (nearly all are zero)."""
-    c, h, w = image.shape
-    wp = -(-w // 8) * 8
-    flags = np.zeros(wp, np.uint8)
-    words = flags.view(np.uint64)
-    rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
-    n = 0
-    for i in range(h):
-        for j in range(w):
-            flags[j] = np.uint8(image[0, i, j] != 0.0)
-        for q in range(1, c):
-            for j in range(w):
-                flags[j] |= np.uint8(image[q, i, j] != 0.0)
-        for k in range(wp // 8):
-            if words[k] != 0:
-                for j in range(8 * k, 8 * k + 8):
-                    if flags[j]:
-                        rows[n], cols[n] = i, j
-                        n += 1
-    return rows[:n].copy(), cols[:n].copy()
 
 
 @kernel(I8_1D, I8_1D, I8, I8, I8, I8, I8, I8, _U1_2D_C)
@@ -266,7 +241,7 @@ class SparseEarlyStages:
         """The last stage's map of one (C, H, W) image, None where it is dense."""
         c, h, w = image.shape
         stem = self.model.stem
-        r_in, c_in = nonzero_pixels(image)
+        r_in, c_in = occupied_pixels(image)
         if _dense(r_in, (h, w)):
             return None
         rows, cols = reach(r_in, c_in, stem[0].kernel_size[0], stem[0].stride[0], stem[0].padding[0], 0, h, w,

@@ -5,7 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from perception.bev import BEVConfig, dilate, metre_to_pixel, pixel_to_metre, project
+from perception.bev import (
+    BEVConfig,
+    dilate,
+    metre_to_pixel,
+    occupied_pixels,
+    pixel_to_metre,
+    project,
+)
 from perception.types import PointCloud
 
 RES = 40.0 / 416  # m/px of the default grid
@@ -83,6 +90,11 @@ def test_dilation_matches_brute_force_and_keeps_sign():
     for k in (3, 5):  # sparse path
         np.testing.assert_array_equal(dilate(sparse, k), _dilate_brute(sparse, k))
     assert dilate(sparse, 3)[1, 0, 1] == 0.5 and dilate(sparse[1], 3)[0, 1] == 0.5
+    wide = sparse.astype(np.float64)  # the numpy path of the sparse dilation (the compiled one is float32's)
+    for k in (3, 5):
+        got = dilate(wide, k)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, _dilate_brute(wide, k))
     one = np.zeros((1, 5, 5), np.float32)
     one[0, 2, 2], one[0, 2, 3] = -0.8, 0.3
     d = dilate(one, 3)
@@ -101,3 +113,15 @@ def test_dilation_identity_constant_and_monotone_support():
         sup = dilate(img, k) != 0
         assert np.all(sup[prev]) and sup.sum() > prev.sum()
         prev = sup
+
+
+@pytest.mark.parametrize("w", [8, 13, 64])
+def test_occupied_pixels_are_those_with_a_non_zero_channel(w):
+    rng = np.random.default_rng(w)
+    img = np.zeros((3, 11, w), np.float32)
+    img[rng.integers(0, 3, 20), rng.integers(0, 11, 20), rng.integers(0, w, 20)] = 1.0
+    img[2, 10, w - 1] = -0.5  # the last pixel
+    rows, cols = occupied_pixels(img)
+    want = np.nonzero(img.any(0))
+    np.testing.assert_array_equal(rows, want[0])
+    np.testing.assert_array_equal(cols, want[1])

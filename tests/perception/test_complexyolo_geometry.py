@@ -76,6 +76,18 @@ def test_nms_matches_brute_force(thr):
     assert got == ref and 1 < len(ref) < 40
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_nms_of_clustered_duplicates_matches_brute_force(seed):
+    """A detector's candidates: a few cars, each with many jittered duplicates (and float32 boxes)."""
+    rng = np.random.default_rng(seed)
+    cars = np.c_[rng.uniform(-10, 10, (3, 2)), np.full((3, 1), 4.5), np.full((3, 1), 1.8), rng.uniform(-3, 3, 3)]
+    boxes = np.repeat(cars, 20, axis=0) + rng.normal(0, [0.3, 0.3, 0.2, 0.1, 0.2], (60, 5))
+    boxes = boxes.astype(np.float32).astype(np.float64)
+    scores = rng.uniform(0.3, 1.0, 60)
+    got = rotated_nms(torch.tensor(boxes, dtype=torch.float32), torch.tensor(scores, dtype=torch.float32), 0.1)
+    assert got.tolist() == _nms_brute(boxes, scores.astype(np.float32), 0.1)
+
+
 def test_decode_of_encode_is_the_box_on_every_scale():
     bev = BEVConfig(size=(128, 128))
     anchors = preset("small").anchors

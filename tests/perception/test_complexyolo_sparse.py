@@ -13,7 +13,7 @@ from perception.bev import BEVConfig, dilate, project
 from perception.complexyolo import sparse
 from perception.complexyolo.config import ModelConfig, preset
 from perception.complexyolo.model import ComplexYOLO
-from perception.complexyolo.sparse import SparseEarlyStages, nonzero_pixels, reach
+from perception.complexyolo.sparse import SparseEarlyStages, reach
 from perception.radar import RadarSimulator, VehicleTarget
 from perception.sensors import RDL
 
@@ -157,18 +157,6 @@ def test_reach_is_the_set_of_windows_that_hold_an_input_pixel(k, stride, grow):
     want = {(i, j) for i in range(ho) for j in range(wo)
             if any(abs(i - p) <= grow and abs(j - q) <= grow for p, q in hit)}
     assert got == want
-
-
-@pytest.mark.parametrize("w", [8, 13, 64])
-def test_nonzero_pixels_finds_every_pixel_with_a_non_zero_channel(w):
-    rng = np.random.default_rng(w)
-    img = np.zeros((3, 11, w), np.float32)
-    img[rng.integers(0, 3, 20), rng.integers(0, 11, 20), rng.integers(0, w, 20)] = 1.0
-    img[2, 10, w - 1] = -0.5  # the last pixel
-    rows, cols = nonzero_pixels(img)
-    want = np.nonzero(img.any(0))
-    np.testing.assert_array_equal(rows, want[0])
-    np.testing.assert_array_equal(cols, want[1])
 
 
 def test_a_copied_model_runs_its_own_layers():
