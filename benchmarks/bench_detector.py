@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import copy
 import math
+import statistics
 
 import numpy as np
 import torch
 
-from benchmarks.timing import median_ms
+from benchmarks.timing import interleaved_ms, median_ms, median_ratio
 from perception.bev import BEVConfig, dilate, project
 from perception.complexyolo.config import preset
 from perception.complexyolo.data import Sample, make_batch
@@ -69,13 +70,16 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
         small = small.to(memory_format=torch.channels_last)
         out["small_ms"] = _median_ms(lambda: small(x), repeats)
         fused = copy.deepcopy(small).fuse_batchnorm()
-        out["small_fused_ms"] = _median_ms(lambda: fused(x), repeats)
         with torch.autocast("cpu", dtype=torch.bfloat16):  # DetectConfig(bf16=True)
             out["small_fused_bf16_ms"] = _median_ms(lambda: fused(x), repeats)
         laid_out, xn = copy.deepcopy(fused).inference_layout(), x.contiguous()  # what the detector runs
-        out["small_layout_ms"] = _median_ms(lambda: laid_out(xn), repeats)  # (a dense image: no sparse layers)
         car_image = torch.from_numpy(dilate(project(_car_cloud(), config=BEVConfig()), 3))[None]
-        out["small_sparse_ms"] = _median_ms(lambda: laid_out(car_image), repeats)
+        # round by round: the folded channels_last model, the inference layout on a dense image (no sparse
+        # layers) and on the car frame (sparse to stage 2), so that their ratios see the same machine
+        times = interleaved_ms({"small_fused_ms": lambda: fused(x), "small_layout_ms": lambda: laid_out(xn),
+                                "small_sparse_ms": lambda: laid_out(car_image)}, repeats)
+        out.update({name: statistics.median(t) for name, t in times.items()})
+        out["sparse_over_fused"] = median_ratio(times, "small_sparse_ms", "small_fused_ms")
         if paper:
             big = ComplexYOLO(preset("paper")).eval().fuse_batchnorm().to(memory_format=torch.channels_last)
             out["paper_ms"] = _median_ms(lambda: big(x), max(1, repeats // 5))
@@ -135,7 +139,7 @@ def format_results(r: dict[str, float]) -> str:
     lines.append(f"{'  in the inference layout (NCHW to stage 2)':48s} {r['small_layout_ms']:9.2f} "
                  f"{r['small_layout_ms'] / base:11.1f}")
     lines.append(f"{'  the same on the car frame (sparse to stage 2)':48s} {r['small_sparse_ms']:9.2f} "
-                 f"{r['small_sparse_ms'] / base:11.1f}")
+                 f"{r['small_sparse_ms'] / base:11.1f}   {r['sparse_over_fused']:.2f} x the folded row, round by round")
     lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "

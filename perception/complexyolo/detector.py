@@ -39,7 +39,7 @@ import torch
 from perception.bev import BEVConfig, dilate, project
 from perception.complexyolo.checkpoint import CheckpointError, load_checkpoint
 from perception.complexyolo.config import ModelConfig
-from perception.complexyolo.encoding import decode
+from perception.complexyolo.encoding import decode_above
 from perception.complexyolo.heading import (
     HeadingConfig,
     ego_compensated,
@@ -142,11 +142,8 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
         images = torch.cat([images, images.flip(-1)])
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
         heads = model(images)
-    boxes, scores = decode([h.float() for h in heads], model.config.anchors, bev)
     out = []
-    for b, s in zip(boxes, scores):
-        keep = s >= threshold
-        b, s = b[keep], s[keep]
+    for b, s in decode_above([h.float() for h in heads], model.config.anchors, bev, threshold):
         if s.numel() > detect.max_candidates:
             top = s.topk(detect.max_candidates).indices
             b, s = b[top], s[top]

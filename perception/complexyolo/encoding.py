@@ -22,7 +22,7 @@ from perception.bev import BEVConfig, metre_to_pixel, pixel_to_metre
 from perception.complexyolo.config import N_ANCHORS_PER_SCALE, STRIDES
 from perception.complexyolo.rotated import rotated_iou_aligned
 
-__all__ = ["assign", "decode", "decode_cells", "encode_raw", "scale_anchors"]
+__all__ = ["assign", "decode", "decode_above", "decode_cells", "encode_raw", "scale_anchors"]
 
 _OFFSET_EPS = 1e-6
 
@@ -116,6 +116,25 @@ def decode(outputs: list[torch.Tensor], anchors, bev: BEVConfig) -> tuple[torch.
         boxes.append(decode_cells(out, ii, jj, STRIDES[scale], anc, bev).reshape(b, -1, 5))
         scores.append(torch.sigmoid(out[..., 6]).reshape(b, -1))
     return torch.cat(boxes, 1), torch.cat(scores, 1)
+
+
+def decode_above(outputs: list[torch.Tensor], anchors, bev: BEVConfig, threshold: float
+                 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """`decode`'s boxes (K, 5) and scores (K,) with score >= threshold, per image, in decode's order, decoding
+    only those cells (a frame holds a few dozen of its ~10^4 candidates); the values are decode's, but
+    for the last bit of the vectorised functions, which may round otherwise on a gathered vector."""
+    found: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+    for scale, out in enumerate(outputs):
+        b, na, gh, gw, _ = out.shape
+        anc = scale_anchors(anchors, scale).to(out.dtype)
+        score = torch.sigmoid(out[..., 6])
+        for i in range(b):
+            a, r, c = torch.nonzero(score[i] >= threshold, as_tuple=True)  # (row-major: decode's order)
+            boxes = decode_cells(out[i, a, r, c], r.to(out.dtype), c.to(out.dtype), STRIDES[scale], anc[a], bev)
+            if scale == 0:
+                found.append([])
+            found[i].append((boxes, score[i, a, r, c]))
+    return [(torch.cat([f[0] for f in per]), torch.cat([f[1] for f in per])) for per in found]
 
 
 def _pixel_to_metre_t(row: torch.Tensor, col: torch.Tensor, bev: BEVConfig) -> tuple[torch.Tensor, torch.Tensor]:

@@ -11,7 +11,13 @@ from perception.bev import BEVConfig, project
 from perception.complexyolo.anchors import kmeans_anchors
 from perception.complexyolo.config import preset
 from perception.complexyolo.data import Augment, Sample, augment
-from perception.complexyolo.encoding import assign, decode, encode_raw, scale_anchors
+from perception.complexyolo.encoding import (
+    assign,
+    decode,
+    decode_above,
+    encode_raw,
+    scale_anchors,
+)
 from perception.complexyolo.rotated import box_corners, rotated_iou, rotated_nms
 from perception.types import PointCloud
 
@@ -102,6 +108,25 @@ def test_decode_of_encode_is_the_box_on_every_scale():
         order = got[:, 0].argsort()
         ref = boxes[boxes[:, 0].argsort()]
         np.testing.assert_allclose(got[order].numpy(), ref.numpy(), atol=1e-6)
+
+
+def test_decode_above_is_decode_filtered_by_the_score():
+    bev = BEVConfig(size=(128, 128))
+    anchors = preset("small").anchors
+    torch.manual_seed(5)
+    outs = [torch.randn(2, 3, 128 // s, 128 // s, 7) for s in (8, 16, 32)]
+    for o in outs:
+        o[..., 6] -= 2.0  # a few percent of the cells above 0.5
+    outs = [o.permute(0, 1, 3, 2, 4).contiguous().permute(0, 1, 3, 2, 4) for o in outs]  # strided, as the heads
+    boxes, scores = decode(outs, anchors, bev)
+    got = decode_above(outs, anchors, bev, 0.5)
+    assert len(got) == 2
+    for i, (b, s) in enumerate(got):
+        keep = scores[i] >= 0.5
+        assert 0 < int(keep.sum()) < keep.numel() // 4
+        torch.testing.assert_close(s, scores[i][keep], rtol=0, atol=0)
+        torch.testing.assert_close(b, boxes[i][keep], rtol=1e-6, atol=1e-5)
+    assert decode_above(outs, anchors, bev, 1.0)[0][0].shape == (0, 5)
 
 
 def test_assignment_takes_the_best_rotated_iou_anchor_of_each_scale():
