@@ -75,7 +75,7 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
         laid_out, xn = copy.deepcopy(fused).inference_layout(), x.contiguous()  # what the detector runs
         car_image = torch.from_numpy(dilate(project(_car_cloud(), config=BEVConfig()), 3))[None]
         # round by round: the folded channels_last model, the inference layout on a dense image (no sparse
-        # layers) and on the car frame (sparse to stage 2), so that their ratios see the same machine
+        # layers) and on the car frame (sparse to stage 3), so that their ratios see the same machine
         times = interleaved_ms({"small_fused_ms": lambda: fused(x), "small_layout_ms": lambda: laid_out(xn),
                                 "small_sparse_ms": lambda: laid_out(car_image)}, repeats)
         out.update({name: statistics.median(t) for name, t in times.items()})
@@ -138,7 +138,7 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['small_fused_bf16_ms'] / base:11.1f}")
     lines.append(f"{'  in the inference layout (NCHW to stage 2)':48s} {r['small_layout_ms']:9.2f} "
                  f"{r['small_layout_ms'] / base:11.1f}")
-    lines.append(f"{'  the same on the car frame (sparse to stage 2)':48s} {r['small_sparse_ms']:9.2f} "
+    lines.append(f"{'  the same on the car frame (sparse to stage 3)':48s} {r['small_sparse_ms']:9.2f} "
                  f"{r['small_sparse_ms'] / base:11.1f}   {r['sparse_over_fused']:.2f} x the folded row, round by round")
     lines.append(f"{'small detector frame (BEV + DIL-3 + net + NMS)':48s} {r['detector_frame_ms']:9.2f} "
                  f"{r['detector_frame_ms'] / base:11.1f}")

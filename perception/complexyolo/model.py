@@ -151,6 +151,8 @@ class ComplexYOLO(nn.Module):
 
     #: the layers that `inference_layout` keeps in the default (NCHW) memory format
     EARLY_LAYERS = ("stem", "stage1", "stage2")
+    #: the CSP stages that the inference layout's forward runs at the sparse image's active pixels, after the stem
+    SPARSE_STAGES = 3
 
     @torch.no_grad()
     def inference_layout(self) -> ComplexYOLO:
@@ -160,15 +162,16 @@ class ComplexYOLO(nn.Module):
         3-channel input to it costs ~1.6 ms; from stage 3 on (16-128 channels) channels_last is faster.
         `forward` then converts its input to NCHW and the second stage's output to channels_last (no-ops
         where they already are). The outputs equal the all-channels_last model's to float32 rounding
-        (a different summation order). Measured (`precrash bench detector`): ~3 ms of ~25 ms a frame."""
+        (a different summation order). Measured (`precrash bench detector`): ~3 ms of ~25 ms a frame. With
+        leaky ReLU it also sets `sparse_early`, which runs the stem and stages 1-3 at a sparse image's active
+        pixels only (`perception.complexyolo.sparse`)."""
         if not getattr(self, "batchnorm_folded", False):
             raise RuntimeError("inference_layout needs the BatchNorm folded: call model.eval().fuse_batchnorm() first")
         self.to(memory_format=torch.channels_last)
         for name in self.EARLY_LAYERS:
             getattr(self, name).to(memory_format=torch.contiguous_format)
         self.layout = (torch.contiguous_format, torch.channels_last)
-        self.sparse_early = SparseEarlyStages(self, len(self.EARLY_LAYERS) - 1) if self.config.activation == "leaky" \
-            else None
+        self.sparse_early = SparseEarlyStages(self, self.SPARSE_STAGES) if self.config.activation == "leaky" else None
         return self
 
     @property
@@ -179,16 +182,14 @@ class ComplexYOLO(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         layout, sparse = getattr(self, "layout", None), getattr(self, "sparse_early", None)
-        early = sparse(x) if sparse is not None else None  # (None where the dense layers run)
-        if early is not None:
-            x = early
-        else:
+        f3 = sparse(x) if sparse is not None else None  # (stem to stage 3; None where the dense layers run)
+        if f3 is None:
             if layout is not None:
                 x = x.contiguous(memory_format=layout[0])
             x = self.stage2(self.stage1(self.stem(x)))
             if layout is not None:
                 x = x.contiguous(memory_format=layout[1])
-        f3 = self.stage3(x)
+            f3 = self.stage3(x)
         f4 = self.stage4(f3)
         p5 = self.spp(self.stage5(f4))
         p4 = self.td4(torch.cat([self.lat4(f4), self.up(self.lat5(p5))], 1))

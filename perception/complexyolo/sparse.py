@@ -1,19 +1,21 @@
 """The network's first layers on the sparse BEV image: computed only where the image is not empty.
 
 A radar BEV image is ~0.3 % non-zero (one car at 8 m: 475 of 173,056 pixels after DIL-3), yet the stem and
-the first two CSP stages, run densely, cost ~7 ms of a ~20 ms batch-1 frame on one CPU thread. Every layer
+the first three CSP stages, run densely, cost ~9 ms of a ~20 ms batch-1 frame on one CPU thread. Every layer
 there is local (3x3 or 1x1 convolutions, residual sums, channel concatenations), so a pixel whose receptive
 field holds only empty input has the value it has for an all-empty image: its *background*, computed once
 per layer and image size by the dense layers themselves. `SparseEarlyStages` computes the layers only at
 the *active* pixels (those whose receptive field reaches a non-empty input pixel), reading the background
-elsewhere, and hands stage 3 the dense channels_last map: background plus the active values.
+elsewhere, and hands the next stage the dense channels_last map: background plus the active values.
 
 Per stage, one active set serves every layer at its resolution: the down-sampling convolution's reach grown
 by one pixel per residual block (each adds a 3x3 convolution), the largest set any of the stage's layers
 needs; a layer computed at a pixel outside its own reach gives that pixel's background, so the set only has to
-be large enough. The kernels accumulate in float64: the values equal the dense layers' to float32 rounding
-(oneDNN sums in another order). Used by `ComplexYOLO.inference_layout`'s forward without gradients; dense
-images (a set over a quarter of the map), autocast and activations other than leaky ReLU run the dense layers.
+be large enough. A layer is one matrix product of the active pixels' patches (BLAS, float32): the values
+equal the dense layers' to float32 rounding (oneDNN sums in another order). `ComplexYOLO.inference_layout`'s
+forward runs the stem and stages 1-3 so without gradients (stage 4's 26 x 26 map is mostly active); dense
+images (a set over a quarter of the map at any stage), autocast and activations other than leaky ReLU run
+the dense layers.
 """
 
 from __future__ import annotations
@@ -73,17 +75,14 @@ def conv_points(values, background, slot, rows, cols, weight, bias, stride, pad,
     """A convolution plus leaky ReLU at the output pixels (rows, cols): (n, C_out) float32.
 
     The input map is `background` (C_in, H, W) but at the pixels where slot[i, j] > 0, whose channels are
-    values[slot - 1]; zero padding beyond the map. weight: (k, k, C_in, C_out), bias (C_out,)."""
+    values[slot - 1]; zero padding beyond the map. weight: (k, k, C_in, C_out), bias (C_out,). The pixels'
+    k x k x C_in patches are gathered into one matrix and multiplied by the weights' in one BLAS sgemm
+    (float32, as the dense layers): 1.6-2.2x the speed of a loop that accumulates per pixel."""
     k, c_in, c_out = weight.shape[0], weight.shape[2], weight.shape[3]
     h, w = background.shape[1], background.shape[2]
     n = len(rows)
-    out = np.empty((n, c_out), np.float32)
-    acc = np.empty(c_out)
-    v = np.empty(c_in)
-    slope32 = np.float32(slope)
+    patches = np.zeros((n, k * k * c_in), np.float32)
     for p in range(n):
-        for co in range(c_out):
-            acc[co] = bias[co]
         for dy in range(k):
             iy = rows[p] * stride + dy - pad
             if iy < 0 or iy >= h:
@@ -92,20 +91,18 @@ def conv_points(values, background, slot, rows, cols, weight, bias, stride, pad,
                 ix = cols[p] * stride + dx - pad
                 if ix < 0 or ix >= w:
                     continue
-                s = slot[iy, ix]
+                s, o = slot[iy, ix], (dy * k + dx) * c_in
                 if s > 0:
                     for ci in range(c_in):
-                        v[ci] = values[s - 1, ci]
+                        patches[p, o + ci] = values[s - 1, ci]
                 else:
                     for ci in range(c_in):
-                        v[ci] = background[ci, iy, ix]
-                for ci in range(c_in):
-                    x = v[ci]
-                    if x != 0.0:
-                        for co in range(c_out):
-                            acc[co] += x * weight[dy, dx, ci, co]
+                        patches[p, o + ci] = background[ci, iy, ix]
+    out = np.dot(patches, weight.reshape(k * k * c_in, c_out))
+    slope32 = np.float32(slope)
+    for p in range(n):
         for co in range(c_out):
-            y = np.float32(acc[co])
+            y = out[p, co] + bias[co]
             out[p, co] = y if y > 0 else y * slope32
     return out
 

@@ -29,8 +29,11 @@ def _model(seed: int = 0, activation: str = "leaky") -> ComplexYOLO:
     return m.eval().fuse_batchnorm().inference_layout()
 
 
-def _dense_early(m: ComplexYOLO, x: torch.Tensor) -> torch.Tensor:
-    return m.stage2(m.stage1(m.stem(x.contiguous())))
+def _dense_early(m: ComplexYOLO, x: torch.Tensor, n_stages: int = ComplexYOLO.SPARSE_STAGES) -> torch.Tensor:
+    x = m.stem(x.contiguous())
+    for i in range(1, n_stages + 1):
+        x = getattr(m, f"stage{i}")(x.contiguous(memory_format=torch.channels_last) if i == 3 else x)
+    return x
 
 
 def _sparse_image(rng, shape, n, edges=False) -> np.ndarray:
@@ -69,14 +72,16 @@ def test_sparse_early_layers_equal_the_dense_ones_on_radar_frames(radar_batch):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_sparse_early_layers_at_the_image_edges_and_on_a_non_square_image(seed):
+@pytest.mark.parametrize("n_stages", [1, 2, 3])
+def test_sparse_early_layers_at_the_image_edges_and_on_a_non_square_image(seed, n_stages):
     rng = np.random.default_rng(seed)
     m = _model(seed)
-    x = torch.from_numpy(np.stack([_sparse_image(rng, (3, 128, 192), 12, edges=True) for _ in range(2)]))
+    x = torch.from_numpy(np.stack([_sparse_image(rng, (3, 320, 448), 4, edges=True) for _ in range(2)]))
     with torch.inference_mode():
-        want = _dense_early(m, x)
-        got = m.sparse_early(x)
-    assert got is not None and got.shape == want.shape == (2, 16, 32, 48)
+        want = _dense_early(m, x, n_stages)
+        got = SparseEarlyStages(m, n_stages)(x)
+    scale = 2 ** n_stages
+    assert got is not None and got.shape == want.shape == (2, 4 * scale, 320 // scale, 448 // scale)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5 * float(want.abs().max()))
 
 
@@ -102,7 +107,7 @@ def _without_sparse(m: ComplexYOLO) -> ComplexYOLO:
 def test_new_weights_rebuild_the_cached_backgrounds():
     m, other = _model(0), _model(1)
     rng = np.random.default_rng(5)
-    x = torch.from_numpy(_sparse_image(rng, (3, 256, 256), 20)[None])
+    x = torch.from_numpy(_sparse_image(rng, (3, 320, 448), 5)[None])
     with torch.no_grad():
         m.sparse_early(x)  # caches the backgrounds and weights of the first model
         m.load_state_dict(other.state_dict())
@@ -114,7 +119,7 @@ def test_new_weights_rebuild_the_cached_backgrounds():
 def test_an_interrupted_call_leaves_no_slots_behind(monkeypatch):
     m = _model()
     rng = np.random.default_rng(6)
-    x = torch.from_numpy(_sparse_image(rng, (3, 256, 256), 30)[None])
+    x = torch.from_numpy(_sparse_image(rng, (3, 320, 448), 5)[None])
     real, calls = sparse.conv_points, []
 
     def failing(*args):
@@ -162,7 +167,7 @@ def test_reach_is_the_set_of_windows_that_hold_an_input_pixel(k, stride, grow):
 def test_a_copied_model_runs_its_own_layers():
     m = _model(0)
     rng = np.random.default_rng(7)
-    x = torch.from_numpy(_sparse_image(rng, (3, 256, 256), 20)[None])
+    x = torch.from_numpy(_sparse_image(rng, (3, 320, 448), 5)[None])
     with torch.no_grad():
         before = m.sparse_early(x)
         c = copy.deepcopy(m)

@@ -143,14 +143,20 @@ def test_tta_view_threshold_lets_views_below_the_score_threshold_join(frames, mo
     # a group holds the plain view only and scores at most 1/3; with views from 0.1 it scores 2/3 of the car's
     import perception.complexyolo.detector as detector
 
-    decode, factor = detector.decode, {"rotated": 0.5}
+    decode_above, factor = detector.decode_above, {"rotated": 0.5}
 
-    def weak(*args, **kwargs):
-        boxes, scores = decode(*args, **kwargs)
-        n = len(scores) // 3  # images view-major: the plain view of every frame first
-        return boxes, [s * (1.0 if k < n else factor["rotated"]) for k, s in enumerate(scores)]
+    def weak(outputs, anchors, bev, threshold):
+        found = decode_above(outputs, anchors, bev, threshold)
+        n = len(found) // 3  # images view-major: the plain view of every frame first
+        out = []
+        for k, (boxes, scores) in enumerate(found):
+            if k >= n:  # the halved scores, cut at the same threshold
+                scores = scores * factor["rotated"]
+                boxes, scores = boxes[scores >= threshold], scores[scores >= threshold]
+            out.append((boxes, scores))
+        return out
 
-    monkeypatch.setattr(detector, "decode", weak)
+    monkeypatch.setattr(detector, "decode_above", weak)
     cars, frames = frames
     det = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(score_threshold=0.5, rotation_tta_deg=(3.0,)))
     assert all(len(b) == 0 for b, _, _ in det.frames(frames))
