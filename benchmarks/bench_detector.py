@@ -46,6 +46,12 @@ def _car_cloud():
     return RadarSimulator(RDL, fidelity="detection", seed=0).scan([VehicleTarget(8.0, 2.5, math.pi, 20 / 3.6)])
 
 
+def _beside_cloud():
+    """A car beside the sensor (5.2 m, 54 deg off the boresight): DetectConfig(mirror_tta_near=(6, 45)) adds the
+    mirror view."""
+    return RadarSimulator(RDL, fidelity="detection", seed=0).scan([VehicleTarget(3.0, 4.2, -math.pi / 2, 10 / 3.6)])
+
+
 def run(repeats: int = 20, paper: bool = True, train_steps: int = 5, threads: int = 1) -> dict[str, float]:
     """Medians (ms, frames/s) with `threads` torch threads (restored afterwards). One thread is
     the default: on a 2-core machine shared with other processes a 2-thread parallel region
@@ -97,6 +103,12 @@ def _run(repeats: int, paper: bool, train_steps: int) -> dict[str, float]:
             out[f"detector_frame_{name}{'_bf16' if bf16 else ''}_ms"] = _median_ms(lambda: det.update(pc, 0.0),
                                                                                 max(1, repeats // 4))
     out["detections"] = float(len(pc))
+    # the shipped weights (the refinements on), the mirror view added for cars near and beside the sensor
+    shipped = ComplexYOLODetector.from_pretrained("rdl", detect=DetectConfig(mirror_tta_near=(6.0, 45.0)))
+    beside = _beside_cloud()
+    times = interleaved_ms({"shipped_ahead_ms": lambda: shipped.update(pc, 0.0),
+                            "shipped_beside_ms": lambda: shipped.update(beside, 0.0)}, repeats)
+    out.update({name: statistics.median(t) for name, t in times.items()})
     refiner, car = BoxRefiner().eval(), np.array([[8.0, 2.5, 4.5, 1.8, math.pi]])
     out["refiner_box_ms"] = _median_ms(lambda: refiner.refine(pc, car, np.array([0.9])), repeats)
     out["refiner_box_mirror_ms"] = _median_ms(lambda: refiner.refine(pc, car, np.array([0.9]), mirror=True), repeats)
@@ -144,6 +156,10 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "
                  f"{r['detector_frame_bf16_ms'] / base:11.1f}")
+    lines.append(f"{'shipped rdl weights, mirror_tta_near, car ahead':48s} {r['shipped_ahead_ms']:9.2f} "
+                 f"{r['shipped_ahead_ms'] / base:11.1f}")
+    lines.append(f"{'  a car beside the sensor (+ the mirror view)':48s} {r['shipped_beside_ms']:9.2f} "
+                 f"{r['shipped_beside_ms'] / base:11.1f}")
     for name, config in TTA.items():
         label = f"  with {len(DetectConfig(**config).views())}-view TTA (fp32 / bf16)"
         fp32, bf16 = r[f"detector_frame_{name}_ms"], r[f"detector_frame_{name}_bf16_ms"]

@@ -99,6 +99,10 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         overrides["rotation_tta_deg"] = tuple(args.rotation_tta)
     if args.tta_view_threshold is not None:
         overrides["tta_view_threshold"] = args.tta_view_threshold
+    if args.mirror_tta_near is not None:
+        overrides["mirror_tta_near"] = tuple(args.mirror_tta_near)
+    if args.no_mirror_tta_near:
+        overrides["mirror_tta_near"] = None
     if overrides:
         base = ComplexYOLODetector.from_checkpoint if args.checkpoint is not None else None
         try:
@@ -342,6 +346,13 @@ def register(groups) -> None:
     e.add_argument("--rotation-tta", type=float, nargs="+", metavar="DEG",
                    help="also merge views rotated about the sensor by +-DEG each (DetectConfig.rotation_tta_deg; "
                         "two more network runs per angle, four with --mirror-tta)")
+    near = e.add_mutually_exclusive_group()
+    near.add_argument("--mirror-tta-near", type=float, nargs=2, metavar=("RANGE", "DEG"),
+                      help="one view, plus the mirror view in frames with a box nearer than RANGE m and more than DEG "
+                           "off the boresight (DetectConfig.mirror_tta_near, e.g. 6 45; default: off)")
+    near.add_argument("--no-mirror-tta-near", action="store_true",
+                      help="one view in every frame (DetectConfig.mirror_tta_near=None, the default: for weights "
+                           "whose settings turn it on)")
     e.add_argument("--tta-view-threshold", type=float, metavar="SCORE",
                    help="with TTA, the score a view's box needs to join the merge (DetectConfig.tta_view_threshold; "
                         "default: the score threshold, which the merged score must reach)")

@@ -86,6 +86,12 @@ class DetectConfig:
     # with several views: the score a view's box needs to join the merge (None: score_threshold); the
     # merged score must still reach score_threshold. Lower, a car some views miss keeps its box (README)
     tta_view_threshold: float | None = None
+    # (range m, azimuth deg), e.g. (6, 45): the one-view detector adds the mirror view (merged as with mirror_tta)
+    # in the frames with a box nearer than that range from the frame's origin (the RDL: the sensor) and further
+    # off its x axis than that azimuth, where one view's heading is least sure: cars beside the sensor, half out
+    # of its view. It helps or hurts by a few frames (README), so it is off: None, one view everywhere. Views
+    # set by mirror_tta or rotation_tta_deg run in every frame instead
+    mirror_tta_near: tuple[float, float] | None = None
     suppress_ghosts: bool = True  # drop boxes where a better box's double-bounce ghost falls (`multipath`)
     refine_speed: bool = True  # MLP speed refined on the rigid chassis's Doppler (`velocity.refine_speeds`)
     refine_heading: bool = True  # heading moved towards the chassis's fitted velocity (`heading.refine_headings`)
@@ -110,6 +116,14 @@ class DetectConfig:
                    for a in angles) or len(set(angles)) < len(angles):
             raise ValueError(f"rotation_tta_deg must be distinct angles in (0, 45] deg, got {angles!r}")
         object.__setattr__(self, "rotation_tta_deg", tuple(float(a) for a in angles))
+        near = self.mirror_tta_near
+        if near is not None:
+            ok = (isinstance(near, Iterable) and not isinstance(near, (str, bytes)) and len(tuple(near)) == 2
+                  and all(isinstance(q, numbers.Real) and not isinstance(q, bool) and math.isfinite(q) for q in near))
+            if not ok or not (tuple(near)[0] > 0.0 and 0.0 <= tuple(near)[1] < 180.0):
+                raise ValueError("mirror_tta_near must be None or (range m > 0, azimuth deg in [0, 180)), "
+                                 f"got {near!r}")
+            object.__setattr__(self, "mirror_tta_near", tuple(float(x) for x in near))
 
     def views(self) -> list[tuple[bool, float]]:
         """The test-time views (mirror, rotation rad) the network runs on, the frame itself first."""
@@ -124,12 +138,15 @@ class DetectConfig:
 def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
                  detect: DetectConfig = DetectConfig()) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes (K, 5) and scores (K,) per image of a (B, 3, H, W) batch after threshold and NMS, the
-    mirrored image's merged in with `detect.mirror_tta` (rotated views need the point cloud: `detect_frames`)."""
+    mirrored image's merged in with `detect.mirror_tta` (or `mirror_tta_near`; rotated views need the point
+    cloud: `detect_frames`)."""
     n = images.shape[0]
     out = _view_boxes(model, images, bev, detect, detect.view_threshold(detect.mirror_tta))
     if detect.mirror_tta:
         out = [merge_views([out[i], (unview_boxes(out[n + i][0], True, 0.0), out[n + i][1])], detect.score_threshold)
                for i in range(n)]
+    elif detect.mirror_tta_near is not None:
+        out = _mirror_near(model, images, out, bev, detect)
     return out
 
 
@@ -176,6 +193,8 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
                   merge_views([(unview_boxes(found[v * n + i][0], mirror, a), found[v * n + i][1])
                                for v, (mirror, a) in enumerate(views)], detect.score_threshold)
                   for i in range(n)]
+        if detect.mirror_tta_near is not None and len(views) == 1:
+            merged = _mirror_near(model, x, merged, bev, detect)
         for pc, (boxes, scores) in zip(chunk, merged):
             if detect.suppress_ghosts and boxes.shape[0] > 1:
                 keep = suppress_double_bounce(boxes, scores, sensor)
@@ -190,6 +209,26 @@ def detect_frames(model: ComplexYOLO, velocity: VelocityMLP, pcs: list[PointClou
             if detect.refine_box and refiner is not None and boxes.shape[0]:  # last: validation runs prefer it
                 boxes = refiner.refine(pc, boxes, scores, sensor, mirror=detect.refine_box_mirror)
             out.append((boxes, scores, speeds))
+    return out
+
+
+def _mirror_near(model: ComplexYOLO, images: torch.Tensor, found: list[tuple[np.ndarray, np.ndarray]],
+                 bev: BEVConfig, detect: DetectConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`detect.mirror_tta_near`: the frames of `images` (one view each, boxes `found`) with a box nearer than the
+    range and further off the boresight than the azimuth get their mirror image's boxes merged in, as with
+    `mirror_tta` (`merge_views`); the others keep their one view."""
+    max_range, min_azimuth = detect.mirror_tta_near
+    near = [i for i, (boxes, _) in enumerate(found) if boxes.shape[0] and np.any(
+        (np.hypot(boxes[:, 0], boxes[:, 1]) < max_range)
+        & (np.abs(np.degrees(np.arctan2(boxes[:, 1], boxes[:, 0]))) > min_azimuth))]
+    if not near:
+        return found
+    plain = dataclasses.replace(detect, mirror_tta_near=None)
+    # y -> -y is a flip of the image columns (the origin sits between two columns)
+    mirrored = _view_boxes(model, images[near].flip(-1), bev, plain, detect.score_threshold)
+    out = list(found)
+    for i, (boxes, scores) in zip(near, mirrored):
+        out[i] = merge_views([found[i], (unview_boxes(boxes, True, 0.0), scores)], detect.score_threshold)
     return out
 
 

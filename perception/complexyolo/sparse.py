@@ -12,10 +12,11 @@ Per stage, one active set serves every layer at its resolution: the down-samplin
 by one pixel per residual block (each adds a 3x3 convolution), the largest set any of the stage's layers
 needs; a layer computed at a pixel outside its own reach gives that pixel's background, so the set only has to
 be large enough. A layer is one matrix product of the active pixels' patches (BLAS, float32): the values
-equal the dense layers' to float32 rounding (oneDNN sums in another order). `ComplexYOLO.inference_layout`'s
-forward runs the stem and stages 1-3 so without gradients (stage 4's 26 x 26 map is mostly active); dense
-images (a set over a quarter of the map at any stage), autocast and activations other than leaky ReLU run
-the dense layers.
+equal the dense layers' to float32 rounding (oneDNN sums in another order), bit for bit from run to run
+for the same BLAS thread count (as the dense layers' for the same torch thread count).
+`ComplexYOLO.inference_layout`'s forward runs the stem and stages 1-3 so without gradients (stage 4's
+26 x 26 map is mostly active); dense images (a set over a quarter of the map at any stage), autocast and
+activations other than leaky ReLU run the dense layers.
 """
 
 from __future__ import annotations
@@ -225,7 +226,7 @@ class SparseEarlyStages:
             if isinstance(block, Residual):
                 hid = self._conv(f"{key}.body.0", block.body[0], b, level)
                 hid = self._conv(f"{key}.body.1", block.body[1], hid, level)
-                bg = self._background(("add", key, b.background.shape), lambda: b.background + hid.background)
+                bg = self._background(("add", key, b.background.shape), lambda b=b, hid=hid: b.background + hid.background)
                 b = _Map(b.values + hid.values, bg, level)
             else:
                 b = self._conv(key, block, b, level)

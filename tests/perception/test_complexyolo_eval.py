@@ -131,6 +131,14 @@ def test_cli_threshold_and_heading_fix_flags(dataset, tmp_path, capsys):
     assert detect["refine_box_mirror"] is False and detect["refine_box"] is True
     assert DetectConfig().refine_speed and DetectConfig().refine_heading  # on unless turned off
     assert DetectConfig().refine_box_mirror
+    for flags, want in ((["--no-mirror-tta-near"], None), (["--mirror-tta-near", "4", "30"], [4.0, 30.0])):
+        assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), *flags, "--threads", "1",
+                     "--json", str(out)]) == 0
+        assert json.loads(out.read_text())["meta"]["detect"]["mirror_tta_near"] == want
+    assert DetectConfig().mirror_tta_near is None  # off unless asked for
+    with pytest.raises(SystemExit):  # one or the other
+        main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--no-mirror-tta-near",
+              "--mirror-tta-near", "4", "30"])
 
 
 def test_recorded_ego_motion_compensates_the_doppler():

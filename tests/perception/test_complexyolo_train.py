@@ -327,6 +327,7 @@ def test_cli_bench_detector_prints_ratios(capsys):
     assert "with 2-view TTA" in text and "with 6-view TTA" in text and "with 10-view TTA" in text
     assert "box refiner, one car" in text and "averaged with its mirror image" in text
     assert "in the inference layout" in text and "on the car frame (sparse to stage 3)" in text
+    assert "shipped rdl weights, mirror_tta_near, car ahead" in text and "a car beside the sensor" in text
 
 
 def test_cosine_learning_rate_schedule():

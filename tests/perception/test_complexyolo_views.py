@@ -226,3 +226,39 @@ def test_tta_merges_the_views_own_detections(frames, mirror):
         np.testing.assert_allclose(scores, expected_scores, atol=1e-9)
         for car in cars:
             assert np.hypot(boxes[:, 0] - car.x, boxes[:, 1] - car.y).min() < 0.5
+
+
+def test_mirror_tta_near_adds_the_mirror_view_only_to_frames_with_a_car_near_and_beside(monkeypatch):
+    import perception.complexyolo.detector as detector
+
+    sim = RadarSimulator(RDL, "detection", seed=4)
+    ahead = sim.scan([VehicleTarget(9.0, 1.0, math.pi, 20 / 3.6)])  # 9 m, 6 deg off the boresight
+    beside = sim.scan([VehicleTarget(3.0, 4.2, -math.pi / 2, 10 / 3.6)])  # 5.2 m, 54 deg off it
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    assert det.detect.mirror_tta_near is None  # off by default
+    one = det.detect
+    both = dataclasses.replace(one, mirror_tta=True)
+    images = []
+    real = detector._view_boxes
+    monkeypatch.setattr(detector, "_view_boxes", lambda model, x, *a: images.append(len(x)) or real(model, x, *a))
+
+    def run(config, pc):
+        det.detect = config
+        images.clear()
+        return det.frames([pc])[0], list(images)
+
+    for pc, twin in ((ahead, one), (beside, both)):
+        got, calls = run(dataclasses.replace(one, mirror_tta_near=(6.0, 45.0)), pc)
+        want, _ = run(twin, pc)
+        assert len(got[0]) >= 1
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-4)
+        assert calls == ([1] if pc is ahead else [1, 1])  # the network on the mirror image only beside the sensor
+    # the one-view box beside the sensor is not the merged one (else the test shows nothing)
+    assert not np.allclose(run(one, beside)[0][0], run(both, beside)[0][0], atol=1e-4)
+
+
+@pytest.mark.parametrize("bad", [(0.0, 45.0), (6.0,), "6 45", (6.0, 180.0), (6.0, float("nan")), (True, 45.0)])
+def test_mirror_tta_near_rejects_what_is_not_a_range_and_an_angle(bad):
+    with pytest.raises(ValueError, match="mirror_tta_near"):
+        DetectConfig(mirror_tta_near=bad)
