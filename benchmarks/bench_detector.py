@@ -156,14 +156,14 @@ def format_results(r: dict[str, float]) -> str:
                  f"{r['detector_frame_ms'] / base:11.1f}")
     lines.append(f"{'  the same with DetectConfig(bf16=True)':48s} {r['detector_frame_bf16_ms']:9.2f} "
                  f"{r['detector_frame_bf16_ms'] / base:11.1f}")
-    lines.append(f"{'shipped rdl weights, mirror_tta_near, car ahead':48s} {r['shipped_ahead_ms']:9.2f} "
-                 f"{r['shipped_ahead_ms'] / base:11.1f}")
-    lines.append(f"{'  a car beside the sensor (+ the mirror view)':48s} {r['shipped_beside_ms']:9.2f} "
-                 f"{r['shipped_beside_ms'] / base:11.1f}")
     for name, config in TTA.items():
         label = f"  with {len(DetectConfig(**config).views())}-view TTA (fp32 / bf16)"
         fp32, bf16 = r[f"detector_frame_{name}_ms"], r[f"detector_frame_{name}_bf16_ms"]
         lines.append(f"{label:48s} {fp32:9.2f} {fp32 / base:11.1f}   bf16 {bf16:.2f} ms")
+    lines.append(f"{'shipped rdl weights, mirror_tta_near, car ahead':48s} {r['shipped_ahead_ms']:9.2f} "
+                 f"{r['shipped_ahead_ms'] / base:11.1f}")
+    lines.append(f"{'  a car beside the sensor (+ the mirror view)':48s} {r['shipped_beside_ms']:9.2f} "
+                 f"{r['shipped_beside_ms'] / base:11.1f}")
     lines.append(f"{'box refiner, one car (%d detections)' % r['detections']:48s} {r['refiner_box_ms']:9.2f} "
                  f"{r['refiner_box_ms'] / base:11.1f}")
     lines.append(f"{'  averaged with its mirror image (the default)':48s} {r['refiner_box_mirror_ms']:9.2f} "
