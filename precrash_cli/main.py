@@ -90,13 +90,16 @@ _DETECTOR_EPISODE_COST = 180.0  # 2.5-4.8 s
 
 
 def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, object, dict]:
+    from threadpoolctl import threadpool_limits
+
     env_id, sensor, perception, episodes, seed = job
     if perception.startswith("complexyolo"):
         import torch
 
         torch.set_num_threads(1)  # rows run in parallel processes: one thread each
     config = {"perception": perception, "sensor": sensor}
-    records = run_episodes(env_id, make_policy("ttc"), episodes, seed, config, progress=False)
+    with threadpool_limits(1):  # (BLAS too: the detector's sparse layers are BLAS products)
+        records = run_episodes(env_id, make_policy("ttc"), episodes, seed, config, progress=False)
     return env_id, sensor, perception, summarise(records), results_payload(env_id, "ttc", config, seed, records)
 
 
