@@ -19,6 +19,7 @@ import statistics
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from benchmarks.timing import interleaved_ms, median_ms, median_ratio
 from perception.bev import BEVConfig, dilate, project
@@ -59,7 +60,8 @@ def run(repeats: int = 20, paper: bool = True, train_steps: int = 5, threads: in
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return _run(repeats, paper, train_steps)
+        with threadpool_limits(threads, user_api="blas"):  # (the sparse layers' products run on BLAS)
+            return _run(repeats, paper, train_steps)
     finally:
         torch.set_num_threads(before)
 

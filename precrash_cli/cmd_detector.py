@@ -15,8 +15,10 @@ def _set_threads(args: argparse.Namespace, name: str) -> None:
         if args.threads < 1:
             raise SystemExit(f"{name}: --threads must be >= 1, got {args.threads}")
         import torch
+        from threadpoolctl import threadpool_limits
 
         torch.set_num_threads(args.threads)
+        threadpool_limits(args.threads, user_api="blas")  # for the process: the sparse layers' BLAS products
 
 
 def cmd_train_detector(args: argparse.Namespace) -> int:

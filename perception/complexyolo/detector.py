@@ -118,11 +118,16 @@ class DetectConfig:
         object.__setattr__(self, "rotation_tta_deg", tuple(float(a) for a in angles))
         near = self.mirror_tta_near
         if near is not None:
-            ok = (isinstance(near, Iterable) and not isinstance(near, (str, bytes)) and len(tuple(near)) == 2
-                  and all(isinstance(q, numbers.Real) and not isinstance(q, bool) and math.isfinite(q) for q in near))
-            if not ok or not (tuple(near)[0] > 0.0 and 0.0 <= tuple(near)[1] < 180.0):
+            given = near
+            near = tuple(near) if isinstance(near, Iterable) and not isinstance(near, (str, bytes)) else ()
+            ok = len(near) == 2 and all(isinstance(q, numbers.Real) and not isinstance(q, bool) and math.isfinite(q)
+                                        for q in near)
+            if not ok or not (near[0] > 0.0 and 0.0 <= near[1] < 180.0):
                 raise ValueError("mirror_tta_near must be None or (range m > 0, azimuth deg in [0, 180)), "
-                                 f"got {near!r}")
+                                 f"got {given!r}")
+            if v is not None and len(self.views()) == 1:
+                raise ValueError("mirror_tta_near cuts both views at score_threshold: tta_view_threshold applies "
+                                 "to mirror_tta and rotation_tta_deg only")
             object.__setattr__(self, "mirror_tta_near", tuple(float(x) for x in near))
 
     def views(self) -> list[tuple[bool, float]]:
@@ -145,7 +150,7 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
     if detect.mirror_tta:
         out = [merge_views([out[i], (unview_boxes(out[n + i][0], True, 0.0), out[n + i][1])], detect.score_threshold)
                for i in range(n)]
-    elif detect.mirror_tta_near is not None:
+    elif detect.mirror_tta_near is not None and not detect.rotation_tta_deg:  # (as detect_frames: one view only)
         out = _mirror_near(model, images, out, bev, detect)
     return out
 

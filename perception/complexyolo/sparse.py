@@ -144,22 +144,29 @@ class SparseEarlyStages:
             raise ValueError("SparseEarlyStages needs a BatchNorm-folded model (ComplexYOLO.fuse_batchnorm)")
         self.model = model
         self.names = ["stem"] + [f"stage{i}" for i in range(1, n_stages + 1)]
-        self._params = [p for name in self.names for p in getattr(model, name).parameters()]
         self._cache: dict[tuple, np.ndarray] = {}
         self._version: tuple = ()
         self._scratch = threading.local()
 
     def __getstate__(self) -> dict:  # (copies and pickles start with empty caches and their own scratch)
-        return {"model": self.model, "names": self.names, "_params": self._params}
+        return {"model": self.model, "names": self.names}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._cache, self._version, self._scratch = {}, (), threading.local()
 
-    # --- caches: weights and backgrounds, rebuilt when a parameter changes (load_state_dict bumps _version)
+    # --- caches: weights and backgrounds, rebuilt when a parameter changes (load_state_dict bumps _version; with
+    # assign=True it brings new Parameter objects, hence the modules' current ones, by identity). A change that
+    # bypasses the version counter (through `.data`, or in place on an inference tensor) needs `clear()`
+    def clear(self) -> None:
+        """Forget the cached weights and backgrounds (they are rebuilt on the next call)."""
+        self._cache.clear()
+        self._version = ()
+
     def _check_version(self) -> None:
         # (an inference tensor has no version counter: a model built under inference_mode is keyed by storage)
-        version = tuple((-1 if p.is_inference() else p._version, p.data_ptr()) for p in self._params)
+        version = tuple((id(p), -1 if p.is_inference() else p._version, p.data_ptr())
+                        for name in self.names for p in getattr(self.model, name).parameters())
         if version != self._version:
             self._cache.clear()
             self._version = version
@@ -260,7 +267,7 @@ class SparseEarlyStages:
         return x
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor | None:
-        if (x.dtype != torch.float32 or x.dim() != 4 or x.shape[1] != self.model.stem[0].in_channels
+        if (x.dtype != torch.float32 or x.dim() != 4 or x.shape[0] == 0 or x.shape[1] != self.model.stem[0].in_channels
                 or torch.is_grad_enabled() or torch.is_autocast_enabled("cpu")):
             return None
         self._check_version()

@@ -175,3 +175,22 @@ def test_a_copied_model_runs_its_own_layers():
         c.load_state_dict(_model(2).state_dict())
         torch.testing.assert_close(c.sparse_early(x), _dense_early(c, x), rtol=1e-5, atol=1e-4)
         assert torch.equal(m.sparse_early(x), before)
+
+
+def test_an_empty_batch_runs_the_dense_layers():
+    m = _model()
+    with torch.inference_mode():
+        assert m.sparse_early(torch.zeros(0, 3, 64, 64)) is None
+        assert [h.shape[0] for h in m(torch.zeros(0, 3, 64, 64))] == [0, 0, 0]
+
+
+def test_new_parameter_objects_and_cleared_caches_rebuild_the_backgrounds():
+    m = _model(0)
+    x = torch.from_numpy(_sparse_image(np.random.default_rng(8), (3, 320, 448), 5)[None])
+    with torch.no_grad():
+        m.sparse_early(x)
+        m.load_state_dict(_model(3).state_dict(), assign=True)  # new Parameter objects
+        torch.testing.assert_close(m.sparse_early(x), _dense_early(m, x), rtol=1e-5, atol=1e-4)
+        m.stem[0].bias.data.add_(0.5)  # (bypasses the version counter: clear() is the way)
+        m.sparse_early.clear()
+        torch.testing.assert_close(m.sparse_early(x), _dense_early(m, x), rtol=1e-5, atol=1e-4)

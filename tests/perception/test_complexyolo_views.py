@@ -256,9 +256,29 @@ def test_mirror_tta_near_adds_the_mirror_view_only_to_frames_with_a_car_near_and
         assert calls == ([1] if pc is ahead else [1, 1])  # the network on the mirror image only beside the sensor
     # the one-view box beside the sensor is not the merged one (else the test shows nothing)
     assert not np.allclose(run(one, beside)[0][0], run(both, beside)[0][0], atol=1e-4)
+    # a mixed batch: only its frame beside the sensor gets the mirror view, in detect_frames and detect_boxes
+    near = dataclasses.replace(one, mirror_tta_near=(6.0, 45.0))
+    det.detect = near
+    batch = det.frames([ahead, beside, ahead])
+    alone = [run(near, pc)[0] for pc in (ahead, beside, ahead)]
+    for got, want in zip(batch, alone, strict=True):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-4)
+    from perception.bev import dilate, project
+
+    stack = torch.from_numpy(np.stack([dilate(project(pc, config=det.bev), det.dilation) for pc in (ahead, beside, ahead)]))
+    boxes = detector.detect_boxes(det.model, stack, det.bev, near)
+    plain = detector.detect_boxes(det.model, stack, det.bev, one)
+    mirrored = detector.detect_boxes(det.model, stack, det.bev, dataclasses.replace(one, mirror_tta=True))
+    for k, want in enumerate((plain[0], mirrored[1], plain[2])):
+        np.testing.assert_allclose(boxes[k][0], want[0], atol=1e-4)
+        np.testing.assert_allclose(boxes[k][1], want[1], atol=1e-6)
 
 
 @pytest.mark.parametrize("bad", [(0.0, 45.0), (6.0,), "6 45", (6.0, 180.0), (6.0, float("nan")), (True, 45.0)])
 def test_mirror_tta_near_rejects_what_is_not_a_range_and_an_angle(bad):
     with pytest.raises(ValueError, match="mirror_tta_near"):
         DetectConfig(mirror_tta_near=bad)
+    with pytest.raises(ValueError, match="tta_view_threshold"):  # (one view: both cut at score_threshold)
+        DetectConfig(mirror_tta_near=(6.0, 45.0), tta_view_threshold=0.1)
+    assert DetectConfig(mirror_tta_near=iter([6, 45])).mirror_tta_near == (6.0, 45.0)
