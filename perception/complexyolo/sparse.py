@@ -144,12 +144,15 @@ class SparseEarlyStages:
             raise ValueError("SparseEarlyStages needs a BatchNorm-folded model (ComplexYOLO.fuse_batchnorm)")
         self.model = model
         self.names = ["stem"] + [f"stage{i}" for i in range(1, n_stages + 1)]
+        # the modules holding the layers' parameters, and their names there (walking the modules each call: 0.15 ms)
+        self._owners = [(mod, key) for name in self.names for mod in getattr(model, name).modules()
+                        for key, p in mod._parameters.items() if p is not None]
         self._cache: dict[tuple, np.ndarray] = {}
         self._version: tuple = ()
         self._scratch = threading.local()
 
     def __getstate__(self) -> dict:  # (copies and pickles start with empty caches and their own scratch)
-        return {"model": self.model, "names": self.names}
+        return {"model": self.model, "names": self.names, "_owners": self._owners}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -166,7 +169,7 @@ class SparseEarlyStages:
     def _check_version(self) -> None:
         # (an inference tensor has no version counter: a model built under inference_mode is keyed by storage)
         version = tuple((id(p), -1 if p.is_inference() else p._version, p.data_ptr())
-                        for name in self.names for p in getattr(self.model, name).parameters())
+                        for p in (owner._parameters[key] for owner, key in self._owners))
         if version != self._version:
             self._cache.clear()
             self._version = version
