@@ -148,8 +148,7 @@ def detect_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig,
     n = images.shape[0]
     out = _view_boxes(model, images, bev, detect, detect.view_threshold(detect.mirror_tta))
     if detect.mirror_tta:
-        out = [merge_views([out[i], (unview_boxes(out[n + i][0], True, 0.0), out[n + i][1])], detect.score_threshold)
-               for i in range(n)]
+        out = [_merge_mirror(out[i], out[n + i], detect.score_threshold) for i in range(n)]
     elif detect.mirror_tta_near is not None and not detect.rotation_tta_deg:  # (as detect_frames: one view only)
         out = _mirror_near(model, images, out, bev, detect)
     return out
@@ -160,8 +159,8 @@ def _view_boxes(model: ComplexYOLO, images: torch.Tensor, bev: BEVConfig, detect
                 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes and scores of every image after `threshold` and NMS, in the image's own coordinates; with
     `detect.mirror_tta` those of the mirrored images follow, B more."""
-    if detect.mirror_tta:  # y -> -y is a flip of the image columns (the origin sits between two columns)
-        images = torch.cat([images, images.flip(-1)])
+    if detect.mirror_tta:
+        images = torch.cat([images, _mirrored(images)])
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=detect.bf16):
         heads = model(images)
     out = []
@@ -229,12 +228,22 @@ def _mirror_near(model: ComplexYOLO, images: torch.Tensor, found: list[tuple[np.
     if not near:
         return found
     plain = dataclasses.replace(detect, mirror_tta_near=None)
-    # y -> -y is a flip of the image columns (the origin sits between two columns)
-    mirrored = _view_boxes(model, images[near].flip(-1), bev, plain, detect.score_threshold)
+    mirrored = _view_boxes(model, _mirrored(images[near]), bev, plain, detect.score_threshold)
     out = list(found)
-    for i, (boxes, scores) in zip(near, mirrored):
-        out[i] = merge_views([found[i], (unview_boxes(boxes, True, 0.0), scores)], detect.score_threshold)
+    for i, m in zip(near, mirrored):
+        out[i] = _merge_mirror(found[i], m, detect.score_threshold)
     return out
+
+
+def _mirrored(images: torch.Tensor) -> torch.Tensor:
+    """The BEV images mirrored about the x axis: y -> -y is a flip of the columns (the origin sits between two)."""
+    return images.flip(-1)
+
+
+def _merge_mirror(plain: tuple[np.ndarray, np.ndarray], mirrored: tuple[np.ndarray, np.ndarray], threshold: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's boxes and scores merged with those of its mirror image (in the mirror's coordinates)."""
+    return merge_views([plain, (unview_boxes(mirrored[0], True, 0.0), mirrored[1])], threshold)
 
 
 def pretrained_path(name: str) -> Path:
