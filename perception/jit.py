@@ -11,14 +11,21 @@ does so inside `compiled_calls()`, which signal handlers respect (`precrash_cli.
 
 from __future__ import annotations
 
+import ctypes
+import importlib
+import importlib.util
 import signal
 import threading
 from collections.abc import Callable
 
 import numba
+import numba.core.boxing  # (numba's unboxers registered, to replace one below)
+import numba.core.pythonapi
 import numba.extending
 import numpy as np
 from numba import types
+from numba.core import cgutils
+from numba.core.datamodel import default_manager
 
 #: numba's type of `np.random.Generator` (kernels draw from the caller's generator, as numpy would)
 GENERATOR = numba.typeof(np.random.default_rng(0))
@@ -32,6 +39,68 @@ F4_1D_C, F4_2D_C, F4_3D_C, F4_2D = types.float32[::1], types.float32[:, ::1], ty
 #: read-only (a PointCloud's fields; kernels also take writable arrays for them)
 F8_1D_RO, I4_1D_RO = (types.Array(types.float64, 1, "A", readonly=True),
                       types.Array(types.int32, 1, "A", readonly=True))
+
+
+_POINTERS: dict[int, tuple[object, tuple[int, ...]]] = {}
+
+
+def _bit_generator_pointers(bit_generator) -> tuple[int, ...]:
+    """(state address, state, next_uint64, next_uint32, next_double, bit_generator) of a BitGenerator's ctypes
+    interface as ints, kept per object (the object with them, so that its id is not reused meanwhile): numba's
+    own unboxing casts the three function pointers on every call (~6 us of a kernel call with a generator)."""
+    hit = _POINTERS.get(id(bit_generator))
+    if hit is not None and hit[0] is bit_generator:
+        return hit[1]
+    iface = bit_generator.ctypes
+    pointers = (iface.state_address, iface.state.value,
+                *(ctypes.cast(f, ctypes.c_void_p).value for f in (iface.next_uint64, iface.next_uint32,
+                                                                   iface.next_double)),
+                iface.bit_generator.value)
+    if len(_POINTERS) >= 256:
+        _POINTERS.clear()
+    _POINTERS[id(bit_generator)] = (bit_generator, pointers)
+    return pointers
+
+
+_POINTER_FIELDS = ("state_address", "state", "fnptr_next_uint64", "fnptr_next_uint32", "fnptr_next_double",
+                   "bit_generator")
+
+
+def _unbox_bit_generator(typ, obj, c):
+    """numba's BitGenerator unboxing (the fields of its struct model) from `_bit_generator_pointers`."""
+    struct = cgutils.create_struct_proxy(typ)(c.context, c.builder)
+    struct.parent = obj
+    fn = c.pyapi.unserialize(c.pyapi.serialize_object(_bit_generator_pointers))
+    pointers = c.pyapi.call_function_objargs(fn, [obj])
+    c.pyapi.decref(fn)
+    failed = cgutils.is_null(c.builder, pointers)
+    with c.builder.if_then(c.builder.not_(failed)):
+        for k, name in enumerate(_POINTER_FIELDS):
+            setattr(struct, name, c.unbox(types.uintp, c.pyapi.tuple_getitem(pointers, k)).value)
+        c.pyapi.decref(pointers)
+    return numba.extending.NativeValue(struct._getvalue(), is_error=failed)
+
+
+_MODEL_MODULE = "numba.np.random.generator_core"
+
+
+def _install_bit_generator_unboxer() -> bool:
+    """Put `_unbox_bit_generator` in place of numba's BitGenerator unboxer where this numba has the private
+    registry and struct layout it was written for (numba 0.68's); another numba keeps its own unboxer:
+    the same draws, ~5 us slower per kernel call with a generator. True when installed."""
+    registry = getattr(getattr(numba.core.pythonapi, "_unboxers", None), "functions", None)
+    key = types.NumPyRandomBitGeneratorType
+    if not isinstance(registry, dict) or key not in registry or importlib.util.find_spec(_MODEL_MODULE) is None:
+        return False
+    importlib.import_module(_MODEL_MODULE)  # registers the BitGenerator's data model
+    model = default_manager.lookup(key("bit_generator"))
+    if tuple(getattr(model, "_fields", ())) != ("parent",) + _POINTER_FIELDS:
+        return False
+    registry[key] = _unbox_bit_generator  # (replacing numba's: the registration API refuses a second one)
+    return True
+
+
+BIT_GENERATOR_UNBOXER_INSTALLED = _install_bit_generator_unboxer()
 
 
 def list_of(*element_types) -> types.Type:
@@ -77,7 +146,8 @@ def kernel(*arg_types, vectorised: bool = False) -> Callable:
 def _typed_generators(dispatcher):
     """The dispatcher, typing a `np.random.Generator` argument as GENERATOR at once: numba's native typeof
     does not know the class and falls back to the generic Python `typeof` on every call (~3 us of a
-    kernel call's ~7 us with a generator; the rest is unboxing its ctypes interface)."""
+    kernel call's ~7 us with a generator; most of the rest was unboxing its ctypes interface, now
+    `_unbox_bit_generator`'s)."""
     generic = dispatcher.typeof_pyval
 
     def typeof_pyval(val):

@@ -484,6 +484,29 @@ def mirror_ghosts(sc: Scatterers, line_y: float, loss_db: float) -> Scatterers:
         return _unpack(*_mirror(*_pack(sc), float(line_y), 10 ** (loss_db / 20)))
 
 
+@kernel(F8_1D, I8_1D, I8)
+def _strongest(amplitude, idx, n):
+    """The first n of `idx` by descending amplitude, ties in their order and nan last (what a stable argsort of
+    -amplitude[idx] gives), by insertion into the n best so far."""
+    k = min(n, len(idx))
+    top = np.empty(k, np.int64)
+    m = 0
+    for j in idx:
+        x = amplitude[j]
+        pos = m
+        while pos > 0:  # behind every entry at least as strong (ties keep their order; nan is never stronger)
+            y = amplitude[top[pos - 1]]
+            if not (x > y or (np.isnan(y) and not np.isnan(x))):
+                break
+            pos -= 1
+        if pos < k:
+            for q in range(min(m, k - 1), pos, -1):
+                top[q] = top[q - 1]
+            top[pos] = j
+            m = min(m + 1, k)
+    return top
+
+
 @kernel(*_SET, I8, F8)
 def _double_bounce(floats, object_id, part, wheel_index, path_factor, n_points, gain):
     """`double_bounce_ghosts`: the n_points strongest direct body returns, at twice the path; equal amplitudes
@@ -492,7 +515,10 @@ def _double_bounce(floats, object_id, part, wheel_index, path_factor, n_points, 
     body = np.flatnonzero((part == _BODY) & (path_factor == 1.0))
     if n_points == 0:
         body = body[:0]
-    top = body[np.argsort(-floats[10][body], kind="mergesort")[:n_points]]
+    if n_points > 32:
+        top = body[np.argsort(-floats[10][body], kind="mergesort")[:n_points]]
+    else:  # the few strongest by insertion: a sort of all a car's body points cost more than the rest of the scene
+        top = _strongest(floats[10], body, n_points)
     f, o, p, w, pf = _take(floats, object_id, part, wheel_index, path_factor, top)
     f[10] = f[10] * gain  # the longer path's spreading comes from the radar equation at 2R
     p[:] = _GHOST

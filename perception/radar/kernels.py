@@ -51,17 +51,41 @@ from perception.jit import (
 from perception.types import POINT_DTYPE
 
 
+@kernel(I8_1D, I8, I8)
+def _radix_sorted(values, lo, hi):
+    """`values` (in [lo, hi]) ascending: a least-significant-digit radix sort of values - lo, a byte a pass."""
+    n = len(values)
+    a = values - lo
+    b = np.empty(n, np.int64)
+    count = np.empty(257, np.int64)
+    shift = 0
+    while (hi - lo) >> shift > 0 or shift == 0:
+        count[:] = 0
+        for i in range(n):
+            count[((a[i] >> shift) & 255) + 1] += 1
+        for d in range(256):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = (a[i] >> shift) & 255
+            b[count[d]] = a[i]
+            count[d] += 1
+        a, b = b, a
+        shift += 8
+    return a + lo
+
+
 @kernel(I8_1D, U1_1D_C)
 def _ascending(cells, touched):
     """The distinct cells of `cells`, each flagged in the uint8 map `touched` (its length a multiple of 8), in
     ascending order: a scan of the flags over their span, eight at a time (a car's cells lie in a few dozen
-    range rows), or a sort when the span is long."""
+    range rows), or a radix sort when the span has more words than twice the cells (a car and its double-bounce
+    ghosts: the scan's branch per word then costs more)."""
     n = len(cells)
     if n == 0:
         return cells.copy()
     lo, hi = cells.min(), cells.max()
-    if hi - lo > 64 * n:
-        return np.sort(cells)
+    if hi - lo > 16 * n:
+        return _radix_sorted(cells, lo, hi)
     words = touched.view(np.uint64)
     out = np.empty(n, np.int64)
     k = 0
@@ -205,96 +229,85 @@ def smear_cells(cells, power, best, n_r, n_d, side_lobe):
     ascending (`_accumulate`'s output), power: non-negative (|field|^2).
     Returns (smeared cells ascending, their rows, their columns, their power, their label).
 
-    Gathered on a patch of the map (the cells' rows and their shortest Doppler arc, one cell wider each
-    way: small, and fresh in the cache, where the whole map's tables are not): each smeared cell sums its
-    (up to nine) sources in that order, ascending sources and, from one source, ascending offsets (what a
-    scatter over the cells in order adds). An empty source adds +0.0 (x + 0.0 is x for the non-negative
-    powers) and never wins the label, so the gather needs no branch per source."""
+    One smeared row at a time: the cells of the rows above, at and below it (ascending, so in that order)
+    scatter into dense accumulators of the row over the cells' shortest Doppler arc, one cell wider each way
+    (each smeared cell gets its contributions in the order above, its sum from 0), which are then read out in
+    ascending map order and reset. Only the nine contributions of each cell are added, in the L1 cache, with no
+    cell table (a gather reads nine, mostly empty, sources per smeared cell)."""
     n = len(cells)
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64)
     rows = cells // n_d
     cols = cells - rows * n_d
-    r0, r1 = max(rows.min() - 1, 0), min(rows.max() + 1, n_r - 1)
+    r0, r1 = max(rows[0] - 1, 0), min(rows[n - 1] + 1, n_r - 1)
     start, span = _arc(cols, n_d)
     c0, w = (0, n_d) if span + 2 >= n_d else (_mod(start - 1, n_d), span + 2)
-    h = r1 - r0 + 1
-    slot = np.zeros((h, w), np.int32)  # cell index + 1 of the held cells, 0 elsewhere
-    wp = -(-w // 8) * 8  # the flags' rows in whole 8-byte words, scanned a word at a time
-    mark = np.zeros((h, wp), np.uint8)  # the smeared cells
-    for i in range(n):
-        slot[rows[i] - r0, _mod(cols[i] - c0, n_d)] = i + 1
-    for i in range(n):
-        for a in range(max(rows[i] - 1, 0) - rows[i], min(rows[i] + 1, n_r - 1) - rows[i] + 1):
-            for b in range(-1, 2):
-                mark[rows[i] + a - r0, _mod(cols[i] + b - c0, n_d)] = 1
-    # the smeared cells in ascending map order (patch columns past the map's last column first when the arc
-    # wraps), compacted without a branch per cell: the flags are a random pattern a branch would mispredict
     wrap = c0 + w - n_d if c0 + w > n_d else 0
-    at_row, at_col = np.empty(h * w + 1, np.int64), np.empty(h * w + 1, np.int64)
+    h = r1 - r0 + 1
+    first = np.empty(h + 1, np.int64)  # the cells of map row r0 + k: first[k] .. first[k + 1] - 1
+    i = 0
+    for k in range(h + 1):
+        while i < n and rows[i] < r0 + k:
+            i += 1
+        first[k] = i
+    pcol = np.empty(n, np.int64)  # (patch columns)
+    for i in range(n):
+        pcol[i] = _mod(cols[i] - c0, n_d)
+    wp = -(-w // 8) * 8  # the flags in whole 8-byte words, scanned a word at a time
+    total, top, top_label = np.zeros(w), np.full(w, -1.0), np.full(w, -1, np.int64)
+    mark = np.zeros(wp, np.uint8)
+    words = mark.view(np.uint64)
+    at = np.empty(wp + 1, np.int64)
+    cap = 9 * n
+    out, out_row, out_col = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    smeared = np.empty(cap)
+    label = np.empty(cap, np.int64)
     m = 0
-    if wrap == 0:  # patch columns in map order: skip the empty words
-        words = mark.reshape(-1).view(np.uint64)
-        per_row = wp // 8
-        for pr in range(h):
-            for q in range(per_row):
-                if words[pr * per_row + q] != 0:
-                    for pc in range(8 * q, 8 * q + 8):
-                        at_row[m], at_col[m] = pr, pc
-                        m += mark[pr, pc]
-    else:
-        for pr in range(h):
-            for j in range(w):
-                pc = (w - wrap + j) if j < wrap else j - wrap
-                at_row[m], at_col[m] = pr, pc
-                m += mark[pr, pc]
-    held = np.zeros(n + 1)  # by slot: 0 (power) and -1 (label) for an empty cell
-    held[1:] = power
-    held_label = np.full(n + 1, -1, np.int64)
-    held_label[1:] = best
-    out, out_row, out_col = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64)
-    smeared = np.empty(m)
-    label = np.empty(m, np.int64)
-    src = np.empty(3, np.int64)  # a source row's three (column, offset) pairs, ascending
-    off = np.empty(3, np.int64)
-    wt = np.empty(3)
-    for k in range(m):
-        pr, pc = at_row[k], at_col[k]
-        row, col = r0 + pr, _mod(c0 + pc, n_d)
-        if 1 <= col <= n_d - 2:  # (nearly all) the sources' columns col - 1, col, col + 1 are in map order
-            src[0], src[1], src[2] = pc - 1, pc, pc + 1
-            wt[0], wt[1], wt[2] = side_lobe, 1.0, side_lobe
-        else:  # at the map's edge, sort the wrapped columns
-            for b in range(-1, 2):  # source column (col - b) mod n_d reaches col at offset b
-                src[b + 1], off[b + 1] = _mod(col - b, n_d), b
-            for p in range(1, 3):  # insertion sort by (column, offset)
-                q = p
-                while q > 0 and (src[q] < src[q - 1] or (src[q] == src[q - 1] and off[q] < off[q - 1])):
-                    src[q], src[q - 1] = src[q - 1], src[q]
-                    off[q], off[q - 1] = off[q - 1], off[q]
-                    q -= 1
-            for p in range(3):
-                wt[p] = 1.0 if off[p] == 0 else side_lobe
-                src[p] = _mod(src[p] - c0, n_d)  # as patch columns
-        for p in range(3):
-            if src[p] < 0 or src[p] >= w:  # outside the patch: empty
-                src[p] = -1
-        total, top, lab = 0.0, -1.0, -1
-        for a in range(-1, 2):  # source rows ascending: row - 1, row, row + 1
-            sr = pr + a
-            if sr < 0 or sr >= h:  # beyond the map, or beyond the held cells' rows: empty
+    for k in range(h):
+        row = r0 + k
+        lo, hi = w, -1  # the patch columns scattered to
+        for src_row in range(max(row - 1, r0), min(row + 1, r1) + 1):
+            q = src_row - r0
+            if first[q] == first[q + 1]:
                 continue
-            wa = 1.0 if a == 0 else side_lobe
-            for p in range(3):
-                q = slot[sr, src[p]] if src[p] >= 0 else 0
-                x = held[q] * (wa * wt[p])
-                total += x  # (the first held source: 0.0 + x, as a sum from 0)
-                y = x if q > 0 else -2.0  # an empty source never wins
-                better = y > top
-                top = y if better else top
-                lab = held_label[q] if better else lab
-        out[k], out_row[k], out_col[k], smeared[k], label[k] = row * n_d + col, row, col, total, lab
-    return out, out_row, out_col, smeared, label
+            wa = 1.0 if src_row == row else side_lobe
+            for i in range(first[q], first[q + 1]):
+                x0, lab = power[i], best[i]
+                for b in range(-1, 2):
+                    pc = _mod(cols[i] + b - c0, n_d)
+                    x = x0 * (wa * (1.0 if b == 0 else side_lobe))
+                    total[pc] += x
+                    better = x > top[pc]
+                    top[pc] = x if better else top[pc]
+                    top_label[pc] = lab if better else top_label[pc]
+                    mark[pc] = 1
+            lo, hi = min(lo, pcol[first[q]]), max(hi, pcol[first[q + 1] - 1])
+        if hi < 0:
+            continue
+        # the row's smeared cells in ascending map order (patch columns past the map's last column first when
+        # the arc wraps), compacted without a branch per cell: the flags are a random pattern a branch would
+        # mispredict
+        j = 0
+        if wrap == 0:  # patch columns in map order: the words the row's cells reach, the empty ones skipped
+            if w == n_d:  # (the whole axis: a neighbour may wrap to the other end)
+                lo, hi = 1, w - 2
+            for qw in range(max(lo - 1, 0) // 8, min(hi + 1, w - 1) // 8 + 1):
+                if words[qw] != 0:
+                    for pc in range(8 * qw, 8 * qw + 8):
+                        at[j] = pc
+                        j += mark[pc]
+        else:
+            for c in range(w):
+                pc = (w - wrap + c) if c < wrap else c - wrap
+                at[j] = pc
+                j += mark[pc]
+        for t in range(j):
+            pc = at[t]
+            col = _mod(c0 + pc, n_d)
+            out[m], out_row[m], out_col[m], smeared[m], label[m] = row * n_d + col, row, col, total[pc], top_label[pc]
+            total[pc], top[pc], top_label[pc], mark[pc] = 0.0, -1.0, -1, 0
+            m += 1
+    return out[:m], out_row[:m], out_col[:m], smeared[:m], label[:m]
 
 
 @kernel(F8_2D_C)
@@ -314,14 +327,15 @@ def _integral_image(a):
                 a[i, j] += a[i, j - 1]
 
 
-@kernel(F8_2D_C, I8_1D, I8_1D, I8, I8)
-def _boxes(sat, rows, cols, half, h):
+@kernel(F8_2D_C, I8_1D, I8_1D, I8_1D, I8, I8)
+def _boxes(sat, live_rows, rows, cols, half, h):
     """Sums over the (2 half + 1)^2 boxes around (rows[k], cols[k]) of the patch whose integral image is `sat`,
-    rows clipped to the patch's h rows."""
+    rows clipped to the patch's h rows; `sat` holds the patch's rows up to each padded row r at row
+    live_rows[r]."""
     out = np.empty(len(rows))
     for k in range(len(rows)):
-        a = min(max(rows[k] - half, 0), h)
-        b = min(max(rows[k] + half + 1, 0), h)
+        a = live_rows[min(max(rows[k] - half, 0), h)]
+        b = live_rows[min(max(rows[k] + half + 1, 0), h)]
         c, d = cols[k] - half, cols[k] + half + 1
         out[k] = sat[b, d] - sat[a, d] - sat[b, c] + sat[a, c]
     return out
@@ -329,7 +343,11 @@ def _boxes(sat, rows, cols, half, h):
 
 @kernel(I8_1D, I8_1D, F8_1D, I8, I8, I8, F8_1D_C)
 def _ring(rows, cols, power, n_d, guard, outer, buf):
-    """`ring_mean` of the cells at (rows, cols)."""
+    """`ring_mean` of the cells at (rows, cols).
+
+    The integral image keeps the patch's occupied rows only: an empty row adds zeros to the column sums
+    (exactly: the sums are never -0.0), so its integral-image row equals the one above, bit for bit, and its
+    corners are read there (the patch of a car and its double-bounce ghosts is mostly empty rows)."""
     n = len(rows)
     if n == 0:
         return np.zeros(0)
@@ -342,24 +360,31 @@ def _ring(rows, cols, power, n_d, guard, outer, buf):
     pc = np.empty(n, np.int64)
     for k in range(n):
         pc[k] = _mod(cols[k] - c0, n_d)
+    live_rows = np.zeros(h + 1, np.int64)  # padded row (0: the zero row) -> its row in the kept image
+    for k in range(n):
+        live_rows[pr[k] + 1] = 1
+    for i in range(1, h + 1):
+        live_rows[i] += live_rows[i - 1]
+    kept = live_rows[h] + 1
     if w == n_d:  # occupied all round the Doppler axis: unroll the wrap into margins on both sides
-        patch = buf[:(h + 1) * (w + 2 * outer + 1)].reshape((h + 1, w + 2 * outer + 1))
+        patch = buf[:kept * (w + 2 * outer + 1)].reshape((kept, w + 2 * outer + 1))
         patch[:] = 0.0
         for k in range(n):
-            patch[pr[k] + 1, pc[k] + outer + 1] = power[k]
-        for i in range(1, h + 1):
+            patch[live_rows[pr[k] + 1], pc[k] + outer + 1] = power[k]
+        for i in range(1, kept):
             for j in range(outer):  # the columns before the first and after the last, circularly
                 patch[i, 1 + j] = patch[i, 1 + outer + (j - outer) % n_d]
                 patch[i, 1 + outer + n_d + j] = patch[i, 1 + outer + j % n_d]
         pc = pc + outer
     else:
-        patch = buf[:(h + 1) * (w + 1)].reshape((h + 1, w + 1))
+        patch = buf[:kept * (w + 1)].reshape((kept, w + 1))
         patch[:] = 0.0
         for k in range(n):
-            patch[pr[k] + 1, pc[k] + 1] = power[k]
+            patch[live_rows[pr[k] + 1], pc[k] + 1] = power[k]
     _integral_image(patch)
     big, small = 2 * outer + 1, 2 * guard + 1
-    return (_boxes(patch, pr, pc, outer, h) - _boxes(patch, pr, pc, guard, h)) / (big * big - small * small)
+    return ((_boxes(patch, live_rows, pr, pc, outer, h) - _boxes(patch, live_rows, pr, pc, guard, h))
+            / (big * big - small * small))
 
 
 @kernel(I8_1D, F8_1D, I8, I8, I8, I8, F8_1D_C)
