@@ -9,20 +9,21 @@ from typing import TypeVar
 
 T = TypeVar("T")
 
-_SCALARS = (int, float, str, bool, type(None))
+_SCALARS = frozenset((int, float, str, bool, type(None)))
 
 
 def by_identity(fn: Callable[..., T]) -> Callable[..., T]:
-    """Cache fn's result per argument tuple, objects compared by identity and scalars by value. The arguments
-    are kept alive with the result, so an id is never reused for another object while cached; at most 256
-    entries (then the cache starts again)."""
+    """Cache fn's result per argument tuple, objects compared by identity and scalars by value (and type: 1,
+    1.0 and True are three keys). The arguments are kept alive with the result, so an id is never reused for
+    another object while cached; at most 256 entries (then the cache starts again)."""
     cache: dict[tuple, tuple[tuple, T]] = {}
 
     @functools.wraps(fn)
     def cached(*args):
-        key = tuple(a if isinstance(a, _SCALARS) else id(a) for a in args)
+        # (an object's key is its id, a scalar's a pair: the two never collide; a list, not a generator: faster)
+        key = tuple([(type(a), a) if type(a) in _SCALARS else id(a) for a in args])
         hit = cache.get(key)
-        if hit is not None and all(x is y for x, y in zip(hit[0], args)):
+        if hit is not None:
             return hit[1]
         value = fn(*args)
         if len(cache) >= 256:

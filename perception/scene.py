@@ -551,17 +551,19 @@ def _clutter(rng, mean_count, max_range, rcs_each_m2, fov_half, ego_vx, ego_vy):
     return f, o, p, w, pf
 
 
-def _clutter_args(cfg: SceneConfig, fov_half_rad: float, ego_velocity: tuple[float, float]) -> tuple:
+def _clutter_constants(cfg: SceneConfig, fov_half_rad: float) -> tuple:
+    """`_clutter`'s arguments before the ego velocity."""
     area = fov_half_rad * cfg.clutter_range_m ** 2
     return (float(cfg.clutter_density_per_m2 * area), float(cfg.clutter_range_m), 10 ** (cfg.clutter_rcs_dbsm / 10),
-            float(fov_half_rad), float(ego_velocity[0]), float(ego_velocity[1]))
+            float(fov_half_rad))
 
 
 def clutter_scatterers(cfg: SceneConfig, rng: np.random.Generator, fov_half_rad: float,
                        ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
     """Static ground clutter inside the field of view (moves at minus the ego velocity in the sensor frame)."""
     with compiled_calls():
-        return _unpack(*_clutter(rng, *_clutter_args(cfg, fov_half_rad, ego_velocity)))
+        return _unpack(*_clutter(rng, *_clutter_constants(cfg, fov_half_rad), float(ego_velocity[0]),
+                                 float(ego_velocity[1])))
 
 
 @kernel(F8_1D_RO, F8_1D_RO, I4_1D_RO, F8_2D_C, I4_1D, F8, F8)
@@ -610,10 +612,17 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
     """True when no point of the car's box (grown by `margin_m`; every scatterer of the car lies in it) is
     within +-half_angle_rad of the sensor's boresight (+x) and within max_range_m of the sensor (origin).
     Conservative: False whenever it cannot tell."""
-    c, s = math.cos(target.heading), math.sin(target.heading)
-    hl, hw = 0.5 * target.length + margin_m, 0.5 * target.width + margin_m
+    return _box_out_of_view(target.x, target.y, target.heading, target.length, target.width, half_angle_rad,
+                            max_range_m, margin_m)
+
+
+def _box_out_of_view(x: float, y: float, heading: float, length: float, width: float, half_angle_rad: float,
+                     max_range_m: float | None, margin_m: float) -> bool:
+    """`out_of_view` of the car box at (x, y), heading, length x width."""
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = 0.5 * length + margin_m, 0.5 * width + margin_m
     if max_range_m is not None:  # distance from the origin to the box, in the box frame
-        ox, oy = -(c * target.x + s * target.y), s * target.x - c * target.y
+        ox, oy = -(c * x + s * y), s * x - c * y
         if math.hypot(max(abs(ox) - hl, 0.0), max(abs(oy) - hw, 0.0)) > max_range_m:
             return True
     if half_angle_rad > 0.5 * math.pi:  # a view wider than a half-plane is not convex: no angular test
@@ -621,8 +630,8 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
     ca, sa = math.cos(half_angle_rad), math.sin(half_angle_rad)
     left = right = True  # every corner beyond the view's left / right edge
     for kx, ky in _CORNERS:  # (plain floats: four corners are cheaper than array calls)
-        cx = target.x + c * hl * kx - s * hw * ky
-        cy = target.y + s * hl * kx + c * hw * ky
+        cx = x + c * hl * kx - s * hw * ky
+        cy = y + s * hl * kx + c * hw * ky
         left &= cy * ca - cx * sa > 0.0
         right &= -cy * ca - cx * sa > 0.0
     # the view is the intersection of two half-planes; a convex box outside one of them is outside it
@@ -633,8 +642,43 @@ def out_of_view(target: VehicleTarget, half_angle_rad: float, max_range_m: float
 # point: z, vx, vy, amplitude), object id
 _VEHICLE, _VEHICLE_CULLED, _POINT = 0, 1, 2
 
+#: `_scene`'s arguments between the target rows and the ego velocity (`scene_constants`)
+SCENE_CONSTANTS = (F8_1D_RO, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8)
 
-@kernel(GENERATOR, F8_2D_C, F8_1D_RO, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8, F8, F8)
+
+def target_rows(targets: Sequence[PointTarget | VehicleTarget], pose: tuple[float, ...] | None, cull: bool,
+                half_angle_rad: float, max_range_m: float | None, horizon_s: float,
+                ego_speed: float) -> list[tuple]:
+    """`_scene`'s target rows of targets given in a frame where the sensor sits at pose (x, y, yaw, cos yaw,
+    sin yaw; None: at the origin, looking along +x): positions, headings and point velocities in the sensor's
+    frame. With `cull`, a car `out_of_view` (half_angle_rad, max_range_m; its box grown by what it moves
+    relative to the sensor, at ego_speed, in horizon_s) is marked culled."""
+    rows = []
+    for tgt in targets:
+        if isinstance(tgt, VehicleTarget):
+            x, y, heading = tgt.x, tgt.y, tgt.heading
+            if pose is not None:
+                dx, dy = x - pose[0], y - pose[1]
+                c, s = pose[3], pose[4]
+                x, y, heading = c * dx + s * dy, -s * dx + c * dy, heading - pose[2]
+            culled = cull and _box_out_of_view(x, y, heading, tgt.length, tgt.width, half_angle_rad, max_range_m,
+                                               0.1 + horizon_s * (abs(tgt.speed) + ego_speed
+                                                                  + abs(tgt.yaw_rate) * tgt.length))
+            rows.append((_VEHICLE_CULLED if culled else _VEHICLE, x, y, heading, tgt.speed, tgt.length, tgt.width,
+                         tgt.yaw_rate, tgt.object_id))
+        elif isinstance(tgt, PointTarget):
+            x, y, vx, vy = tgt.x, tgt.y, tgt.vx, tgt.vy
+            if pose is not None:
+                dx, dy = x - pose[0], y - pose[1]
+                c, s = pose[3], pose[4]
+                x, y, vx, vy = c * dx + s * dy, -s * dx + c * dy, c * vx + s * vy, -s * vx + c * vy
+            rows.append((_POINT, x, y, 0.5, vx, vy, math.sqrt(10 ** (tgt.rcs_dbsm / 10)), 0.0, tgt.object_id))
+        else:
+            raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
+    return rows
+
+
+@kernel(GENERATOR, F8_2D_C, *SCENE_CONSTANTS, F8, F8)
 def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, mirror_y, mirror_gain, clutter_mean,
            clutter_range, clutter_rcs_m2, fov_half, ego_vx, ego_vy):
     """`build_scene` on target rows: the direct returns of the targets in order (culled cars have none, but
@@ -711,27 +755,24 @@ def scene_set(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, 
     compiled consumer of the scene takes (the detection model's frame)."""
     cull = (cull_half_angle_rad is not None or cull_range_m is not None) and cfg.mirror_line_y is None
     half = math.pi if cull_half_angle_rad is None else cull_half_angle_rad
-    ego_speed = math.hypot(*ego_velocity)
-    rows = np.zeros((len(targets), 9))
-    for row, tgt in zip(rows, targets):
-        if isinstance(tgt, VehicleTarget):
-            culled = cull and out_of_view(tgt, half, cull_range_m, 0.1 + cull_horizon_s * (
-                abs(tgt.speed) + ego_speed + abs(tgt.yaw_rate) * tgt.length))
-            row[:] = (_VEHICLE_CULLED if culled else _VEHICLE, tgt.x, tgt.y, tgt.heading, tgt.speed, tgt.length,
-                      tgt.width, tgt.yaw_rate, tgt.object_id)
-        elif isinstance(tgt, PointTarget):
-            row[:] = (_POINT, tgt.x, tgt.y, 0.5, tgt.vx, tgt.vy, math.sqrt(10 ** (tgt.rcs_dbsm / 10)), 0.0,
-                      tgt.object_id)
-        else:
-            raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(tgt).__name__}")
+    rows = target_rows(targets, None, cull, half, cull_range_m, cull_horizon_s, math.hypot(*ego_velocity))
+    return rows_scene_set(rows, cfg, rng, fov_half_rad, ego_velocity)
+
+
+def rows_scene_set(rows: list[tuple], cfg: SceneConfig, rng: np.random.Generator, fov_half_rad: float,
+                   ego_velocity: tuple[float, float]) -> tuple[np.ndarray, ...]:
+    """`scene_set` of `target_rows` (the ego velocity in the sensor's frame)."""
     with compiled_calls():
-        return _scene(rng, rows, *_scene_constants(cfg), *_clutter_args(cfg, fov_half_rad, ego_velocity))
+        return _scene(rng, np.array(rows, np.float64).reshape(-1, 9), *scene_constants(cfg, fov_half_rad),
+                      float(ego_velocity[0]), float(ego_velocity[1]))
 
 
 @by_identity
-def _scene_constants(cfg: SceneConfig) -> tuple:
-    """`_scene`'s arguments after the target rows, up to the clutter's (kept per configuration object)."""
+def scene_constants(cfg: SceneConfig, fov_half_rad: float) -> tuple:
+    """`_scene`'s arguments between the target rows and the ego velocity (`SCENE_CONSTANTS`; kept per
+    configuration object and field of view)."""
     vehicle, wheel_points = _vehicle_params(cfg)
     mirror = cfg.mirror_line_y is not None
     return (vehicle, wheel_points, int(cfg.double_bounce_points), 10 ** (cfg.double_bounce_db / 20), int(mirror),
-            float(cfg.mirror_line_y or 0.0), 10 ** (cfg.mirror_reflection_db / 20))
+            float(cfg.mirror_line_y or 0.0), 10 ** (cfg.mirror_reflection_db / 20),
+            *_clutter_constants(cfg, fov_half_rad))

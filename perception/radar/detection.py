@@ -21,7 +21,8 @@ occupied cells and their neighbours only (`kernels.smeared_peaks`), with the sam
 floating-point operations as the dense-map filters, so a frame costs
 O(scatterers) and the results equal the dense computation to rounding
 (tests/perception/test_radar_speed_equivalence.py). A sensor's whole frame is one
-compiled call (`kernels.detection_frame`, numba): per-call overhead was most of a
+compiled call (`kernels.detection_frame`, numba), and so is the simulator's frame of
+all mounts, their scenes included (`mounts_points`): per-call overhead was most of a
 series radar's frame. It draws in the order of the numpy version it replaced and
 gives its values to rounding (libm's arctan2, modulus and log10 round differently
 from numpy's SIMD ones in the last bit; tests/perception/test_radar_kernels.py).
@@ -34,14 +35,22 @@ import math
 import threading
 
 import numpy as np
+from numba import types
 
-from perception.jit import compiled_calls
+from perception.jit import F8_2D_C, GENERATOR, compiled_calls, kernel
 from perception.memo import by_identity
 from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget, _amplitude_factor
-from perception.scene import Scatterers
+from perception.scene import (
+    SCENE_CONSTANTS,
+    Scatterers,
+    SceneConfig,
+    _scene,
+    scene_constants,
+)
 from perception.sensors import Mount, RadarSensor
+from perception.types import POINT_DTYPE
 
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
 # CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
@@ -144,14 +153,63 @@ def detect_points(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link
                                                      peaks, max_detections), *_mount_pose(mount), int(sensor_index))
 
 
-def _frame_args(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: LinkBudget, rng: np.random.Generator,
-                pfa: float, t0: float, sensor_z: float, window_loss_db: float, peaks: str,
-                max_detections: int | None) -> tuple:
-    """`kernels.detection_frame`'s arguments."""
+def mounts_points(sensor: RadarSensor, scene: SceneConfig, rows: np.ndarray, ego: np.ndarray, link: LinkBudget,
+                  rng: np.random.Generator, pfa: float, peaks: str = "local-max",
+                  max_detections: int | None = None) -> np.ndarray:
+    """The simulator's frame of all mounts in one compiled call: for each mount k in turn, `detect_points` (t0 = 0,
+    sensor index k) of `scene.rows_scene_set` of its target rows rows[k] (`scene.target_rows`, (mounts, targets, 9)
+    float64) and ego velocity ego[k] ((mounts, 2)), both in the mount's frame; the records one mount after
+    another. Draws as those calls in that order."""
+    scene_args, poses, frame = _mounts_constants(sensor, scene, link, pfa, peaks, max_detections)
+    with compiled_calls():
+        return _mounts_points(rng, rows, ego, scene_args, poses, frame + _scratch_maps(sensor.n_samples,
+                                                                                      sensor.n_chirps))
+
+
+@by_identity
+def _mounts_constants(sensor: RadarSensor, scene: SceneConfig, link: LinkBudget, pfa: float, peaks: str,
+                      max_detections: int | None) -> tuple:
+    """`_mounts_points`' scene constants, mount poses (z, x, y, cos yaw, sin yaw) and frame constants (those of
+    `kernels.detection_frame` up to the scratch), kept per set-up."""
+    _check(peaks, max_detections)
+    poses = np.array([(float(m.z), *_mount_pose(m)) for m in sensor.mounts], np.float64)
+    return (scene_constants(scene, sensor.fov_half_rad), poses,
+            (*_frame_constants(sensor, link, pfa, 1.76), int(peaks == "all"), max_detections or 0))
+
+
+@kernel(GENERATOR, types.float64[:, :, ::1], F8_2D_C, types.Tuple(SCENE_CONSTANTS), F8_2D_C,
+        types.Tuple(kernels._FRAME_TAIL))
+def _mounts_points(rng, rows, ego, scene_args, poses, frame):
+    """`mounts_points`: each mount's scene (`scene._scene`) straight into its frame (`kernels.detection_points`)."""
+    parts = []
+    n = 0
+    for k in range(rows.shape[0]):
+        f, o, p, w, pf = _scene(rng, rows[k], *scene_args, ego[k, 0], ego[k, 1])
+        parts.append(kernels.detection_points(rng, f, o, p, w, pf, 0.0, poses[k, 0], *frame, poses[k, 1],
+                                              poses[k, 2], poses[k, 3], poses[k, 4], k))
+        n += len(parts[-1])
+    if len(parts) == 1:
+        return parts[0]
+    out = np.zeros(n, POINT_DTYPE)
+    i = 0
+    for q in parts:
+        out[i:i + len(q)] = q
+        i += len(q)
+    return out
+
+
+def _check(peaks: str, max_detections: int | None) -> None:
     if peaks not in ("all", "local-max"):
         raise ValueError(f"peaks must be 'all' or 'local-max', got {peaks!r}")
     if max_detections is not None and not (isinstance(max_detections, int) and max_detections >= 1):
         raise ValueError(f"max_detections must be None or an int >= 1, got {max_detections!r}")
+
+
+def _frame_args(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: LinkBudget, rng: np.random.Generator,
+                pfa: float, t0: float, sensor_z: float, window_loss_db: float, peaks: str,
+                max_detections: int | None) -> tuple:
+    """`kernels.detection_frame`'s arguments."""
+    _check(peaks, max_detections)
     return (rng, *scatter_set, float(t0), float(sensor_z), *_frame_constants(sensor, link, pfa, window_loss_db),
             int(peaks == "all"), max_detections or 0, *_scratch_maps(sensor.n_samples, sensor.n_chirps))
 

@@ -3,22 +3,24 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from perception.jit import compiled_calls
+from perception.memo import by_identity
 from perception.radar import dsp, kernels
 from perception.radar.cfar import ca_cfar_2d, os_cfar_2d
 from perception.radar.cube import LinkBudget, range_doppler_power
-from perception.radar.detection import detect_points, rcs_estimate
+from perception.radar.detection import mounts_points, rcs_estimate
 from perception.scene import (
     PointTarget,
     Scatterers,
     SceneConfig,
     VehicleTarget,
-    scene_set,
+    rows_scene_set,
+    target_rows,
 )
 from perception.sensors import Mount, RadarSensor
 from perception.types import POINT_DTYPE, Part, PointCloud
@@ -63,20 +65,23 @@ def default_processing(sensor: RadarSensor) -> ProcessingConfig:
     return DEFAULT_PROCESSING.get(sensor.name, ProcessingConfig())
 
 
-def _to_mount(target: PointTarget | VehicleTarget, m: Mount) -> PointTarget | VehicleTarget:
-    if m.x == 0.0 and m.y == 0.0 and m.yaw == 0.0 and isinstance(target, (PointTarget, VehicleTarget)):
-        return target  # the mount is the set-up's frame (the RDL)
+def _mount_frame(m: Mount) -> tuple[tuple[float, ...] | None, float, float]:
+    """The mount's pose for `scene.target_rows` (None where it is the set-up's frame: the RDL), cos yaw, sin yaw."""
     c, s = math.cos(m.yaw), math.sin(m.yaw)
-    dx, dy = target.x - m.x, target.y - m.y
-    x, y = c * dx + s * dy, -s * dx + c * dy
-    if type(target) is VehicleTarget:  # (the constructor, not dataclasses.replace: 2 us less per target)
-        return VehicleTarget(x, y, target.heading - m.yaw, target.speed, target.length, target.width,
-                             target.yaw_rate, target.object_id)
-    if isinstance(target, VehicleTarget):
-        return replace(target, x=x, y=y, heading=target.heading - m.yaw)
-    if isinstance(target, PointTarget):
-        return replace(target, x=x, y=y, vx=c * target.vx + s * target.vy, vy=-s * target.vx + c * target.vy)
-    raise TypeError(f"targets must be PointTarget or VehicleTarget, got {type(target).__name__}")
+    return None if m.x == 0.0 and m.y == 0.0 and m.yaw == 0.0 else (m.x, m.y, m.yaw, c, s), c, s
+
+
+@by_identity
+def _views(sensor: RadarSensor, fidelity: str) -> tuple:
+    """The mounts' `_mount_frame`s, then the culling view (half angle, range, horizon), kept per sensor.
+
+    Cars the mount cannot see get no scatterers: the fast model keeps only returns inside the field of view
+    and range; the signal chain also hears the antenna pattern's rest up to +-90 deg and aliased ranges, so
+    there only cars wholly behind the mount are dropped."""
+    frames = tuple(_mount_frame(m) for m in sensor.mounts)
+    if fidelity == "detection":
+        return frames, sensor.fov_half_rad, sensor.max_range_m, sensor.cpi_s
+    return frames, 0.5 * math.pi, None, sensor.cpi_s
 
 
 class RadarSimulator:
@@ -103,36 +108,34 @@ class RadarSimulator:
     def scatterers(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
                    ego_velocity: tuple[float, float] = (0.0, 0.0)) -> Scatterers:
         """The scene seen from one mount, in that mount's frame."""
-        return Scatterers.from_set(self._scatter_set(targets, mount, ego_velocity))
+        rows, ev = self._rows(targets, *_mount_frame(mount), ego_velocity)
+        return Scatterers.from_set(rows_scene_set(rows, self.scene, self.rng, self.sensor.fov_half_rad, ev))
 
-    def _scatter_set(self, targets: Sequence[PointTarget | VehicleTarget], mount: Mount,
-                     ego_velocity: tuple[float, float]) -> tuple[np.ndarray, ...]:
-        """`scatterers` as the kernels' set (`perception.scene.scene_set`)."""
-        c, s = math.cos(mount.yaw), math.sin(mount.yaw)
+    def _rows(self, targets: Sequence[PointTarget | VehicleTarget], pose: tuple[float, ...] | None, c: float,
+              s: float, ego_velocity: tuple[float, float]) -> tuple[list[tuple], tuple[float, float]]:
+        """One mount's target rows (`scene.target_rows`) and the ego velocity in its frame."""
         ev = (c * ego_velocity[0] + s * ego_velocity[1], -s * ego_velocity[0] + c * ego_velocity[1])
-        local = [_to_mount(t, mount) for t in targets]
-        # cars the mount cannot see get no scatterers: the fast model keeps only returns inside the field of
-        # view and range; the signal chain also hears the antenna pattern's rest up to +-90 deg and aliased
-        # ranges, so there only cars wholly behind the mount are dropped
-        view = dict(cull_half_angle_rad=0.5 * math.pi, cull_horizon_s=self.sensor.cpi_s)
-        if self.fidelity == "detection":
-            view.update(cull_half_angle_rad=self.sensor.fov_half_rad, cull_range_m=self.sensor.max_range_m)
-        return scene_set(local, self.scene, self.rng, self.sensor.fov_half_rad, mount.z, ev, **view)
+        _, half, max_range, horizon = _views(self.sensor, self.fidelity)
+        return target_rows(targets, pose, self.scene.mirror_line_y is None, half, max_range, horizon,
+                           math.hypot(*ev)), ev
 
     def scan(self, targets: Sequence[PointTarget | VehicleTarget], t: float = 0.0,
              ego_velocity: tuple[float, float] = (0.0, 0.0)) -> PointCloud:
-        chunks = []
-        for k, mount in enumerate(self.sensor.mounts):
-            if self.fidelity == "signal":
-                sc = self.scatterers(targets, mount, ego_velocity)
-                chunks.append(_fuse(_strongest(self._signal(sc, mount), self.processing.max_detections), mount, k))
-            else:  # (the kernels' scatterer set straight into the frame's kernel)
-                chunks.append(detect_points(self.sensor, self._scatter_set(targets, mount, ego_velocity), self.link,
-                                            self.rng, self.processing.pfa, mount, k, peaks=self.processing.peaks,
-                                            max_detections=self.processing.max_detections))
-        # (joined as bytes: numpy's concatenate of structured arrays promotes their fields, ~20 us a frame)
-        data = chunks[0] if len(chunks) == 1 else np.concatenate(
-            [c.view(np.uint8) for c in chunks]).view(POINT_DTYPE) if chunks else np.zeros(0, POINT_DTYPE)
+        targets = tuple(targets)  # (an iterator would be spent on the first mount)
+        if self.fidelity == "detection":  # (all mounts' scenes straight into their frames: one compiled call)
+            rows, ego = zip(*(self._rows(targets, *frame, ego_velocity)
+                              for frame in _views(self.sensor, self.fidelity)[0]))
+            rows = np.array(rows, np.float64).reshape(len(rows), len(rows[0]), 9)
+            p = self.processing
+            data = mounts_points(self.sensor, self.scene, rows, np.array(ego, np.float64), self.link, self.rng, p.pfa,
+                                 p.peaks, p.max_detections)
+        else:
+            chunks = [_fuse(_strongest(self._signal(self.scatterers(targets, m, ego_velocity), m),
+                                       self.processing.max_detections), m, k)
+                      for k, m in enumerate(self.sensor.mounts)]
+            # (joined as bytes: numpy's concatenate of structured arrays promotes their fields, ~20 us a frame)
+            data = chunks[0] if len(chunks) == 1 else np.concatenate(
+                [c.view(np.uint8) for c in chunks]).view(POINT_DTYPE)
         data.flags.writeable = False  # this frame's own array: PointCloud keeps it without a copy
         return PointCloud(data, t)
 

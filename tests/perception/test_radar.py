@@ -90,6 +90,16 @@ def test_same_seed_same_frames():
     assert np.array_equal(a.data, b.data) and not np.array_equal(a.data, c.data)
 
 
+def test_every_srr_sensor_sees_targets_given_as_an_iterator():
+    cars = [VehicleTarget(8.0, 2.5, math.pi, V), VehicleTarget(-9.0, -2.0, 0.0, V)]
+    listed = RadarSimulator(SRR, "detection", seed=3).scan(cars)
+    streamed = RadarSimulator(SRR, "detection", seed=3).scan(iter(cars))
+    assert np.array_equal(listed.data, streamed.data)
+    assert set(listed.sensor[listed.object_id >= 0].tolist()) >= {0, 2}  # the car ahead and the one behind
+    with pytest.raises(TypeError, match="PointTarget or VehicleTarget"):
+        RadarSimulator(SRR, "detection", seed=3).scan([cars[0], (1.0, 2.0)])
+
+
 def test_noise_only_false_alarms_match_the_design_rate():
     # detection fidelity: Poisson(Pfa x cells) false alarms
     sim = RadarSimulator(RDL, "detection", seed=0, scene=QUIET)
