@@ -9,7 +9,7 @@ from typing import TypeVar
 
 T = TypeVar("T")
 
-_SCALARS = frozenset((int, float, str, bool, type(None)))
+_SCALARS = (int, float, str, bool, type(None))  # numpy's float64 and int64 scalars are floats and ints too
 
 
 def by_identity(fn: Callable[..., T]) -> Callable[..., T]:
@@ -21,7 +21,7 @@ def by_identity(fn: Callable[..., T]) -> Callable[..., T]:
     @functools.wraps(fn)
     def cached(*args):
         # (an object's key is its id, a scalar's a pair: the two never collide; a list, not a generator: faster)
-        key = tuple([(type(a), a) if type(a) in _SCALARS else id(a) for a in args])
+        key = tuple([(type(a), a) if isinstance(a, _SCALARS) else id(a) for a in args])
         hit = cache.get(key)
         if hit is not None:
             return hit[1]

@@ -2,6 +2,8 @@
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from perception.memo import by_identity
 
 
@@ -33,3 +35,21 @@ def test_results_stay_right_past_the_cache_bound():
     configs = [_Config(float(i)) for i in range(600)]
     assert [g(c) for c in configs] == [c.a for c in configs]
     assert g(configs[-1]) == configs[-1].a
+
+
+def test_scalars_are_keyed_by_type_and_value():
+    @by_identity
+    def kind(x) -> str:
+        return type(x).__name__
+
+    # 1 == 1.0 == True, but a cached result must not answer for another type (e.g. an int count for a float)
+    assert [kind(1), kind(1.0), kind(True), kind(1)] == ["int", "float", "bool", "int"]
+    # numpy scalars are keyed by value too: fresh objects of the same value hit
+    calls = []
+
+    @by_identity
+    def half(x: float) -> float:
+        calls.append(x)
+        return 0.5 * x
+
+    assert half(np.float64(3.0)) == half(np.float64(3.0)) == 1.5 and len(calls) == 1
