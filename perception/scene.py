@@ -20,6 +20,7 @@ configurable defaults of `SceneConfig`.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -530,6 +531,8 @@ def _double_bounce(floats, object_id, part, wheel_index, path_factor, n_points, 
 def double_bounce_ghosts(sc: Scatterers, n_points: int, loss_db: float) -> Scatterers:
     """Sensor -> target -> ego -> target -> sensor: the strongest direct body returns reappear at twice
     the range and twice the radial velocity, same azimuth, attenuated by `loss_db` (the ego's reflection)."""
+    if isinstance(n_points, bool) or not isinstance(n_points, numbers.Integral) or n_points < 0:
+        raise ValueError(f"n_points must be an integer >= 0, got {n_points!r}")
     with compiled_calls():
         return _unpack(*_double_bounce(*_pack(sc), int(n_points), 10 ** (loss_db / 20)))
 

@@ -7,6 +7,7 @@ Sources: ../shared/REFERENCE.md (paper section II, INRAS RadarLog, series SRR da
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
@@ -53,8 +54,14 @@ class RadarSensor:
                 raise ValueError(f"{field} must be >= 1, got {getattr(self, field)}")
         if not 0 < self.fov_half_deg <= 180:
             raise ValueError(f"fov_half_deg must be in (0, 180], got {self.fov_half_deg}")
+        if isinstance(self.mounts, (str, bytes)) or not isinstance(self.mounts, Iterable):
+            raise TypeError(f"mounts must be a sequence of Mount, got {type(self.mounts).__name__}")
+        # a tuple: a list changed later would leave the simulator's per-sensor caches stale
+        object.__setattr__(self, "mounts", tuple(self.mounts))
         if not self.mounts:
             raise ValueError("mounts must name at least one sensor pose")
+        if not all(isinstance(m, Mount) for m in self.mounts):
+            raise TypeError("mounts must be a sequence of Mount")
 
     # --- derived quantities ---
     @property

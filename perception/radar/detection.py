@@ -161,6 +161,12 @@ def mounts_points(sensor: RadarSensor, scene: SceneConfig, rows: np.ndarray, ego
     float64) and ego velocity ego[k] ((mounts, 2)), both in the mount's frame; the records one mount after
     another. Draws as those calls in that order."""
     scene_args, poses, frame = _mounts_constants(sensor, scene, link, pfa, peaks, max_detections)
+    rows, ego = np.ascontiguousarray(rows, np.float64), np.ascontiguousarray(ego, np.float64)
+    # (the compiled loop does not check bounds)
+    if rows.ndim != 3 or rows.shape[0] != len(poses) or rows.shape[2] != 9:
+        raise ValueError(f"rows must be (mounts={len(poses)}, targets, 9), got shape {rows.shape}")
+    if ego.shape != (len(poses), 2):
+        raise ValueError(f"ego must be (mounts={len(poses)}, 2), got shape {ego.shape}")
     with compiled_calls():
         return _mounts_points(rng, rows, ego, scene_args, poses, frame + _scratch_maps(sensor.n_samples,
                                                                                       sensor.n_chirps))

@@ -1,5 +1,6 @@
 """`perception.memo.by_identity`: cached per object, never across distinct objects."""
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,3 +54,11 @@ def test_scalars_are_keyed_by_type_and_value():
         return 0.5 * x
 
     assert half(np.float64(3.0)) == half(np.float64(3.0)) == 1.5 and len(calls) == 1
+    assert half(np.int64(4)) == half(np.int64(4)) == 2.0 and len(calls) == 2
+    # 0.0 == -0.0, but a result may depend on the sign (atan2, copysign, 1 / x)
+    assert [kind_sign(0.0), kind_sign(-0.0)] == [1.0, -1.0]
+
+
+@by_identity
+def kind_sign(x: float) -> float:
+    return math.copysign(1.0, x)

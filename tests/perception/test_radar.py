@@ -100,6 +100,20 @@ def test_every_srr_sensor_sees_targets_given_as_an_iterator():
         RadarSimulator(SRR, "detection", seed=3).scan([cars[0], (1.0, 2.0)])
 
 
+def test_the_one_call_frame_checks_its_shapes():
+    from perception.radar.cube import LinkBudget
+    from perception.radar.detection import mounts_points
+
+    rng = np.random.default_rng(0)
+    rows, ego = np.zeros((4, 1, 9)), np.zeros((4, 2))  # four mounts: the SRR's
+    for bad_rows, bad_ego, name in ((np.zeros((3, 1, 9)), ego, "rows"), (np.zeros((4, 1, 8)), ego, "rows"),
+                                    (rows, np.zeros((3, 2)), "ego")):
+        with pytest.raises(ValueError, match=name):
+            mounts_points(SRR, SceneConfig(), bad_rows, bad_ego, LinkBudget(), rng, 1e-5)
+    with pytest.raises(ValueError, match="rows"):
+        mounts_points(RDL, SceneConfig(), rows, ego, LinkBudget(), rng, 1e-5)  # the RDL has one mount
+
+
 def test_noise_only_false_alarms_match_the_design_rate():
     # detection fidelity: Poisson(Pfa x cells) false alarms
     sim = RadarSimulator(RDL, "detection", seed=0, scene=QUIET)

@@ -272,3 +272,11 @@ def test_the_public_pieces_take_read_only_arrays():
     assert got.max() > 0
     scalar = link.amplitude(RDL, 1.0, 5.0, 0.1)
     assert isinstance(scalar, np.float64) and scalar > 0
+
+
+def test_double_bounce_ghosts_rejects_a_bad_count():
+    sc = vehicle_scatterers(VehicleTarget(10.0, 1.0, 0.5, 5.0), SceneConfig(), np.random.default_rng(0))
+    for bad in (-2, 2.5, True):
+        with pytest.raises(ValueError, match="n_points"):
+            double_bounce_ghosts(sc, bad, -12.0)
+    assert len(double_bounce_ghosts(sc, np.int64(3), -12.0).x) == 3

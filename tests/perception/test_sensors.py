@@ -192,6 +192,17 @@ def test_invalid_sensor_names_the_field(field, value):
 def test_sensor_without_mounts_rejected():
     with pytest.raises(ValueError, match="mounts"):
         dataclasses.replace(RDL, mounts=())
+    for bad in (5, "front", [SRR.mounts[0], (0.0, 0.0, 0.0)]):
+        with pytest.raises(TypeError, match="mounts"):
+            dataclasses.replace(RDL, mounts=bad)
+
+
+def test_mounts_given_as_a_list_are_frozen_as_a_tuple():
+    # the simulator caches per sensor object: a list changed later must not change a sensor in use
+    mounts = list(SRR.mounts)
+    s = dataclasses.replace(SRR, mounts=mounts)
+    mounts.pop()
+    assert s.mounts == SRR.mounts and isinstance(s.mounts, tuple)
 
 
 def test_replace_keeps_derived_quantities_consistent():
