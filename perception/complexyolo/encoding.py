@@ -123,17 +123,14 @@ def decode_above(outputs: list[torch.Tensor], anchors, bev: BEVConfig, threshold
     """`decode`'s boxes (K, 5) and scores (K,) with score >= threshold, per image, in decode's order, decoding
     only those cells (a frame holds a few dozen of its ~10^4 candidates); the values are decode's, but
     for the last bit of the vectorised functions, which may round otherwise on a gathered vector."""
-    found: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+    found: list[list[tuple[torch.Tensor, torch.Tensor]]] = [[] for _ in range(outputs[0].shape[0])]
     for scale, out in enumerate(outputs):
-        b, na, gh, gw, _ = out.shape
         anc = scale_anchors(anchors, scale).to(out.dtype)
         score = torch.sigmoid(out[..., 6])
-        for i in range(b):
+        for i, per in enumerate(found):
             a, r, c = torch.nonzero(score[i] >= threshold, as_tuple=True)  # (row-major: decode's order)
             boxes = decode_cells(out[i, a, r, c], r.to(out.dtype), c.to(out.dtype), STRIDES[scale], anc[a], bev)
-            if scale == 0:
-                found.append([])
-            found[i].append((boxes, score[i, a, r, c]))
+            per.append((boxes, score[i, a, r, c]))
     return [(torch.cat([f[0] for f in per]), torch.cat([f[1] for f in per])) for per in found]
 
 

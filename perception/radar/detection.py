@@ -55,6 +55,7 @@ from perception.types import POINT_DTYPE
 _SIDE_LOBE = 0.25  # power of the Hann main lobe at +-1 bin, relative to the peak
 # CFAR window of the signal chain's default processing: +-2 guard cells, then 6 training cells, per axis
 _GUARD, _OUTER = 2, 8
+_HANN_LOSS_DB = 1.76  # processing loss of the Hann window over both FFTs (the signal chain's default windows)
 
 
 _scratch = threading.local()
@@ -74,7 +75,7 @@ def _scratch_maps(n_r: int, n_d: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return dense[(n_r, n_d)]
 
 
-def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = 1.76) -> float:
+def coherent_gain_db(sensor: RadarSensor, window_loss_db: float = _HANN_LOSS_DB) -> float:
     """SNR gain of the model's power map: coherent over samples and chirps (minus the Hann processing
     loss of both FFTs) for one antenna, plus sqrt(n_virtual) for the antennas, the effective gain the
     interpolation noise is calibrated with. The CFAR decision divides that antenna term out again
@@ -116,7 +117,7 @@ def wrap_velocity(v: np.ndarray, v_max: float) -> np.ndarray:
 
 
 def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, pfa: float,
-           t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = 1.76,
+           t0: float = 0.0, sensor_z: float = 0.0, window_loss_db: float = _HANN_LOSS_DB,
            peaks: str = "local-max", max_detections: int | None = None) -> dict[str, np.ndarray]:
     """Detections as arrays: range, azimuth, doppler, rcs (dBsm estimate), snr (dB, the CFAR's: over its noise
     estimate), power_db (cell power over the thermal noise, dB: what ranks a sensor's output list),
@@ -143,11 +144,11 @@ def detect(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random
 
 def detect_points(sensor: RadarSensor, scatter_set: tuple[np.ndarray, ...], link: LinkBudget,
                   rng: np.random.Generator, pfa: float, mount: Mount, sensor_index: int, t0: float = 0.0,
-                  window_loss_db: float = 1.76, peaks: str = "local-max",
+                  window_loss_db: float = _HANN_LOSS_DB, peaks: str = "local-max",
                   max_detections: int | None = None) -> np.ndarray:
     """`detect` from the mount's pose (sensor height mount.z) as PointCloud records (`perception.types.
-    POINT_DTYPE`) in the set-up's frame, `sensor` field `sensor_index`: the simulator's frame of one mount.
-    The scatterers as the kernels' set (`perception.scene.scene_set`, `Scatterers.as_set`)."""
+    POINT_DTYPE`) in the set-up's frame, `sensor` field `sensor_index`: one mount's frame (what `mounts_points`
+    computes for each mount of the simulator's scan). The scatterers as the kernels' set (`perception.scene.scene_set`, `Scatterers.as_set`)."""
     with compiled_calls():
         return kernels.detection_points(*_frame_args(sensor, scatter_set, link, rng, pfa, t0, mount.z, window_loss_db,
                                                      peaks, max_detections), *_mount_pose(mount), int(sensor_index))
@@ -180,7 +181,7 @@ def _mounts_constants(sensor: RadarSensor, scene: SceneConfig, link: LinkBudget,
     _check(peaks, max_detections)
     poses = np.array([(float(m.z), *_mount_pose(m)) for m in sensor.mounts], np.float64)
     return (scene_constants(scene, sensor.fov_half_rad), poses,
-            (*_frame_constants(sensor, link, pfa, 1.76), int(peaks == "all"), max_detections or 0))
+            (*_frame_constants(sensor, link, pfa, _HANN_LOSS_DB), int(peaks == "all"), max_detections or 0))
 
 
 @kernel(GENERATOR, types.float64[:, :, ::1], F8_2D_C, types.Tuple(SCENE_CONSTANTS), F8_2D_C,
