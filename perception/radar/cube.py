@@ -387,8 +387,8 @@ class _CubeJob:
             turned[:, 0::2], turned[:, 1::2] = -pairs[:, 1::2], pairs[:, 0::2]
             self.ant_pairs, self.ant_turned = np.ascontiguousarray(pairs), turned
             self.lam, self.beat = _wave(sensor)
-            self.motion = self.sc.motion_arrays()
-            self.phase0 = np.asarray(self.sc.phase, np.float64)
+            self.motion = tuple(np.ascontiguousarray(a) for a in self.sc.motion_arrays())  # the kernel's types
+            self.phase0 = np.ascontiguousarray(self.sc.phase, np.float64)
             self.kernel_poly = _kernel_polynomials(NUFFT_KERNEL_WIDTH, self.beta)
         self.rngs = None
         if rng is not None:  # one generator per block, so that threads need not draw in order
