@@ -26,7 +26,10 @@ se = sigma sqrt(u^T (A^T A)^-1 u), and turns the heading by pi only when all of
 3. where the radial direction is informative, |cos(h - phi_bar)| >= min_radial (phi_bar the
    mean line of sight of the box's detections), the mean Doppler agrees:
    mean(d) / cos(h - phi_bar) < -min_speed. The mean Doppler is the robust part of the
-   measurement; the tangential part only decides for motion across the line of sight.
+   measurement; the tangential part only decides for motion across the line of sight. For a car
+   beside the sensor, whose visible end spans few lines of sight, the tangential part of the fit
+   can be off by several m/s with small residuals: the mean Doppler has the last word down to
+   |cos| = 0.2 (78 deg between the heading and the line of sight).
 
 Boxes with fewer than `min_points` detections, stationary boxes and ambiguous fits keep
 the network's heading. Measured on 12 held-out signal-fidelity runs with an intermediate
@@ -76,13 +79,16 @@ class HeadingConfig:
     few points must not look infinitely certain);
     max_speed: m/s, fits faster than this are not trusted (default 20 m/s = 72 km/h, above
     the target speeds of the paper catalogues);
-    min_radial: |cos(heading - mean line of sight)| from which the mean Doppler must agree.
+    min_radial: |cos(heading - mean line of sight)| from which the mean Doppler must agree (0.2, chosen on
+    the validation runs of the training recordings: with 0.5 two of the shipped weights' three flips there
+    were wrong, cars beside the sensor whose fit's tangential part was far off; heading RMSE 5.14 -> 3.13
+    deg, the same from 0.1 to 0.25).
     """
 
     __slots__ = ("max_speed", "min_points", "min_radial", "min_speed", "sigma_floor", "z")
 
     def __init__(self, min_speed: float = 0.5, z: float = 2.0, min_points: int = 3, sigma_floor: float = 0.1,
-                 max_speed: float = 20.0, min_radial: float = 0.5) -> None:
+                 max_speed: float = 20.0, min_radial: float = 0.2) -> None:
         for name, v in (("min_speed", min_speed), ("z", z), ("sigma_floor", sigma_floor), ("max_speed", max_speed)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

@@ -148,3 +148,16 @@ def test_mean_doppler_must_agree_where_the_radial_direction_is_informative():
     np.testing.assert_allclose(v[0], [1.0 / math.cos(0.3), -4.0 / (2 * math.sin(0.3))], rtol=2e-3)
     assert not resolve_heading(pc, box)[1][0]
     assert resolve_heading(pc, box, config=HeadingConfig(min_radial=0.6))[1][0]  # radial part deemed uninformative
+
+
+def test_mean_doppler_vetoes_a_flip_down_to_a_radial_share_of_0_2():
+    # the groups above under a heading of 1.3 rad: the fit's along-heading part is -6.2 m/s, but cos(1.3) = 0.27
+    # of the heading lies along the mean line of sight, where the mean Doppler (+1, receding) agrees with it
+    phi = np.repeat([-0.3, 0.3], 10) + np.tile(np.linspace(-0.01, 0.01, 10), 2)
+    r = 12.0
+    pc = PointCloud.from_fields(range=np.full(20, r), azimuth=phi, doppler=np.repeat([3.0, -1.0], 10))
+    box = np.array([[r, 0.0, 8.0, 8.0, 1.3]])
+    assert HeadingConfig().min_radial == 0.2
+    assert not resolve_heading(pc, box)[1][0]
+    assert resolve_heading(pc, box, config=HeadingConfig(min_radial=0.5))[1][0]  # the former default flipped it
+    assert resolve_heading(pc, np.array([[r, 0.0, 8.0, 8.0, 1.45]]))[1][0]  # cos = 0.12: the fit decides
