@@ -606,13 +606,15 @@ def detections_from_peaks(
         return _db((x.real.astype(np.float64) ** 2 + x.imag.astype(np.float64) ** 2).mean(axis=-1))
 
     y0 = power_db_at(r, d)
-    edge = (r == 0) | (r == n_r - 1)
-    dr, hr = parabolic_peak(power_db_at(np.maximum(r - 1, 0), d), y0, power_db_at(np.minimum(r + 1, n_r - 1), d))
-    dr = np.where(edge, 0.0, dr)
-    hr = np.where(edge, y0, hr)
-    dd, hd = parabolic_peak(power_db_at(r, (d - 1) % n_d), y0, power_db_at(r, (d + 1) % n_d))
-    if peaks == "all":
-        dr, dd, hr, hd = np.zeros_like(dr), np.zeros_like(dd), y0, y0
+    if peaks == "all":  # every cell at its centre: no neighbours to fit
+        dr, dd, hr, hd = np.zeros(r.shape), np.zeros(r.shape), y0, y0
+    else:
+        edge = (r == 0) | (r == n_r - 1)
+        dr, hr = parabolic_peak(power_db_at(np.maximum(r - 1, 0), d), y0,
+                                power_db_at(np.minimum(r + 1, n_r - 1), d))
+        dr = np.where(edge, 0.0, dr)
+        hr = np.where(edge, y0, hr)
+        dd, hd = parabolic_peak(power_db_at(r, (d - 1) % n_d), y0, power_db_at(r, (d + 1) % n_d))
 
     v_max = sensor.max_unambiguous_velocity_mps
     rng_m = (r + dr) * (sensor.max_range_m / n_r)

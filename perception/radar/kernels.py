@@ -712,13 +712,22 @@ def spread_tones(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, ph
     base = np.empty((n, bc), np.int64)
     psi = np.empty((n, w, bc), np.float32)
     u = np.empty(bc, np.float32)
+    path = np.empty(bc)
     for i in range(n):
+        if rho[i] == 0.0:  # a body point: its rotation terms add zeros (the same ranges, without the sines)
+            for j in range(bc):
+                t = times[j]
+                px, py, dz = x[i] + vx[i] * t, y[i] + vy[i] * t, z[i] - sensor_z
+                path[j] = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
+        else:
+            for j in range(bc):
+                t = times[j]
+                sin_w, cos_w = sincos(phi0[i] - omega[i] * t)
+                px, py, pz = position(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], cos_w, sin_w, t)
+                dz = pz - sensor_z
+                path[j] = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
         for j in range(bc):
-            t = times[j]
-            sin_w, cos_w = sincos(phi0[i] - omega[i] * t)
-            px, py, pz = position(x[i], y[i], z[i], vx[i], vy[i], ux[i], uy[i], rho[i], cos_w, sin_w, t)
-            dz = pz - sensor_z
-            r = np.sqrt(px * px + py * py + dz * dz) * path_factor[i]
+            r = path[j]
             nu = beat * r
             frac = nu - np.floor(nu)  # aliasing: the complex sampling wraps beat frequencies beyond fs
             # amplitude and slow-time phase, plus the shift to the centred n'
