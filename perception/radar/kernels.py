@@ -702,8 +702,9 @@ def spread_tones(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, ph
     ant: the antenna phases as interleaved (re, im) float32, ant_j: j times them, (-im, re): a grid row's
     update is then 2K contiguous floats, kre ant + kim ant_j (indexed by row and column: a flat index would be
     checked for wrap-around on every element). First, per scatterer, three loops over the chirps, each vectorised
-    (no libm call, no branch: `sincos`, the kernel's polynomials tap by tap), for all scatterers; then the grid
-    updates, the scatterer's antenna phases in local arrays (held apart from `ext`, the update loop checks
+    (no libm call, no branch: `sincos`, the kernel's polynomials tap by tap), for all scatterers (scratch of 40
+    bytes per scatterer and chirp: 1 MB for the benchmark car's block; chunks of 256 scatterers cost 5-10 %);
+    then the grid updates, the scatterer's antenna phases in local arrays (held apart from `ext`, the update loop checks
     aliasing once per row instead of reloading them: 1.6x faster together with the contiguous argument types,
     the same bits). Every grid cell still sums its scatterers in order."""
     n, width = len(x), ant.shape[1]
