@@ -25,7 +25,7 @@ def by_identity(fn: Callable[..., T]) -> Callable[..., T]:
     def cached(*args):
         # an object's key is its id, a scalar's a tuple (a float's with its sign: 0.0 == -0.0): the two never
         # collide; a list, not a generator: faster
-        key = tuple([(type(a), a, math.copysign(1.0, a)) if isinstance(a, float) else
+        key = tuple([(type(a), a, math.copysign(1.0, a)) if isinstance(a, (float, np.floating)) else
                      (type(a), a) if isinstance(a, _SCALARS) else id(a) for a in args])
         hit = cache.get(key)
         if hit is not None:

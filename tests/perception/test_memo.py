@@ -57,6 +57,7 @@ def test_scalars_are_keyed_by_type_and_value():
     assert half(np.int64(4)) == half(np.int64(4)) == 2.0 and len(calls) == 2
     # 0.0 == -0.0, but a result may depend on the sign (atan2, copysign, 1 / x)
     assert [kind_sign(0.0), kind_sign(-0.0)] == [1.0, -1.0]
+    assert [kind_sign(np.float32(0.0)), kind_sign(np.float32(-0.0))] == [1.0, -1.0]  # numpy floats too
 
 
 @by_identity
