@@ -16,13 +16,9 @@ variance per complex sample.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
-import os
-import threading
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import scipy.fft
@@ -33,6 +29,7 @@ from perception.jit import (
 from perception.memo import by_identity
 from perception.radar import kernels
 from perception.radar.dsp import WindowSpec, fft_weights, noncoherent_power
+from perception.radar.parallel import Workspace, share
 from perception.scene import Scatterers
 from perception.sensors import SPEED_OF_LIGHT, RadarSensor
 
@@ -96,8 +93,6 @@ NUFFT_KERNEL_WIDTH = 6
 #: Chirps per block: sized by the block's spreading grid (grid points x chirps x antennas, complex64), large
 #: enough that the per-block Python overhead stays small, small enough to stay in the cache (RDL: 6 blocks).
 _BLOCK_BYTES = 4 << 20
-#: Threads that share the blocks of a cube (numpy and scipy release the GIL in the heavy steps).
-_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
 def circular_gaussian_noise(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
@@ -122,7 +117,7 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
                     noise: bool = True, method: str = "nufft") -> np.ndarray:
     """(n_samples, n_chirps, n_virtual) complex64 cube, noise std 1 per complex sample.
 
-    The cube is built in blocks of chirps, shared by up to `_THREADS` threads; each block is written once:
+    The cube is built in blocks of chirps, shared by up to `parallel.THREADS` threads; each block is written once:
     its noise (`circular_gaussian_noise` from a generator of its own, spawned from `rng`, so the cube does not
     depend on the scheduling and the same `rng` state gives the same cube) plus its signal.
     method "nufft" (default): the non-uniform FFT (module docstring). method "blocks": the former reference,
@@ -140,7 +135,7 @@ def synthesize_cube(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: 
         return cube
     cube = np.empty((ns, nm, nk), dtype=np.complex64)
     job = _CubeJob(sensor, cube, view, rng if noise else None)
-    _share(job.n_blocks, job.block)
+    share(job.n_blocks, job.block)
     return cube
 
 
@@ -159,26 +154,25 @@ def range_doppler_power(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, r
 
     Each block of chirps is weighted by both windows and range-transformed while in the cache; then each
     block of range rows is Doppler-transformed in place and integrated over the antennas while in the
-    cache; both stages are shared by up to `_THREADS` threads."""
+    cache; both stages are shared by up to `parallel.THREADS` threads."""
     return _range_doppler(sensor, sc, link, rng, t0, sensor_z, window, with_power=True)
 
 
 def _range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: np.random.Generator, t0: float,
                    sensor_z: float, window: WindowSpec, with_power: bool) -> tuple[np.ndarray, np.ndarray | None]:
     ns, nm, nk = sensor.n_samples, sensor.n_chirps, sensor.n_virtual
-    w_range, _ = fft_weights(window, ns, ns, False)
-    w_doppler, shift = fft_weights(window, nm, nm, True)
+    weights, shift = (_named_range_doppler_weights(window, ns, nm) if isinstance(window, str)
+                      else _range_doppler_weights(window, ns, nm))
     cube = np.empty((ns, nm, nk), dtype=np.complex64)
-    job = _CubeJob(sensor, cube, _in_view(sensor, sc, link, t0, sensor_z), rng,
-                   weights=np.outer(w_range, w_doppler).astype(np.float32))
-    _share(job.n_blocks, job.block)
+    job = _CubeJob(sensor, cube, _in_view(sensor, sc, link, t0, sensor_z), rng, weights=weights)
+    share(job.n_blocks, job.block)
     if shift:  # an odd chirp count: the shift could not be folded into the window
         cube = np.fft.fftshift(scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1), axes=1)
         return cube, noncoherent_power(cube) if with_power else None
     power = np.empty((ns, nm), dtype=np.float32) if with_power else None
     rows = max(1, _BLOCK_BYTES // (4 * nm * nk * 8))  # range rows per task: a quarter of a cube block
 
-    def doppler_rows(i: int, ws: "_Workspace") -> None:
+    def doppler_rows(i: int, ws: Workspace) -> None:
         part = cube[i * rows:(i + 1) * rows]
         out = scipy.fft.fft(part, axis=1, overwrite_x=True, workers=1)
         if not np.shares_memory(out, part):  # pragma: no cover - scipy transforms a contiguous block in place
@@ -186,51 +180,23 @@ def _range_doppler(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, rng: n
         if power is not None:
             power[i * rows:(i + 1) * rows] = noncoherent_power(part)
 
-    _share(-(-ns // rows), doppler_rows)
+    share(-(-ns // rows), doppler_rows)
     return cube, power
 
 
-def _share(n_tasks: int, task: Callable[[int, "_Workspace"], None]) -> None:
-    """Run task(i, workspace) for i = 0 .. n_tasks - 1 on up to `_THREADS` threads (numpy and scipy release the
-    GIL in the heavy steps), each task once; an exception in any of them stops the others' next tasks and is
-    re-raised here."""
-    lock = threading.Lock()
-    state = {"next": 0}
-    failure: list[BaseException] = []
+def _range_doppler_weights(window: WindowSpec, ns: int, nm: int) -> tuple[np.ndarray, bool]:
+    """(ns, nm) float32 input weights of the range and Doppler FFTs (`dsp.fft_weights`' outer product), and
+    whether the Doppler axis still needs its fftshift."""
+    w_range, _ = fft_weights(window, ns, ns, False)
+    w_doppler, shift = fft_weights(window, nm, nm, True)
+    return np.outer(w_range, w_doppler).astype(np.float32), shift
 
-    def worker() -> None:
-        with _workspace() as ws:
-            while True:
-                with lock:
-                    i = state["next"]
-                    state["next"] += 1
-                if i >= n_tasks:
-                    return
-                task(i, ws)
 
-    def helper() -> None:
-        try:
-            worker()
-        except BaseException as exc:  # re-raised in the calling thread
-            failure.append(exc)
-            with lock:
-                state["next"] = n_tasks
-
-    helpers = [threading.Thread(target=helper, name=f"radar-cube-{i}", daemon=True)
-               for i in range(min(_THREADS, n_tasks) - 1)]
-    for thread in helpers:
-        thread.start()
-    try:
-        worker()
-    except BaseException:
-        with lock:
-            state["next"] = n_tasks
-        raise
-    finally:
-        for thread in helpers:
-            thread.join()
-    if failure:
-        raise failure[0]
+@functools.lru_cache(maxsize=16)
+def _named_range_doppler_weights(window: str, ns: int, nm: int) -> tuple[np.ndarray, bool]:
+    """`_range_doppler_weights` of a named window, once per shape (0.2 ms a frame otherwise); shared, so never
+    written (left writable: the compiled kernels take writable arrays)."""
+    return _range_doppler_weights(window, ns, nm)
 
 
 def _in_view(sensor: RadarSensor, sc: Scatterers, link: LinkBudget, t0: float, sensor_z: float):
@@ -287,47 +253,6 @@ def _blocks(sensor: RadarSensor, sc: Scatterers, amp: np.ndarray, az: np.ndarray
     return out
 
 
-class _Workspace:
-    """Scratch arrays reused between calls (a fresh multi-megabyte array costs page faults, and numpy's
-    huge-page zeroing, on every call: more than the arithmetic done in it). One worker uses one at a time:
-    `_workspace()` lends one from a pool."""
-
-    def __init__(self) -> None:
-        self.arrays: dict[tuple, np.ndarray] = {}
-
-    def flat(self, name: str, size: int, dtype: type) -> np.ndarray:
-        """The first `size` elements of a 1-D scratch array (contiguous, contents undefined)."""
-        key = (name, np.dtype(dtype).str)
-        arr = self.arrays.get(key)
-        if arr is None or arr.size < size:
-            arr = self.arrays[key] = np.zeros(size, dtype)
-        return arr[:size]
-
-
-_POOL: list[_Workspace] = []
-_POOL_LOCK = threading.Lock()
-
-
-def _reset_pool() -> None:  # a forked child starts with a free lock (another thread may have held it)
-    global _POOL, _POOL_LOCK
-    _POOL, _POOL_LOCK = [], threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_reset_pool)
-
-
-@contextlib.contextmanager
-def _workspace():
-    with _POOL_LOCK:
-        ws = _POOL.pop() if _POOL else _Workspace()
-    try:
-        yield ws
-    finally:
-        with _POOL_LOCK:
-            _POOL.append(ws)
-
-
 def _es_kernel(d: np.ndarray, width: int, beta: float) -> np.ndarray:
     """Exponential of semicircle, psi(d) = exp(beta (sqrt(1 - (2d/w)^2) - 1)) on |d| <= w/2, 0 outside."""
     z = 2.0 * d / width
@@ -352,7 +277,7 @@ def _nufft_plan(ns: int) -> tuple[int, float, np.ndarray]:
 
 class _CubeJob:
     """One cube, block of chirps by block of chirps: `block(b, workspace)` writes block b, and several threads
-    may write different blocks at once (`_share`).
+    may write different blocks at once (`parallel.share`).
 
     Signal, a type-1 non-uniform FFT over fast time: s[n, m, k] = sum_i c_i[m] a_i[k] exp(j 2 pi nu_i[m] n),
     nu = beat * R_i(t_m) cycles per sample, c the amplitude and slow-time phase, a the antenna phases. With
@@ -395,7 +320,7 @@ class _CubeJob:
             seed = np.random.SeedSequence([int(v) for v in rng.integers(0, 2**63, size=2)])
             self.rngs = [np.random.Generator(np.random.PCG64(s)) for s in seed.spawn(self.n_blocks)]
 
-    def block(self, b: int, ws: _Workspace) -> None:
+    def block(self, b: int, ws: Workspace) -> None:
         """Write block `b` of chirps into the cube."""
         ns, nm, nk = self.sensor.n_samples, self.sensor.n_chirps, self.sensor.n_virtual
         b0, b1 = b * self.bc, min((b + 1) * self.bc, nm)
@@ -416,7 +341,7 @@ class _CubeJob:
         else:
             self.cube[:, b0:b1] = scipy.fft.fft(buf, axis=0, overwrite_x=True, workers=1)
 
-    def _fast_time_sums(self, b0: int, b1: int, ws: _Workspace) -> np.ndarray:
+    def _fast_time_sums(self, b0: int, b1: int, ws: Workspace) -> np.ndarray:
         """sum_u g[u] exp(j 2 pi u n'/L) for the chirps b0 .. b1 - 1: (L, B, K), before the deconvolution."""
         nk, w, grid, bc = self.sensor.n_virtual, NUFFT_KERNEL_WIDTH, self.grid, b1 - b0
         ext = ws.flat("nufft-grid", self.n_ext * bc * nk, np.complex64)

@@ -39,6 +39,7 @@ A typical frame::
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import numpy as np
@@ -185,8 +186,23 @@ def _shaped(w: NDArray[np.floating], ndim: int, axis: int) -> NDArray[np.floatin
 def fft_weights(spec: WindowSpec, n: int, n_fft: int, shift: bool) -> tuple[NDArray[np.float64], bool]:
     """The (n,) weights every windowed FFT here multiplies its input by: the window over n (coherent gain 1
     and 1/n scaling, so a tone keeps its amplitude), times (-1)^i when an even-length fftshift is asked
-    for (the shift is then done: second value False; otherwise the caller still shifts)."""
-    w = _window_vector(spec, n) / n
+    for (the shift is then done: second value False; otherwise the caller still shifts). A named window's
+    weights are computed once per (name, n, n_fft, shift) and shared, read-only (scipy's window functions
+    cost ~50 us a call, three calls a signal frame)."""
+    if isinstance(spec, str):
+        return _named_fft_weights(spec, int(n), int(n_fft), bool(shift))
+    return _fft_weights(_window_vector(spec, n), n, n_fft, shift)
+
+
+@functools.lru_cache(maxsize=64)
+def _named_fft_weights(name: str, n: int, n_fft: int, shift: bool) -> tuple[NDArray[np.float64], bool]:
+    w, shift = _fft_weights(window(name, n), n, n_fft, shift)
+    w.flags.writeable = False
+    return w, shift
+
+
+def _fft_weights(w: NDArray[np.float64], n: int, n_fft: int, shift: bool) -> tuple[NDArray[np.float64], bool]:
+    w = w / n
     if shift and n_fft % 2 == 0:
         # An even-length fftshift is a modulation by (-1)^i of the input: fold it into the window.
         return w * np.where(np.arange(n) % 2 == 0, 1.0, -1.0), False
@@ -515,7 +531,7 @@ def _masked_local_maxima(m: NDArray[np.float64], mask: NDArray[np.bool_]) -> tup
     """
     n_r, n_d = m.shape
     peak = (m >= scipy.ndimage.maximum_filter(m, size=3, mode=("nearest", "wrap"))) & mask
-    r, d = np.nonzero(peak)
+    r, d = np.divmod(np.flatnonzero(peak), n_d)
     keep = np.ones(r.size, dtype=bool)
     here = r * n_d + d
     for dr in (-1, 0, 1):  # eight neighbours, vectorised over the candidates
@@ -592,8 +608,8 @@ def detections_from_peaks(
     if peaks not in ("local-max", "all"):
         raise ValueError(f"peaks must be 'local-max' or 'all', got {peaks!r}")
     n_r, n_d = m.shape
-    if peaks == "all":
-        r, d = np.nonzero(np.asarray(mask, dtype=bool))
+    if peaks == "all":  # (numpy's 2-D nonzero takes 10x the flat one and a divmod)
+        r, d = np.divmod(np.flatnonzero(np.asarray(mask, dtype=bool)), n_d)
     else:
         r, d = _masked_local_maxima(m.astype(np.float64, copy=False), np.asarray(mask, dtype=bool))
     if r.size == 0:

@@ -646,7 +646,7 @@ def fused_points(range_m, az, dop, rcs, snr, object_id, part, wheel_index, mount
     return out
 
 
-@kernel(F8_1D, F8_1D, F8_1D, F8_2D_C, F8_2D_C, F8_1D, F4_1D_C, F8, F8, F8, F8)
+@kernel(F8_1D, F8_1D, F8_1D, F8_2D_C, F8_2D_C, F8_1D, F4_1D_C, F8, F8, F8, F8, vectorised=True)
 def label_detections(det_range, det_doppler, det_azimuth, ranges, velocities, azimuth, log_amplitude, dr, dv,
                      beamwidth, vmax):
     """Ground truth of each detection (the signal chain's `simulator._labels`): the scatterer with the largest
@@ -672,19 +672,24 @@ def label_detections(det_range, det_doppler, det_azimuth, ranges, velocities, az
     best = np.zeros(n, np.int64)
     explained = np.zeros(n, np.bool_)
     zero, half = np.float32(0.0), np.float32(-0.5)
+    cost, dist = np.empty(n_sc, np.float32), np.empty(n_sc, np.float32)
     for i in range(n):
         rv, vv = np.float32(det_range[i] / dr), np.float32(det_doppler[i] / dv)
         a = np.float32(det_azimuth[i] / beamwidth)
-        top, top_d2 = -np.inf, zero
+        # the scores in a vectorised pass, then the first maximum (a running maximum with its branch in the
+        # same loop kept it scalar: 2.8x slower, the same choice)
         for j in range(n_sc):
             g = max(max(lo_r[j] - rv, rv - hi_r[j]), zero)
             h = max(max(lo_v[j] - vv, vv - hi_v[j]), zero)
-            d2 = g * g + h * h
+            dist[j] = g * g + h * h
             da = a - az[j]
-            cost = (da * da + d2) * half + log_amplitude[j]
-            if cost > top:
-                top, top_d2, best[i] = cost, d2, j
-        explained[i] = top_d2 < 8.0
+            cost[j] = (da * da + dist[j]) * half + log_amplitude[j]
+        top, k = -np.inf, 0
+        for j in range(n_sc):
+            if cost[j] > top:
+                top, k = cost[j], j
+        best[i] = k
+        explained[i] = dist[k] < 8.0
     return best, explained
 
 
@@ -756,8 +761,17 @@ def spread_tones(x, y, z, vx, vy, ux, uy, rho, phi0, omega, path_factor, amp, ph
             for j in range(bc):
                 kre, kim = psi[i, tap, j] * cre[i, j], psi[i, tap, j] * cim[i, j]
                 row = ext[base[i, j] + tap * bc]
-                for k in range(width):
-                    row[k] += kre * a_re[k] + kim * a_j[k]
+                # a literal trip count (RDL's 16 antennas, SRR's 8) lets LLVM unroll the row into whole vectors
+                # without a remainder loop: 0.9 against 1.1 ms of the benchmark car's block, the same bits
+                if width == 32:
+                    for k in range(32):
+                        row[k] += kre * a_re[k] + kim * a_j[k]
+                elif width == 16:
+                    for k in range(16):
+                        row[k] += kre * a_re[k] + kim * a_j[k]
+                else:
+                    for k in range(width):
+                        row[k] += kre * a_re[k] + kim * a_j[k]
 
 
 @kernel(F4_3D_C, F4_3D_C, F4_1D_C, I8, F4_2D)
@@ -914,7 +928,7 @@ def box_sums(p, sizes, buf):
     return out
 
 
-@kernel(F8_2D_C, I8, I8, I8, I8, F8_1D, F8_1D, F8_1D_C)
+@kernel(F8_2D_C, I8, I8, I8, I8, F8_1D, F8_1D, F8_1D_C, vectorised=True)  # (counts >= 1: `cfar._check_common`)
 def ca_cfar(p, outer_r, outer_d, inner_r, inner_d, counts, alpha, buf):
     """CA-CFAR on the map p (`cfar.ca_cfar_2d`): the training ring's sum (outer box minus inner box, half-sizes
     per axis; zero beyond the range axis, circular in Doppler) per cell, the noise estimate max(ring, 0) /

@@ -18,7 +18,7 @@ import pytest
 from scipy.ndimage import convolve1d, maximum_filter, uniform_filter
 
 from perception.radar import cube as cube_mod
-from perception.radar import kernels
+from perception.radar import kernels, parallel
 from perception.radar.cfar import pfa_threshold_factor
 from perception.radar.cube import LinkBudget, circular_gaussian_noise, synthesize_cube
 from perception.radar.detection import (
@@ -314,7 +314,7 @@ def test_same_seed_same_cube_whatever_the_threads(monkeypatch):
     sc = _car_scene(SMALL_SRR, 5)
     cubes = []
     for threads in (1, 2, 3):
-        monkeypatch.setattr(cube_mod, "_THREADS", threads)
+        monkeypatch.setattr(parallel, "THREADS", threads)
         cubes.append(synthesize_cube(SMALL_SRR, sc, LINK, np.random.default_rng(11), sensor_z=0.3))
     for c in cubes[1:]:
         np.testing.assert_array_equal(c, cubes[0])
@@ -334,7 +334,7 @@ def test_a_failing_block_is_raised_in_the_caller(monkeypatch):
         raise RuntimeError("block failed")
 
     monkeypatch.setattr(cube_mod._CubeJob, "_fast_time_sums", boom)
-    monkeypatch.setattr(cube_mod, "_THREADS", 2)
+    monkeypatch.setattr(parallel, "THREADS", 2)
     with pytest.raises(RuntimeError, match="block failed"):
         synthesize_cube(SMALL_RDL, sc, LINK, np.random.default_rng(0), sensor_z=0.3)
 
@@ -369,7 +369,6 @@ def test_range_doppler_power_is_the_whole_cube_doppler_fft_and_its_noncoherent_p
     from perception.radar.cube import (
         _CubeJob,
         _in_view,
-        _share,
         fft_weights,
         range_doppler_power,
     )
@@ -382,7 +381,7 @@ def test_range_doppler_power_is_the_whole_cube_doppler_fft_and_its_noncoherent_p
     cube = np.empty((sensor.n_samples, sensor.n_chirps, sensor.n_virtual), np.complex64)
     job = _CubeJob(sensor, cube, _in_view(sensor, sc, LINK, 0.0, 0.3), np.random.default_rng(5),
                    weights=np.outer(w_r, w_d).astype(np.float32))
-    _share(job.n_blocks, job.block)
+    parallel.share(job.n_blocks, job.block)
     want = scipy.fft.fft(cube, axis=1, overwrite_x=True, workers=-1)
     assert np.array_equal(rd, want)
     assert power.shape == rd.shape[:2] and np.array_equal(power, dsp.noncoherent_power(want))
@@ -413,26 +412,23 @@ def test_dense_model_with_every_scatterer_out_of_view_gives_only_false_alarms():
 def test_share_runs_every_task_once_and_reraises_a_worker_error(monkeypatch):
     import threading
 
-    from perception.radar import cube
-    from perception.radar.cube import _share
-
-    monkeypatch.setattr(cube, "_THREADS", 4)  # helper threads whatever this machine's core count
+    monkeypatch.setattr(parallel, "THREADS", 4)  # helper threads whatever this machine's core count
     seen, lock = [], threading.Lock()
 
     def task(i, ws):
         with lock:
             seen.append(i)
 
-    _share(9, task)
+    parallel.share(9, task)
     assert sorted(seen) == list(range(9))
 
     def failing_in_a_helper(i, ws):
-        if threading.current_thread().name.startswith("radar-cube-"):
+        if threading.current_thread().name.startswith("radar-helper-"):
             raise ValueError("a helper's task failed")
         threading.Event().wait(0.01)  # the calling thread is slow: helpers take tasks too
 
     with pytest.raises(ValueError, match="a helper's task failed"):
-        _share(50, failing_in_a_helper)
+        parallel.share(50, failing_in_a_helper)
 
     def failing_here(i, ws):
         if threading.current_thread() is threading.main_thread():
@@ -440,5 +436,56 @@ def test_share_runs_every_task_once_and_reraises_a_worker_error(monkeypatch):
         threading.Event().wait(0.01)
 
     with pytest.raises(KeyError):
-        _share(50, failing_here)
-    _share(0, task)  # nothing to do: no thread, no error
+        parallel.share(50, failing_here)
+    parallel.share(0, task)  # nothing to do: no thread, no error
+
+
+def _share_in_a_child(queue) -> None:
+    seen = []
+    parallel.share(6, lambda i, ws: seen.append(i))
+    queue.put(sorted(seen))
+
+
+def test_share_keeps_its_helpers_nests_serves_concurrent_callers_and_survives_a_fork(monkeypatch):
+    import multiprocessing
+    import threading
+
+    monkeypatch.setattr(parallel, "THREADS", 2)
+    parallel.share(4, lambda i, ws: None)
+    threads = threading.active_count()
+    for _ in range(5):  # the helpers wait for the next job: no thread is started again
+        parallel.share(4, lambda i, ws: threading.Event().wait(0.002))
+    assert threading.active_count() == threads
+
+    pairs, lock = [], threading.Lock()
+
+    def outer(i, ws):  # a task that shares work itself finishes (the inner caller does what no helper takes)
+        def inner(j, ws2):
+            with lock:
+                pairs.append((i, j))
+        parallel.share(3, inner)
+
+    parallel.share(4, outer)
+    assert sorted(pairs) == [(i, j) for i in range(4) for j in range(3)]
+
+    results = {}
+
+    def caller(name):
+        seen = []
+        parallel.share(20, lambda i, ws: (seen.append(i), threading.Event().wait(0.001)))
+        results[name] = sorted(seen)
+
+    callers = [threading.Thread(target=caller, args=(k,)) for k in range(3)]
+    for t in callers:
+        t.start()
+    for t in callers:
+        t.join(timeout=30)
+    assert results == {k: list(range(20)) for k in range(3)}
+
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    child = ctx.Process(target=_share_in_a_child, args=(q,))
+    child.start()
+    assert q.get(timeout=30) == list(range(6))
+    child.join(timeout=30)
+    assert child.exitcode == 0
