@@ -736,7 +736,7 @@ def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, m
 
 
 def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
-                fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
+                fov_half_rad: float = math.pi / 2,
                 ego_velocity: tuple[float, float] = (0.0, 0.0), cull_half_angle_rad: float | None = None,
                 cull_range_m: float | None = None, cull_horizon_s: float = 0.1) -> Scatterers:
     """All scatterers of a scene seen from a sensor at the origin: direct returns (minus occluded ones),
@@ -746,12 +746,12 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     (they still occlude); for a sensor that cannot see there, it saves their cost. The box is grown by what
     the car moves relative to the sensor in cull_horizon_s (at least the coherent interval the scatterers are
     evaluated over). Not with mirror ghosts, whose images may fall in view. One compiled pass (`_scene`)."""
-    return _unpack(*scene_set(targets, cfg, rng, fov_half_rad, sensor_z, ego_velocity, cull_half_angle_rad,
+    return _unpack(*scene_set(targets, cfg, rng, fov_half_rad, ego_velocity, cull_half_angle_rad,
                               cull_range_m, cull_horizon_s))
 
 
 def scene_set(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig, rng: np.random.Generator,
-              fov_half_rad: float = math.pi / 2, sensor_z: float = 0.3,
+              fov_half_rad: float = math.pi / 2,
               ego_velocity: tuple[float, float] = (0.0, 0.0), cull_half_angle_rad: float | None = None,
               cull_range_m: float | None = None, cull_horizon_s: float = 0.1) -> tuple[np.ndarray, ...]:
     """`build_scene` as the kernels' scatterer set (`Scatterers.as_set`), without the Scatterers object: what a

@@ -27,7 +27,7 @@ def _scene(seed: int, sensor):
     rs = np.random.default_rng(seed)
     cars = [VehicleTarget(rs.uniform(3, 25), rs.uniform(-5, 5), rs.uniform(-math.pi, math.pi), rs.uniform(0, 20),
                           object_id=i) for i in range(3)]
-    return build_scene(cars, SceneConfig(clutter_density_per_m2=0.02), rs, sensor.fov_half_rad, 0.5)
+    return build_scene(cars, SceneConfig(clutter_density_per_m2=0.02), rs, sensor.fov_half_rad)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -134,8 +134,8 @@ def test_hoisted_noncentral_chisquare_follows_the_law():
 def test_scene_set_is_build_scene_as_the_kernels_set():
     cars = [VehicleTarget(7.0, 1.0, 0.4, 9.0, object_id=2)]
     cfg = SceneConfig(clutter_density_per_m2=0.05)
-    sc = build_scene(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad, 0.3)
-    floats, oid, part, wheel, pf = scene_set(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad, 0.3)
+    sc = build_scene(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad)
+    floats, oid, part, wheel, pf = scene_set(cars, cfg, np.random.default_rng(4), RDL.fov_half_rad)
     assert floats.shape == (12, len(sc)) and floats.flags.c_contiguous
     back = Scatterers.from_set(sc.as_set())
     for name in Scatterers.__dataclass_fields__:

@@ -314,7 +314,7 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
     targets += [PointTarget(rs.uniform(0.3, 40), rs.uniform(-10, 10), rs.uniform(-60, 60), rs.uniform(-60, 60),
                             object_id=9)]
     cfg = SceneConfig(clutter_density_per_m2=rs.uniform(0, 0.05), mirror_line_y=rs.choice([None, 4.0]))
-    return build_scene(targets, cfg, rs, sensor.fov_half_rad, 0.3, ego_velocity=(rs.uniform(0, 10), 0.0))
+    return build_scene(targets, cfg, rs, sensor.fov_half_rad, ego_velocity=(rs.uniform(0, 10), 0.0))
 
 
 def _assert_same_detections(got: dict, want: dict) -> None:

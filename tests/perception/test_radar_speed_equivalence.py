@@ -127,7 +127,7 @@ def _random_scene(seed: int, sensor: RadarSensor) -> Scatterers:
     targets += [PointTarget(rs.uniform(0.3, 40), rs.uniform(-10, 10), rs.uniform(-60, 60), rs.uniform(-60, 60),
                             object_id=9)]
     cfg = SceneConfig(clutter_density_per_m2=rs.uniform(0, 0.05), mirror_line_y=rs.choice([None, 4.0]))
-    return build_scene(targets, cfg, rs, sensor.fov_half_rad, 0.3)
+    return build_scene(targets, cfg, rs, sensor.fov_half_rad)
 
 
 def _assert_same(a: dict, b: dict) -> None:
@@ -210,7 +210,7 @@ SMALL_SRR = dataclasses.replace(SRR, n_chirps=150)
 
 def _car_scene(sensor: RadarSensor, seed: int, **kw) -> Scatterers:
     targets = kw.pop("targets", [VehicleTarget(8.0, 2.5, math.pi, V)])
-    return build_scene(targets, SceneConfig(**kw), np.random.default_rng(seed), sensor.fov_half_rad, 0.3)
+    return build_scene(targets, SceneConfig(**kw), np.random.default_rng(seed), sensor.fov_half_rad)
 
 
 def _relative_error(sensor: RadarSensor, sc: Scatterers, t0: float = 0.0) -> float:

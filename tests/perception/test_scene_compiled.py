@@ -184,7 +184,7 @@ def test_build_scene_equals_the_numpy_version_bit_for_bit():
     for case in range(150):
         targets, ego, cfg, cull = _random_scene(g)
         a, b = np.random.default_rng(case), np.random.default_rng(case)
-        got = build_scene(targets, cfg, a, 0.7, 0.3, ego, **cull)
+        got = build_scene(targets, cfg, a, 0.7, ego, **cull)
         want = _numpy_build_scene(targets, cfg, b, 0.7, 0.3, ego, **cull)
         _assert_same(got, want)
         assert a.bit_generator.state == b.bit_generator.state  # the same draws
