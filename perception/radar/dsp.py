@@ -218,6 +218,8 @@ def _windowed_fft(
     workers: int = -1,
 ) -> NDArray[np.complexfloating]:
     x = np.asarray(x)
+    if x.ndim == 0:
+        raise ValueError("x must have at least one axis (the one transformed), got a scalar")
     if not np.iscomplexobj(x):
         x = x.astype(np.complex64 if x.dtype == np.float32 else np.complex128)
     axis = axis % x.ndim
@@ -287,7 +289,9 @@ def azimuth_fft(
         (..., n_fft) complex; bin i is ``u = sin(theta) = 2 (i - n_fft // 2) / n_fft``
         (see `azimuth_axis`).
     """
-    return _windowed_fft(x, window, axis, n_fft, shift=True)
+    # a frame's few hundred snapshots: scipy's worker threads would cost more than the transform (2x)
+    small = np.ndim(x) == 0 or np.size(x) // max(np.shape(x)[axis], 1) * int(n_fft) < 1 << 16
+    return _windowed_fft(x, window, axis, n_fft, shift=True, workers=1 if small else -1)
 
 
 # --------------------------------------------------------------------------- axes

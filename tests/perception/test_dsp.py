@@ -319,3 +319,24 @@ def test_burg_resolves_two_sources_that_the_fft_merges():
 def test_burg_order_validation():
     with pytest.raises(ValueError, match="order"):
         dsp.burg_spectrum(np.ones((2, 16), complex), order=16)
+
+
+def test_named_window_weights_are_shared_read_only_and_equal_an_array_window():
+    w, shift = dsp.fft_weights("hann", 64, 64, True)
+    again, _ = dsp.fft_weights("hann", 64, 64, True)
+    assert again is w and not w.flags.writeable and shift is False
+    with pytest.raises(ValueError):
+        w[0] = 1.0
+    same, _ = dsp.fft_weights(dsp.window("hann", 64), 64, 64, True)  # an array: computed, writable
+    assert np.array_equal(same, w) and same.flags.writeable
+    with pytest.raises(ValueError, match="unknown window"):
+        dsp.fft_weights("hanning-ish", 64, 64, False)
+
+
+def test_azimuth_fft_of_few_and_many_snapshots_agree_and_a_scalar_is_refused():
+    rng = np.random.default_rng(0)
+    many = (rng.standard_normal((4096, 16)) + 1j * rng.standard_normal((4096, 16))).astype(np.complex64)
+    whole = dsp.azimuth_fft(many, n_fft=64)  # threaded
+    np.testing.assert_array_equal(dsp.azimuth_fft(many[:100], n_fft=64), whole[:100])  # one thread
+    with pytest.raises(ValueError, match="at least one axis"):
+        dsp.azimuth_fft(np.ones((), np.complex64))
