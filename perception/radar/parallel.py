@@ -2,8 +2,8 @@
 calling thread and up to `THREADS - 1` helper threads, and `workspace()` lends per-thread scratch arrays.
 
 The helpers are started once and wait for work (starting a thread costs ~50 us, and a signal frame shares
-work four times: the cube's blocks, its Doppler rows, the CFAR's rows, the labels). numpy, scipy and the
-compiled kernels release the GIL in the heavy steps. Which thread runs which task depends on the scheduling,
+work twice: the cube's blocks of chirps, then its blocks of range rows). numpy, scipy and the compiled kernels
+release the GIL in the heavy steps. Which thread runs which task depends on the scheduling,
 so a task's result must not: the callers give each task its own output and its own random generator.
 """
 
