@@ -11,6 +11,7 @@ from perception.evaluation.io import (
                                            METRICS_FORMAT,
                                            METRICS_FORMAT_VERSION,
                                            read_json,
+                                           write_csv,
                                            write_json,
 )
 from perception.evaluation.matching import DEFAULT_GATE_M, FrameMatch, match_frame
@@ -28,6 +29,7 @@ from perception.evaluation.plots import plot_trajectories
 from perception.evaluation.runs import (
                                            RunEgoMotion,
                                            ego_motion_of_run,
+                                           frame_table_of_runs,
                                            perceive_run,
                                            perceive_runs,
                                            run_label,
@@ -43,7 +45,7 @@ from perception.evaluation.tables import (
 __all__ = [
     "DEFAULT_GATE_M", "HEADING_MODES", "INTERVALS", "METRICS_FORMAT", "METRICS_FORMAT_VERSION",
     "Accumulator", "EvaluationResult", "FrameMatch", "Metrics", "RunEgoMotion", "RunSequence",
-    "ego_motion_of_run", "evaluate_sequences", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
+    "ego_motion_of_run", "evaluate_sequences", "frame_table_of_runs", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
     "heading_error", "match_frame", "perceive_run", "perceive_runs", "plot_trajectories", "read_json", "run_label",
-    "truths_from_run", "write_json",
+    "truths_from_run", "write_csv", "write_json",
 ]

@@ -1,18 +1,20 @@
-"""Evaluation results as JSON: format "precrash-evaluation-metrics", version 1, written atomically."""
+"""Evaluation results as JSON (format "precrash-evaluation-metrics", version 1) and per-frame rows as CSV, both
+written atomically."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from perception.evaluation.metrics import EvaluationResult
 
-__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "read_json", "write_json"]
+__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "read_json", "write_csv", "write_json"]
 
 METRICS_FORMAT = "precrash-evaluation-metrics"
 METRICS_FORMAT_VERSION = 1
@@ -30,6 +32,66 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def new_file_mode() -> int:
+    """The permissions `open` gives a new file (0o666 less the umask): a temporary file of `tempfile.mkstemp`
+    has 0o600, which the atomic writers would otherwise leave on their results. The umask comes from /proc
+    (os.umask reads it only by changing it, for every thread at once); 0o022 where /proc has none."""
+    try:
+        with open("/proc/self/status") as fh:
+            umask = next((int(line.split()[1], 8) for line in fh if line.startswith("Umask:")), 0o022)
+    except OSError:
+        umask = 0o022
+    return 0o666 & ~umask
+
+
+def _atomic_text(path: str | os.PathLike[str], write: Callable[[TextIO], object]) -> Path:
+    """Call write(file) on a temporary file beside `path`, fsync it and move it onto `path`: a reader sees the
+    old file or the whole new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, new_file_mode())
+        with os.fdopen(fd, "w", newline="") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _csv_cell(value: Any) -> Any:
+    if hasattr(value, "item") and callable(value.item):
+        value = value.item()
+    if isinstance(value, float):
+        return "" if math.isnan(value) else repr(value)  # empty for NaN (read back as NaN); repr round-trips
+    return value
+
+
+def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Any]) -> Path:
+    """Write equal-length columns ({name: sequence}, e.g. `EvaluationResult.frame_table`) as a CSV with a header
+    row, atomically; returns the path. Floats are written to round-trip, NaN as an empty cell."""
+    if not isinstance(columns, Mapping) or not columns:
+        raise ValueError("columns must be a non-empty mapping of names to sequences")
+    lengths = {name: len(values) for name, values in columns.items()}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"columns must have equal lengths, got {lengths}")
+    names = [str(name) for name in columns]
+    if any("\n" in n or "\r" in n for n in names):
+        raise ValueError(f"column names must be single-line, got {names}")
+
+    def write(fh: TextIO) -> None:
+        out = csv.writer(fh)
+        out.writerow(names)
+        out.writerows(zip(*([_csv_cell(v) for v in values] for values in columns.values())))
+
+    return _atomic_text(path, write)
+
+
 def write_json(path: str | os.PathLike[str], results: EvaluationResult | Mapping[str, EvaluationResult],
                meta: Mapping[str, Any] | None = None) -> Path:
     """Write one result or {name: result} (e.g. per algorithm) plus `meta` atomically; returns the path."""
@@ -39,20 +101,7 @@ def write_json(path: str | os.PathLike[str], results: EvaluationResult | Mapping
         raise TypeError("results must be an EvaluationResult or a mapping of names to EvaluationResult")
     payload = {"format": METRICS_FORMAT, "format_version": METRICS_FORMAT_VERSION, "meta": dict(meta or {}),
                "results": {name: r.to_dict() for name, r in results.items()}}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_clean(payload), fh, indent=1, allow_nan=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return _atomic_text(path, lambda fh: json.dump(_clean(payload), fh, indent=1, allow_nan=False))
 
 
 def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -356,6 +356,23 @@ class EvaluationResult:
         sel = sel[np.argsort(self.frame[sel], kind="stable")]
         return self.truth_xy[sel], self.est_xy[sel]
 
+    def frame_table(self) -> dict[str, np.ndarray]:
+        """Every truth-frame row as columns, for failure analysis (`io.write_csv`): run_id, family, frame, t (s),
+        object_id, distance_m and azimuth_deg of the truth centre, truth_x / truth_y (m), matched, est_x /
+        est_y (m), err_x / err_y (m, estimate minus truth), err_heading_deg (this result's heading mode) and
+        err_speed_kmh; NaN where no estimate matched."""
+        run_ids = np.array([r["run_id"] for r in self.runs], dtype=object)
+        families = np.array([r["family"] for r in self.runs], dtype=object)
+        e = self.errors
+        return {
+            "run_id": run_ids[self.run], "family": families[self.run], "frame": self.frame, "t": self.t,
+            "object_id": self.object_id, "distance_m": self.distance,
+            "azimuth_deg": np.degrees(np.arctan2(self.truth_xy[:, 1], self.truth_xy[:, 0])),
+            "truth_x": self.truth_xy[:, 0], "truth_y": self.truth_xy[:, 1], "matched": self.matched,
+            "est_x": self.est_xy[:, 0], "est_y": self.est_xy[:, 1], "err_x": e[:, 0], "err_y": e[:, 1],
+            "err_heading_deg": np.degrees(e[:, 2]), "err_speed_kmh": e[:, 3] * MPS_TO_KMH,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable summary: settings, total / interval / family / run metrics, settling frames."""
         settling = self.settling_frames()

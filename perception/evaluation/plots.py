@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.evaluation.io import new_file_mode
 from perception.evaluation.metrics import EvaluationResult
 
 __all__ = ["plot_trajectories"]
@@ -56,6 +57,7 @@ def plot_trajectories(result: EvaluationResult, path: str | os.PathLike[str],
     os.close(fd)
     try:
         fig.savefig(tmp, format="png")
+        os.chmod(tmp, new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -7,10 +7,11 @@ from collections.abc import Callable, Iterable
 import numpy as np
 
 from perception.datasets.h5 import Run
-from perception.evaluation.metrics import MPS_TO_KMH, RunSequence
-from perception.types import Perceiver, VehicleState
+from perception.evaluation.metrics import MPS_TO_KMH, EvaluationResult, RunSequence
+from perception.types import Part, Perceiver, VehicleState
 
-__all__ = ["RunEgoMotion", "ego_motion_of_run", "perceive_run", "perceive_runs", "run_label", "truths_from_run"]
+__all__ = ["RunEgoMotion", "ego_motion_of_run", "frame_table_of_runs", "perceive_run", "perceive_runs", "run_label",
+           "truths_from_run"]
 
 
 def ego_motion_of_run(run: Run) -> np.ndarray | None:
@@ -62,6 +63,23 @@ def truths_from_run(run: Run, object_id: int = 1) -> list[list[VehicleState]]:
         out.append([VehicleState(float(rec["x"]), float(rec["y"]), float(rec["heading"]), float(rec["speed"]),
                                  float(rec["length"]), float(rec["width"]), object_id=object_id)])
     return out
+
+
+def frame_table_of_runs(result: EvaluationResult, runs: Iterable[Run]) -> dict[str, np.ndarray]:
+    """`result.frame_table()` plus, per truth frame, how many detections of that object its recorded frame holds
+    (car_detections) and how many of them are wheel points (wheel_detections), by the simulator's labels: what a
+    miss or a large error had to go on. `runs` are the recorded runs `result` was evaluated on."""
+    by_id = {run.run_id: run for run in runs}
+    table = result.frame_table()
+    n = len(table["frame"])
+    car, wheel = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for i, (run_id, frame, object_id) in enumerate(zip(table["run_id"], table["frame"], table["object_id"])):
+        if run_id not in by_id:
+            raise ValueError(f"run {run_id!r} of the result is not among the runs given")
+        pc = by_id[run_id].frames[int(frame)]
+        mine = pc.object_id == object_id
+        car[i], wheel[i] = int(mine.sum()), int((mine & (pc.part == int(Part.WHEEL))).sum())
+    return {**table, "car_detections": car, "wheel_detections": wheel}
 
 
 def run_label(run: Run) -> str:

@@ -37,7 +37,7 @@ def dataset(tmp_path_factory):
         frames, states = [], []
         for i, x in enumerate(xs):
             y = 0.5 if family == "overlap" else 3.0
-            target = VehicleTarget(x=x, y=y, heading=math.pi, speed=5.0)
+            target = VehicleTarget(x=x, y=y, heading=math.pi, speed=5.0, object_id=1)  # the recorder's car id
             frames.append(sim.scan([target], t=0.05 * i))
             states.append(VehicleState(x, y, math.pi, 5.0, target.length, target.width)
                           if not (family == "passing" and i == 3) else None)
@@ -74,10 +74,10 @@ def test_fn_rule_counts_visible_truth_frames_only(dataset, tmp_path):
 def test_cli_prints_tables_ii_iii_iv_with_the_paper(dataset, tmp_path, capsys):
     ck = _checkpoint(tmp_path / "low.pt", 0.01)  # untrained: many low-score boxes, some near the truth
     nodil = _checkpoint(tmp_path / "nodil.pt", 0.01, dilation=1)
-    out_json = tmp_path / "m.json"
+    out_json, out_csv = tmp_path / "m.json", tmp_path / "frames.csv"
     assert main(["eval-detector", "--data", str(dataset), "--checkpoint", str(ck), "--variant", "native", "wheelext",
                  "--dilation", "3", "1", "--threads", "1", "--json", str(out_json),
-                 "--nodil-checkpoint", str(nodil)]) == 0
+                 "--nodil-checkpoint", str(nodil), "--frames-csv", str(out_csv)]) == 0
     text = capsys.readouterr().out
     for needle in ("Table II (ours", "Paper Table II", "Table III (ours)", "Paper Table III", "Table IV (ours",
                    "Paper Table IV", "NativeDB-DIL-3", "WheelExtDB-DIL-1", "NativeDB-OL-DIL-3", "RGB-DIL-3",
@@ -95,6 +95,22 @@ def test_cli_prints_tables_ii_iii_iv_with_the_paper(dataset, tmp_path, capsys):
     det = ComplexYOLODetector.from_checkpoint(ck, detect=DetectConfig(0.01, 0.1, 8))
     res, _ = evaluate_detector(det, read_runs(dataset, "test"))
     assert res.total().fn == tot["fn"]
+    # one row per visible truth frame and database; the misses, and the car's detections from the recording
+    import csv
+
+    with open(out_csv, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    dbs = ["NativeDB-DIL-3", "WheelExtDB-DIL-3", "NativeDB-DIL-1", "WheelExtDB-DIL-1", "NativeDB-RGB-model"]
+    assert sorted({r["database"] for r in rows}) == sorted(dbs) and len(rows) == 6 * len(dbs)
+    native = [r for r in rows if r["database"] == "NativeDB-DIL-3"]
+    assert sum(r["matched"] == "False" for r in native) == tot["fn"]
+    assert all((r["err_x"] == "") == (r["matched"] == "False") for r in native)
+    runs = {r.run_id: r for r in read_runs(dataset, "test")}
+    for r in native:
+        pc = runs[int(r["run_id"])].frames[int(r["frame"])]
+        assert int(r["car_detections"]) == int(np.sum(pc.object_id == 1)) > 0
+        assert int(r["wheel_detections"]) == int(np.sum((pc.object_id == 1) & (pc.part == 1)))
+        assert float(r["truth_x"]) == runs[int(r["run_id"])].truth[int(r["frame"])]["x"]
 
 
 def test_cli_errors(dataset, tmp_path):

@@ -1,6 +1,8 @@
 import itertools
 import json
 import math
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -14,6 +16,7 @@ from perception.evaluation import (
     match_frame,
     plot_trajectories,
     read_json,
+    write_csv,
     write_json,
 )
 from perception.types import ObjectEstimate, VehicleState
@@ -136,3 +139,52 @@ def test_tables_json_and_plot(tmp_path):
         read_json(tmp_path / "other.json")
     png = plot_trajectories(res, tmp_path / "traj.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_frame_table_rows_against_hand_values_and_csv_round_trip(tmp_path):
+    import csv
+
+    truths = [[truth(20.0, 0.0)], [truth(3.0, 3.0, heading=math.radians(179))], [truth(2.0, -2.0)]]
+    ests = [[est(20.3, 0.4, speed=6.0)], [est(3.1, 3.0, heading=math.radians(-179))], []]
+    res = evaluate_sequences([RunSequence(7, "overlap", ests, truths, times=[0.0, 0.05, 0.1])])
+    t = res.frame_table()
+    assert list(t["run_id"]) == [7, 7, 7] and list(t["family"]) == ["overlap"] * 3 and list(t["frame"]) == [0, 1, 2]
+    assert list(t["matched"]) == [True, True, False]
+    np.testing.assert_allclose(t["azimuth_deg"], [0.0, 45.0, -45.0])
+    np.testing.assert_allclose(t["distance_m"], [20.0, math.hypot(3, 3), math.hypot(2, 2)])
+    np.testing.assert_allclose(t["err_x"][:2], [0.3, 0.1], atol=1e-12)
+    np.testing.assert_allclose(t["err_heading_deg"][:2], [0.0, 2.0], atol=1e-9)  # wrapped: -179 - 179 = 2
+    np.testing.assert_allclose(t["err_speed_kmh"][:2], [3.6, 0.0], atol=1e-12)
+    assert np.isnan(t["est_x"][2]) and np.isnan(t["err_heading_deg"][2])
+
+    path = write_csv(tmp_path / "frames.csv", t)
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["matched"] for r in rows] == ["True", "True", "False"]
+    assert float(rows[0]["err_y"]) == t["err_y"][0]  # floats round-trip
+    assert rows[2]["est_x"] == "" and rows[1]["t"] == "0.05"  # NaN as an empty cell
+    with pytest.raises(ValueError, match="equal lengths"):
+        write_csv(tmp_path / "bad.csv", {"a": [1, 2], "b": [1]})
+    with pytest.raises(ValueError, match="non-empty"):
+        write_csv(tmp_path / "bad.csv", {})
+    assert not (tmp_path / "bad.csv").exists()
+
+    class Boom:
+        def __len__(self):
+            return 3
+
+        def __iter__(self):
+            yield 1
+            raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError, match="interrupted"):  # an interrupted write keeps the old file whole
+        write_csv(path, {"a": Boom()})
+    with open(path, newline="") as fh:
+        assert len(list(csv.DictReader(fh))) == 3
+    assert [p.name for p in tmp_path.iterdir()] == ["frames.csv"]
+    old = os.umask(0o027)  # the new file gets open()'s permissions, not mkstemp's 0o600
+    try:
+        mode = stat.S_IMODE(write_csv(tmp_path / "shared.csv", {"a": [1]}).stat().st_mode)
+    finally:
+        os.umask(old)
+    assert mode == 0o640
