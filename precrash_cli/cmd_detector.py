@@ -52,8 +52,6 @@ _VARIANT_DB = {"native": "NativeDB", "chassis": "ChassisDB", "wheelext": "WheelE
 
 
 def cmd_eval_detector(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from perception.complexyolo.checkpoint import CheckpointError
     from perception.complexyolo.detector import ComplexYOLODetector
     from perception.complexyolo.evaluate import (
@@ -69,7 +67,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         evaluate_sequences,
         format_interval_table,
         format_run_table,
-        frame_table_of_runs,
+        frame_tables_of_runs,
         write_csv,
         write_json,
     )
@@ -215,11 +213,10 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         write_json(args.json, out, meta=meta)
         print(f"wrote {args.json}")
     if args.frames_csv:
-        tables = [(f"{_VARIANT_DB[v]}-DIL-{d}", frame_table_of_runs(r, runs)) for (v, d), r in results.items()]
+        named = {f"{_VARIANT_DB[v]}-DIL-{d}": r for (v, d), r in results.items()}
         if nodil is not None:
-            tables.append(("NativeDB-RGB-model", frame_table_of_runs(nodil[0], runs)))
-        columns = {"database": np.concatenate([np.full(len(t["frame"]), db, dtype=object) for db, t in tables])}
-        columns.update({k: np.concatenate([t[k] for _, t in tables]) for k in tables[0][1]})
+            named["NativeDB-RGB-model"] = nodil[0]
+        columns = frame_tables_of_runs(named, runs, name="database")
         write_csv(args.frames_csv, columns)
         print(f"wrote {args.frames_csv} ({len(columns['frame'])} truth frames: one row per frame and database)")
     return 0
@@ -374,7 +371,7 @@ def register(groups) -> None:
     e.add_argument("--frames-csv", metavar="PATH",
                    help="also write every ground-truth frame of every database evaluated as a CSV row: matched or "
                         "not, the errors, and the car's detections and wheel detections in the recorded frame "
-                        "(`perception.evaluation.frame_table_of_runs`), for failure analysis")
+                        "(`perception.evaluation.frame_tables_of_runs`), for failure analysis")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)
 

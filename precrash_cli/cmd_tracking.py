@@ -19,8 +19,10 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
         format_comparison_table,
         format_interval_table,
         format_run_table,
+        frame_tables_of_runs,
         perceive_run,
         plot_trajectories,
+        write_csv,
         write_json,
     )
     from perception.sensors import get_sensor
@@ -72,6 +74,10 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
         write_json(args.json, results, meta={"data": os.fspath(args.data), "sensor": info["sensor"],
                                              "split": args.split, "runs": len(runs)})
         print(f"wrote {args.json}")
+    if args.frames_csv:
+        columns = frame_tables_of_runs(results, runs, name="tracker")
+        write_csv(args.frames_csv, columns)
+        print(f"wrote {args.frames_csv} ({len(columns['frame'])} truth frames: one row per frame and tracker)")
     if args.plots:
         for name, res in results.items():
             path = plot_trajectories(res, os.path.join(args.plots, f"trajectories_{name}.png"),
@@ -98,6 +104,9 @@ def register(groups) -> None:
     p.add_argument("--max-runs", type=int, default=None)
     p.add_argument("--json", help="write the metrics as JSON (atomic)")
     p.add_argument("--plots", help="directory for trajectory PNGs (paper Fig. 12 style)")
+    p.add_argument("--frames-csv", metavar="PATH",
+                   help="write every ground-truth frame of every tracker as a CSV row: matched or not, the errors, "
+                        "the car's detections in the recorded frame (`perception.evaluation.frame_tables_of_runs`)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_eval_tracker)
     b = groups.bench.add_parser("tracking", help="IMM-EOT update time per frame vs StandardTracker and DBSCAN")

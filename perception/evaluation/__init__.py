@@ -30,6 +30,7 @@ from perception.evaluation.runs import (
                                            RunEgoMotion,
                                            ego_motion_of_run,
                                            frame_table_of_runs,
+                                           frame_tables_of_runs,
                                            perceive_run,
                                            perceive_runs,
                                            run_label,
@@ -45,7 +46,7 @@ from perception.evaluation.tables import (
 __all__ = [
     "DEFAULT_GATE_M", "HEADING_MODES", "INTERVALS", "METRICS_FORMAT", "METRICS_FORMAT_VERSION",
     "Accumulator", "EvaluationResult", "FrameMatch", "Metrics", "RunEgoMotion", "RunSequence",
-    "ego_motion_of_run", "evaluate_sequences", "frame_table_of_runs", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
+    "ego_motion_of_run", "evaluate_sequences", "frame_table_of_runs", "frame_tables_of_runs", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
     "heading_error", "match_frame", "perceive_run", "perceive_runs", "plot_trajectories", "read_json", "run_label",
     "truths_from_run", "write_csv", "write_json",
 ]

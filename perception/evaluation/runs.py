@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -10,8 +10,8 @@ from perception.datasets.h5 import Run
 from perception.evaluation.metrics import MPS_TO_KMH, EvaluationResult, RunSequence
 from perception.types import Part, Perceiver, VehicleState
 
-__all__ = ["RunEgoMotion", "ego_motion_of_run", "frame_table_of_runs", "perceive_run", "perceive_runs", "run_label",
-           "truths_from_run"]
+__all__ = ["RunEgoMotion", "ego_motion_of_run", "frame_table_of_runs", "frame_tables_of_runs", "perceive_run",
+           "perceive_runs", "run_label", "truths_from_run"]
 
 
 def ego_motion_of_run(run: Run) -> np.ndarray | None:
@@ -80,6 +80,18 @@ def frame_table_of_runs(result: EvaluationResult, runs: Iterable[Run]) -> dict[s
         mine = pc.object_id == object_id
         car[i], wheel[i] = int(mine.sum()), int((mine & (pc.part == int(Part.WHEEL))).sum())
     return {**table, "car_detections": car, "wheel_detections": wheel}
+
+
+def frame_tables_of_runs(results: Mapping[str, EvaluationResult], runs: Sequence[Run],
+                         name: str = "result") -> dict[str, np.ndarray]:
+    """`frame_table_of_runs` of several results, one after the other, with a first column `name` holding each
+    result's key (a tracker, a detector's database): one table for `io.write_csv`."""
+    if not results:
+        raise ValueError("results must name at least one EvaluationResult")
+    tables = [(key, frame_table_of_runs(res, runs)) for key, res in results.items()]
+    out = {name: np.concatenate([np.full(len(t["frame"]), key, dtype=object) for key, t in tables])}
+    out.update({k: np.concatenate([t[k] for _, t in tables]) for k in tables[0][1]})
+    return out
 
 
 def run_label(run: Run) -> str:

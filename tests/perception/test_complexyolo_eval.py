@@ -190,3 +190,16 @@ def test_recorded_ego_motion_compensates_the_doppler():
     ref_xy = [(e.x, e.y) for f in ref_seq[0].estimates for e in f]
     raw_xy = [(e.x, e.y) for f in raw_seq[0].estimates for e in f]
     assert len(raw_xy) != len(ref_xy) or np.abs(np.subtract(raw_xy, ref_xy)).max() > 0.01
+
+
+def test_frame_tables_need_the_runs_evaluated_and_a_result(dataset, tmp_path):
+    from perception.evaluation import frame_table_of_runs, frame_tables_of_runs
+
+    runs = read_runs(dataset, "test")
+    res, _ = evaluate_detector(ComplexYOLODetector.from_checkpoint(_checkpoint(tmp_path / "n.pt", 0.999999)), runs)
+    with pytest.raises(ValueError, match="not among the runs"):
+        frame_table_of_runs(res, runs[:1])
+    with pytest.raises(ValueError, match="at least one"):
+        frame_tables_of_runs({}, runs)
+    both = frame_tables_of_runs({"a": res, "b": res}, runs, name="who")
+    assert list(both)[0] == "who" and list(both["who"]) == ["a"] * 6 + ["b"] * 6

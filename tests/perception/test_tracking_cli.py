@@ -17,8 +17,9 @@ def dataset(tmp_path_factory):
 
 def test_eval_tracker_prints_tables_and_writes_json_and_plots(dataset, tmp_path, capsys):
     out = tmp_path / "m.json"
+    rows_csv = tmp_path / "frames.csv"
     rc = main(["eval-tracker", "--data", str(dataset), "--tracker", "both", "--json", str(out),
-               "--plots", str(tmp_path / "plots"), "--no-progress"])
+               "--plots", str(tmp_path / "plots"), "--no-progress", "--frames-csv", str(rows_csv)])
     assert rc == 0
     text = capsys.readouterr().out
     for needle in ("I1 >= 12 m", "5 <= I2 < 12 m", "I3 < 5 m", "Table II", "Table V", "imm-eot", "standard"):
@@ -28,6 +29,15 @@ def test_eval_tracker_prints_tables_and_writes_json_and_plots(dataset, tmp_path,
     assert set(data["results"]) == {"standard", "imm-eot"}
     assert len(data["results"]["imm-eot"]["runs"]) == 3
     assert (tmp_path / "plots" / "trajectories_imm-eot.png").read_bytes()[:4] == b"\x89PNG"
+    import csv
+
+    with open(rows_csv, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for name in ("standard", "imm-eot"):
+        mine = [r for r in rows if r["tracker"] == name]
+        total = data["results"][name]["total"]["Total"]
+        assert len(mine) == total["frames"] and sum(r["matched"] == "False" for r in mine) == total["fn"]
+    assert all(int(r["car_detections"]) >= 0 for r in rows) and any(int(r["car_detections"]) > 0 for r in rows)
 
 
 def test_eval_tracker_rejects_bad_arguments(tmp_path):
