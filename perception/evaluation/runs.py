@@ -89,6 +89,8 @@ def frame_tables_of_runs(results: Mapping[str, EvaluationResult], runs: Sequence
     if not results:
         raise ValueError("results must name at least one EvaluationResult")
     tables = [(key, frame_table_of_runs(res, runs)) for key, res in results.items()]
+    if name in tables[0][1]:
+        raise ValueError(f"name must not be one of the table's columns {list(tables[0][1])}, got {name!r}")
     out = {name: np.concatenate([np.full(len(t["frame"]), key, dtype=object) for key, t in tables])}
     out.update({k: np.concatenate([t[k] for _, t in tables]) for k in tables[0][1]})
     return out

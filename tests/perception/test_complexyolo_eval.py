@@ -201,5 +201,7 @@ def test_frame_tables_need_the_runs_evaluated_and_a_result(dataset, tmp_path):
         frame_table_of_runs(res, runs[:1])
     with pytest.raises(ValueError, match="at least one"):
         frame_tables_of_runs({}, runs)
+    with pytest.raises(ValueError, match="name must not be"):
+        frame_tables_of_runs({"a": res}, runs, name="frame")
     both = frame_tables_of_runs({"a": res, "b": res}, runs, name="who")
     assert list(both)[0] == "who" and list(both["who"]) == ["a"] * 6 + ["b"] * 6
