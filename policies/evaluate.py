@@ -14,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 import precrash_env  # noqa: F401  (registers the ids)
+from perception.evaluation.io import new_file_mode
 
 RESULTS_FORMAT = "precrash-evaluation/1"
 
@@ -141,6 +142,7 @@ def write_json_atomic(path: str, payload: dict) -> None:
     os.makedirs(directory, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".json")
     try:
+        os.fchmod(fd, new_file_mode())  # open()'s permissions, not mkstemp's 0600
         with os.fdopen(fd, "w") as fh:
             json.dump(payload, fh, indent=1, default=_json_default)
             fh.flush()

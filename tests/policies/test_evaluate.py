@@ -214,3 +214,15 @@ def test_cli_unknown_env():
 def test_cli_unknown_policy():
     with pytest.raises(SystemExit):
         main(["evaluate", "--policy", "nope", "--episodes", "1", "--no-progress"])
+
+
+def test_write_json_atomic_gives_the_permissions_of_a_new_file(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        write_json_atomic(str(tmp_path / "r.json"), {"a": 1})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "r.json").stat().st_mode) == 0o644  # mkstemp alone gives 0o600
