@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -14,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 import precrash_env  # noqa: F401  (registers the ids)
-from perception.evaluation.io import new_file_mode
+from perception.evaluation.io import write_text_atomic
 
 RESULTS_FORMAT = "precrash-evaluation/1"
 
@@ -137,20 +135,9 @@ def format_summary(env_id: str, s: Summary) -> str:
 
 
 def write_json_atomic(path: str, payload: dict) -> None:
-    """Write JSON via a temporary file and rename, so an interruption leaves no half file."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".json")
-    try:
-        os.fchmod(fd, new_file_mode())  # open()'s permissions, not mkstemp's 0600
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=1, default=_json_default)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    """Write JSON via a temporary file and rename, so an interruption leaves no half file
+    (`perception.evaluation.io.write_text_atomic`)."""
+    write_text_atomic(path, lambda fh: json.dump(payload, fh, indent=1, default=_json_default))
 
 
 def _json_default(o: Any) -> Any:

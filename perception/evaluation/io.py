@@ -14,7 +14,8 @@ from typing import Any, TextIO
 
 from perception.evaluation.metrics import EvaluationResult
 
-__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "read_json", "write_csv", "write_json"]
+__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "new_file_mode", "read_json", "write_csv", "write_json",
+           "write_text_atomic"]
 
 METRICS_FORMAT = "precrash-evaluation-metrics"
 METRICS_FORMAT_VERSION = 1
@@ -44,9 +45,10 @@ def new_file_mode() -> int:
     return 0o666 & ~umask
 
 
-def _atomic_text(path: str | os.PathLike[str], write: Callable[[TextIO], object]) -> Path:
-    """Call write(file) on a temporary file beside `path`, fsync it and move it onto `path`: a reader sees the
-    old file or the whole new one, never a part."""
+def write_text_atomic(path: str | os.PathLike[str], write: Callable[[TextIO], object]) -> Path:
+    """Call write(file) on a temporary text file beside `path` (with `new_file_mode`'s permissions), fsync it
+    and move it onto `path`: a reader sees the old file or the whole new one, never a part; returns the path.
+    The home of the package's atomic text writers (JSON and CSV results here, `policies.evaluate`'s JSON)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -89,7 +91,7 @@ def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Any]) -> Path:
         out.writerow(names)
         out.writerows(zip(*([_csv_cell(v) for v in values] for values in columns.values())))
 
-    return _atomic_text(path, write)
+    return write_text_atomic(path, write)
 
 
 def write_json(path: str | os.PathLike[str], results: EvaluationResult | Mapping[str, EvaluationResult],
@@ -101,7 +103,7 @@ def write_json(path: str | os.PathLike[str], results: EvaluationResult | Mapping
         raise TypeError("results must be an EvaluationResult or a mapping of names to EvaluationResult")
     payload = {"format": METRICS_FORMAT, "format_version": METRICS_FORMAT_VERSION, "meta": dict(meta or {}),
                "results": {name: r.to_dict() for name, r in results.items()}}
-    return _atomic_text(path, lambda fh: json.dump(_clean(payload), fh, indent=1, allow_nan=False))
+    return write_text_atomic(path, lambda fh: json.dump(_clean(payload), fh, indent=1, allow_nan=False))
 
 
 def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
