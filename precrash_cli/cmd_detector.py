@@ -56,10 +56,12 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     from perception.complexyolo.detector import ComplexYOLODetector
     from perception.complexyolo.evaluate import (
         evaluate_detector,
+        format_operating_curve,
         format_paper_table_ii,
         format_paper_table_iii,
         format_paper_table_iv,
         format_table_iv,
+        operating_curve,
         restrict,
     )
     from perception.datasets.h5 import DatasetError, open_info, read_runs
@@ -163,6 +165,17 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         print(f"NativeDB-RGB-model (trained and run with DIL-{det.dilation}): RMSE x {t.rmse_x:.3f} m, "
               f"y {t.rmse_y:.3f} m, heading {t.rmse_heading_deg:.2f} deg, speed {t.rmse_speed_kmh:.2f} km/h, "
               f"FN {t.fn}/{t.frames} ({100 * t.fn_rate:.2f} %), FP {t.fp}")
+    curves = {}
+    if args.operating_curve:
+        try:
+            for (v, d) in results:
+                curves[f"{_VARIANT_DB[v]}-DIL-{d}"] = operating_curve(make(v, d), runs, args.operating_curve, args.gate)
+            if nodil is not None:
+                det = ComplexYOLODetector.from_checkpoint(args.nodil_checkpoint, variant="native", sensor=sensor,
+                                                          detect=detect)
+                curves["NativeDB-RGB-model"] = operating_curve(det, runs, args.operating_curve, args.gate)
+        except ValueError as err:
+            raise SystemExit(f"{name}: --operating-curve: {err}") from None
     main_key = ("native" if "native" in variants else variants[0], trained if trained in dilations else dilations[0])
     print()
     print(format_run_table(results[main_key], title=f"Table II (ours: {_VARIANT_DB[main_key[0]]}-DIL-{main_key[1]}, "
@@ -201,6 +214,10 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         print("Table IV (ours): no overlap runs in this data")
     print()
     print(format_paper_table_iv())
+    if curves:
+        print()
+        print(format_operating_curve(curves, "Operating curve (ours): false negatives and boxes without a car "
+                                             "against the score threshold"))
     if args.json:
         meta = {"data": str(args.data), "split": args.split, "runs": len(runs), "frames": n_frames,
                 "sensor": info["sensor"], "fidelity": info["fidelity"], "trained_dilation": trained,
@@ -210,6 +227,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         out.update({f"{k}-overlap": r for k, r in t4.items()})
         if nodil is not None:
             out["NativeDB-RGB-model"] = nodil[0]
+        out.update({f"{k}-score-{t:g}": r for k, curve in curves.items() for t, r in curve.items()})
         write_json(args.json, out, meta=meta)
         print(f"wrote {args.json}")
     if args.frames_csv:
@@ -372,6 +390,10 @@ def register(groups) -> None:
                    help="also write every ground-truth frame of every database evaluated as a CSV row: matched or "
                         "not, the errors, and the car's detections and wheel detections in the recorded frame "
                         "(`perception.evaluation.frame_tables_of_runs`), for failure analysis")
+    e.add_argument("--operating-curve", type=float, nargs="+", metavar="SCORE",
+                   help="also print FN per interval and the boxes without a car at each of these score thresholds, "
+                        "for every database (`perception.complexyolo.evaluate.operating_curve`; one more detector "
+                        "pass each; one view only)")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)
 

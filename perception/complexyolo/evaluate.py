@@ -18,8 +18,10 @@ Rules (the shared `perception.evaluation` module does the matching and the metri
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable, Sequence
+import numbers
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -37,8 +39,8 @@ from perception.evaluation import (
 )
 
 __all__ = ["PAPER_TABLE_II", "PAPER_TABLE_III", "PAPER_TABLE_IV", "detect_run", "evaluate_detector",
-           "format_paper_table_ii", "format_paper_table_iii", "format_paper_table_iv", "format_table_iv",
-           "restrict"]
+           "format_operating_curve", "format_paper_table_ii", "format_paper_table_iii", "format_paper_table_iv",
+           "format_table_iv", "operating_curve", "restrict"]
 
 # Paper (RDL, real radar), Table II: scenario, variant, RMSE x m, y m, psi deg, v km/h
 PAPER_TABLE_II = (
@@ -107,6 +109,56 @@ def evaluate_detector(detector: ComplexYOLODetector, runs: Sequence[Run], gate: 
         if on_run is not None:
             on_run(i)
     return evaluate_sequences(seqs, gate=gate), seqs
+
+
+def operating_curve(detector: ComplexYOLODetector, runs: Sequence[Run], thresholds: Sequence[float],
+                    gate: float = DEFAULT_GATE_M) -> dict[float, EvaluationResult]:
+    """{score threshold: evaluation} of `detector` on `runs` at each of `thresholds` (module rules), ascending.
+
+    The detector runs once, its threshold lowered to the smallest one, and each frame's boxes are then cut at
+    each threshold. With one view that is the evaluation a detector of that threshold gives: a box's fate
+    depends on itself (heading fix, speed, refiner) and on better-scored boxes only (the best
+    `max_candidates`, NMS, the ghost filter). Merged views are refused: a view's box joins a merge from its
+    own score, so a cut merge is not the merge of a higher threshold."""
+    if not isinstance(detector, ComplexYOLODetector):
+        raise TypeError(f"detector must be a ComplexYOLODetector, got {type(detector).__name__}")
+    given = thresholds
+    if isinstance(thresholds, (str, bytes)) or not isinstance(thresholds, Sequence):
+        raise ValueError(f"thresholds must be a sequence of scores in (0, 1), got {given!r}")
+    if not thresholds or not all(isinstance(t, numbers.Real) and not isinstance(t, bool) and 0.0 < t < 1.0
+                                 for t in thresholds) or len(set(thresholds)) < len(thresholds):
+        raise ValueError(f"thresholds must be distinct scores in (0, 1), got {given!r}")
+    if len(detector.detect.views()) > 1 or detector.detect.mirror_tta_near is not None:
+        raise ValueError("operating_curve needs a one-view detector (mirror_tta, rotation_tta_deg and "
+                         "mirror_tta_near off): cutting merged views at a score is not a merge at that score")
+    levels = sorted(float(t) for t in thresholds)
+    kept = detector.detect
+    detector.detect = dataclasses.replace(kept, score_threshold=levels[0])
+    try:
+        _, seqs = evaluate_detector(detector, runs, gate=gate)
+    finally:
+        detector.detect = kept
+    return {t: evaluate_sequences([dataclasses.replace(s, estimates=[[e for e in frame if e.score >= t]
+                                                                      for frame in s.estimates]) for s in seqs],
+                                  gate=gate) for t in levels}
+
+
+def format_operating_curve(curves: Mapping[str, Mapping[float, EvaluationResult]], title: str) -> str:
+    """Per database and score threshold: FN (count, % of the truth frames) per interval, and the boxes without
+    a car (FP) over all intervals."""
+    sub = f"{'FN':>5s} {'FN%':>6s}"
+    lw = max(12, *(len(k) for k in curves)) if curves else 12
+    lines = [title, f"{'':{lw}s} {'score':>5s} | " + " | ".join(f"{g:^{len(sub)}s}" for g in _GROUPS) + " |    FP",
+             f"{'':{lw}s} {'>=':>5s} | " + " | ".join(sub for _ in _GROUPS) + " |"]
+    lines.append("-" * len(lines[1]))
+    for name, curve in curves.items():
+        for t, res in curve.items():
+            groups = res.by_interval().values()
+            lines.append(f"{name:{lw}s} {t:5.2f} | " + " | ".join(
+                f"{m.fn:5d} {_n(100 * m.fn_rate if m.frames else math.nan, 6, 2)}" for m in groups)
+                + f" | {res.total().fp:5d}")
+            name = ""
+    return "\n".join(lines)
 
 
 def restrict(sequences: Sequence[RunSequence], family: str, gate: float = DEFAULT_GATE_M) -> EvaluationResult | None:

@@ -205,3 +205,80 @@ def test_frame_tables_need_the_runs_evaluated_and_a_result(dataset, tmp_path):
         frame_tables_of_runs({"a": res}, runs, name="frame")
     both = frame_tables_of_runs({"a": res, "b": res}, runs, name="who")
     assert list(both)[0] == "who" and list(both["who"]) == ["a"] * 6 + ["b"] * 6
+
+
+@pytest.fixture(scope="module")
+def beside_runs():
+    """Three runs of a car passing beside the sensor, out of its view at the end: scores from 0.01 to 1
+    for the shipped weights."""
+    sim = RadarSimulator(RDL, fidelity="detection", seed=0)
+    runs = []
+    for rid, (y, xs) in enumerate(((3.5, (3.0, 1.5, 0.5, -0.5)), (-4.0, (2.5, 1.0, 0.0, -1.0)),
+                                   (12.0, (4.0, 2.0, 0.0, -2.0)))):
+        frames, states = [], []
+        for i, x in enumerate(xs):
+            target = VehicleTarget(x=x, y=y, heading=math.pi, speed=5.0, object_id=1)
+            frames.append(sim.scan([target], t=0.05 * i))
+            states.append(VehicleState(x, y, math.pi, 5.0, target.length, target.width))
+        truth, valid = truth_from_states(states)
+        runs.append(Run(rid, "passing", rid, {}, "test", np.array([f.t for f in frames]), frames, truth, valid))
+    return runs
+
+
+def test_operating_curve_is_the_evaluation_at_each_threshold(beside_runs):
+    import dataclasses
+
+    from perception.complexyolo.evaluate import format_operating_curve, operating_curve
+
+    det = ComplexYOLODetector.from_pretrained("rdl", variant="chassis")  # a seeded variant, the box refiner on
+    low = dataclasses.replace(det.detect, score_threshold=0.01)
+    det.detect = low
+    levels = (0.9, 0.05, 0.3, 0.6)
+    curve = operating_curve(det, beside_runs, levels)
+    assert list(curve) == sorted(levels) and det.detect == low  # ascending; the detector as it was
+    fns = []
+    for t, res in curve.items():
+        ref_det = ComplexYOLODetector.from_pretrained("rdl", variant="chassis",
+                                                      detect=dataclasses.replace(low, score_threshold=t))
+        ref, _ = evaluate_detector(ref_det, beside_runs)
+        for a, b in zip([res.total(), *res.by_interval().values()], [ref.total(), *ref.by_interval().values()]):
+            assert (a.frames, a.matched, a.fn, a.fp) == (b.frames, b.matched, b.fn, b.fp)
+            assert (a.rmse_x, a.rmse_y, a.rmse_heading_deg, a.rmse_speed_kmh) == pytest.approx(
+                (b.rmse_x, b.rmse_y, b.rmse_heading_deg, b.rmse_speed_kmh), rel=1e-6, nan_ok=True)
+        fns.append(res.total().fn)
+    assert fns == sorted(fns) and fns[0] < fns[-1]  # more misses the higher the cut
+    text = format_operating_curve({"ChassisDB-DIL-3": curve}, "curve")
+    assert text.count("\n") == 3 + len(levels) and "ChassisDB-DIL-3  0.05 |" in text and "\n                 0.30 |" in text
+
+
+def test_operating_curve_refuses_merged_views_and_bad_thresholds(dataset):
+    import dataclasses
+
+    from perception.complexyolo.evaluate import operating_curve
+
+    runs = read_runs(dataset, "test")
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    for bad in ((), (0.0, 0.5), (0.5, 1.0), (0.2, 0.2), "0.3", (True,), 0.3):
+        with pytest.raises(ValueError, match="thresholds"):
+            operating_curve(det, runs, bad)
+    for views in ({"mirror_tta": True}, {"rotation_tta_deg": (3.0,)}, {"mirror_tta_near": (6.0, 45.0)}):
+        det.detect = dataclasses.replace(DetectConfig(), **views)
+        with pytest.raises(ValueError, match="one-view"):
+            operating_curve(det, runs, (0.3,))
+    with pytest.raises(TypeError, match="ComplexYOLODetector"):
+        operating_curve(object(), runs, (0.3,))
+
+
+def test_cli_operating_curve(dataset, tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--variant", "native", "chassis",
+                 "--operating-curve", "0.1", "0.3", "0.6", "--threads", "1", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Operating curve (ours)" in text and "ChassisDB-DIL-3  0.10 |" in text
+    results = json.loads(out.read_text())["results"]
+    # the curve's point at the detector's own threshold is the main evaluation
+    assert results["NativeDB-DIL-3-score-0.3"]["total"] == results["NativeDB-DIL-3"]["total"]
+    assert {"ChassisDB-DIL-3-score-0.1", "ChassisDB-DIL-3-score-0.6"} <= set(results)
+    with pytest.raises(SystemExit, match="one-view"):
+        main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--mirror-tta",
+              "--operating-curve", "0.3", "--threads", "1"])
