@@ -67,6 +67,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     from perception.datasets.h5 import DatasetError, open_info, read_runs
     from perception.evaluation import (
         evaluate_sequences,
+        format_bootstrap,
         format_interval_table,
         format_run_table,
         frame_tables_of_runs,
@@ -79,6 +80,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     if (args.checkpoint is None) == (args.pretrained is None):
         raise SystemExit(f"{name}: give exactly one of --checkpoint PATH or --pretrained rdl|srr")
     _set_threads(args, name)
+    if args.bootstrap is not None and args.bootstrap < 10:
+        raise SystemExit(f"{name}: --bootstrap must be >= 10 resamples, got {args.bootstrap}")
     if any(d < 1 or d % 2 == 0 for d in args.dilation or []):
         raise SystemExit(f"{name}: --dilation values must be odd integers >= 1, got {args.dilation}")
     try:
@@ -214,6 +217,13 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         print("Table IV (ours): no overlap runs in this data")
     print()
     print(format_paper_table_iv())
+    if args.bootstrap:
+        named = {f"{_VARIANT_DB[v]}-DIL-{d}": r for (v, d), r in results.items()}
+        if nodil is not None:
+            named["NativeDB-RGB-model"] = nodil[0]
+        ref = f"{_VARIANT_DB[main_key[0]]}-DIL-{main_key[1]}"
+        print()
+        print(format_bootstrap(named, n=args.bootstrap, reference=ref if len(named) > 1 else None))
     if curves:
         print()
         print(format_operating_curve(curves, "Operating curve (ours): false negatives and boxes without a car "
@@ -394,6 +404,10 @@ def register(groups) -> None:
                    help="also print FN per interval and the boxes without a car at each of these score thresholds, "
                         "for every database (`perception.complexyolo.evaluate.operating_curve`; one more detector "
                         "pass each; one view only)")
+    e.add_argument("--bootstrap", type=int, metavar="N",
+                   help="also print 95 %% intervals of every metric from N resamples of the runs, and the paired "
+                        "differences of the other databases against the native one (`perception.evaluation."
+                        "bootstrap`; e.g. 2000)")
     e.add_argument("--threads", type=int, help="torch threads")
     e.set_defaults(func=cmd_eval_detector)
 

@@ -16,6 +16,7 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
     from perception.evaluation import (
         RunEgoMotion,
         evaluate_sequences,
+        format_bootstrap,
         format_comparison_table,
         format_interval_table,
         format_run_table,
@@ -32,6 +33,8 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
         raise SystemExit(f"--data: no such file {args.data!r} (record one with `precrash record`)")
     if args.gate <= 0:
         raise SystemExit(f"--gate must be > 0 m, got {args.gate}")
+    if args.bootstrap is not None and args.bootstrap < 10:
+        raise SystemExit(f"--bootstrap must be >= 10 resamples, got {args.bootstrap}")
     info = open_info(args.data)
     sensor = get_sensor(info["sensor"])
     names = list(TRACKERS) if args.tracker == "both" else [args.tracker]
@@ -70,6 +73,9 @@ def cmd_eval_tracker(args: argparse.Namespace) -> int:
         med = sorted(settle)[len(settle) // 2] if settle else None
         print(f"{name}: once initialised RMSE x {init.rmse_x:.2f} m, y {init.rmse_y:.2f} m; "
               f"median settling {med} frames; {timing[name] * 1e3:.2f} ms per frame")
+    if args.bootstrap:
+        print()
+        print(format_bootstrap(results, n=args.bootstrap, reference=names[0] if len(names) > 1 else None))
     if args.json:
         write_json(args.json, results, meta={"data": os.fspath(args.data), "sensor": info["sensor"],
                                              "split": args.split, "runs": len(runs)})
@@ -107,6 +113,9 @@ def register(groups) -> None:
     p.add_argument("--frames-csv", metavar="PATH",
                    help="write every ground-truth frame of every tracker as a CSV row: matched or not, the errors, "
                         "the car's detections in the recorded frame (`perception.evaluation.frame_tables_of_runs`)")
+    p.add_argument("--bootstrap", type=int, metavar="N",
+                   help="also print 95 %% intervals of every metric from N resamples of the runs, and the paired "
+                        "differences of the trackers (`perception.evaluation.bootstrap`; e.g. 2000)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_eval_tracker)
     b = groups.bench.add_parser("tracking", help="IMM-EOT update time per frame vs StandardTracker and DBSCAN")

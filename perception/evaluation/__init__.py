@@ -3,10 +3,17 @@
 Matching (`match_frame`), RMSE of x, y, heading and speed and false negatives by distance
 interval, per run and per scenario family (`Accumulator`, `evaluate_sequences`), tables
 shaped like the paper's Tables II / III / V (`format_table` and friends), JSON
-(`write_json`, atomic) and Fig. 12-like trajectory plots (`plot_trajectories`). The exact
+(`write_json`, atomic), Fig. 12-like trajectory plots (`plot_trajectories`) and intervals from the
+bootstrap over runs (`bootstrap`, `paired_difference`). The exact
 definitions are in `perception.evaluation.metrics` and `.matching`.
 """
 
+from perception.evaluation.bootstrap import (
+                                           BOOTSTRAP_METRICS,
+                                           bootstrap,
+                                           format_bootstrap,
+                                           paired_difference,
+)
 from perception.evaluation.io import (
                                            METRICS_FORMAT,
                                            METRICS_FORMAT_VERSION,
@@ -44,9 +51,9 @@ from perception.evaluation.tables import (
 )
 
 __all__ = [
-    "DEFAULT_GATE_M", "HEADING_MODES", "INTERVALS", "METRICS_FORMAT", "METRICS_FORMAT_VERSION",
+    "BOOTSTRAP_METRICS", "DEFAULT_GATE_M", "HEADING_MODES", "INTERVALS", "METRICS_FORMAT", "METRICS_FORMAT_VERSION",
     "Accumulator", "EvaluationResult", "FrameMatch", "Metrics", "RunEgoMotion", "RunSequence",
-    "ego_motion_of_run", "evaluate_sequences", "frame_table_of_runs", "frame_tables_of_runs", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
-    "heading_error", "match_frame", "perceive_run", "perceive_runs", "plot_trajectories", "read_json", "run_label",
+    "bootstrap", "ego_motion_of_run", "evaluate_sequences", "format_bootstrap", "frame_table_of_runs", "frame_tables_of_runs", "format_comparison_table", "format_interval_table", "format_run_table", "format_table",
+    "heading_error", "match_frame", "paired_difference", "perceive_run", "perceive_runs", "plot_trajectories", "read_json", "run_label",
     "truths_from_run", "write_csv", "write_json",
 ]

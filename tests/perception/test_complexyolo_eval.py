@@ -272,13 +272,18 @@ def test_operating_curve_refuses_merged_views_and_bad_thresholds(dataset):
 def test_cli_operating_curve(dataset, tmp_path, capsys):
     out = tmp_path / "m.json"
     assert main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--variant", "native", "chassis",
-                 "--operating-curve", "0.1", "0.3", "0.6", "--threads", "1", "--json", str(out)]) == 0
+                 "--operating-curve", "0.1", "0.3", "0.6", "--threads", "1", "--json", str(out),
+                 "--bootstrap", "50"]) == 0
     text = capsys.readouterr().out
     assert "Operating curve (ours)" in text and "ChassisDB-DIL-3  0.10 |" in text
+    assert "Bootstrap over runs (95 % intervals, 50 resamples" in text
+    assert "Paired differences against NativeDB-DIL-3" in text
     results = json.loads(out.read_text())["results"]
     # the curve's point at the detector's own threshold is the main evaluation
     assert results["NativeDB-DIL-3-score-0.3"]["total"] == results["NativeDB-DIL-3"]["total"]
     assert {"ChassisDB-DIL-3-score-0.1", "ChassisDB-DIL-3-score-0.6"} <= set(results)
+    with pytest.raises(SystemExit, match="--bootstrap"):
+        main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--bootstrap", "3"])
     with pytest.raises(SystemExit, match="one-view"):
         main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--mirror-tta",
               "--operating-curve", "0.3", "--threads", "1"])

@@ -19,10 +19,12 @@ def test_eval_tracker_prints_tables_and_writes_json_and_plots(dataset, tmp_path,
     out = tmp_path / "m.json"
     rows_csv = tmp_path / "frames.csv"
     rc = main(["eval-tracker", "--data", str(dataset), "--tracker", "both", "--json", str(out),
-               "--plots", str(tmp_path / "plots"), "--no-progress", "--frames-csv", str(rows_csv)])
+               "--plots", str(tmp_path / "plots"), "--no-progress", "--frames-csv", str(rows_csv),
+               "--bootstrap", "50"])
     assert rc == 0
     text = capsys.readouterr().out
-    for needle in ("I1 >= 12 m", "5 <= I2 < 12 m", "I3 < 5 m", "Table II", "Table V", "imm-eot", "standard"):
+    for needle in ("I1 >= 12 m", "5 <= I2 < 12 m", "I3 < 5 m", "Table II", "Table V", "imm-eot", "standard",
+                   "Bootstrap over runs (95 % intervals, 50 resamples", "Paired differences against standard"):
         assert needle in text
     data = json.loads(out.read_text())
     assert data["format"] == "precrash-evaluation-metrics"
@@ -43,6 +45,8 @@ def test_eval_tracker_prints_tables_and_writes_json_and_plots(dataset, tmp_path,
 def test_eval_tracker_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit, match="no such file"):
         main(["eval-tracker", "--data", str(tmp_path / "missing.h5")])
+    with pytest.raises(SystemExit, match="--bootstrap"):
+        main(["eval-tracker", "--data", __file__, "--bootstrap", "5"])
 
 
 def test_bench_tracking_prints_medians(capsys):
