@@ -1,5 +1,6 @@
 """Micro-Doppler analysis (paper, section II-C/D): velocity-profile RANSAC, wheel extraction,
-the chassis velocity algorithm and the database variants Native / Wheel / WheelExt / Chassis.
+the chassis velocity algorithm and the database variants Native / Wheel / WheelExt / Chassis
+(and `SparseBody`: any of them on a car body that returns fewer points).
 
 Model. Every point of a rigid body moving at (vx, vy) relative to a radar is seen at the
 radial velocity (positive receding, ISO 8855, azimuth positive left)
@@ -45,9 +46,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from perception.sensors import RadarSensor
-from perception.types import PointCloud
+from perception.types import Part, PointCloud
 
 __all__ = [
+    "SparseBody",
     "VARIANTS",
     "VelocityProfile",
     "WheelConfig",
@@ -60,6 +62,7 @@ __all__ = [
     "make_variant",
     "ransac_iterations",
     "ransac_velocity_profile",
+    "thin_body",
 ]
 
 VARIANTS = ("native", "wheel", "wheelext", "chassis")
@@ -691,3 +694,56 @@ def make_variant(
     data["doppler"] = chassis_velocity(pc, ext, bin_width)
     return PointCloud(data, pc.t)
 
+
+
+def _check_keep(keep: float) -> None:
+    if isinstance(keep, bool) or not isinstance(keep, numbers.Real) or not 0.0 <= keep <= 1.0:
+        raise ValueError(f"keep must be a fraction in [0, 1], got {keep!r}")
+
+
+def thin_body(pc: PointCloud, keep: float, rng: np.random.Generator) -> PointCloud:
+    """`pc` with each labelled body detection of a target (`Part.BODY`, object_id >= 0) kept with
+    probability `keep` (one uniform draw of `rng` per detection); every other detection stays."""
+    _check_pc(pc)
+    _check_keep(keep)
+    d = pc.data
+    body = (d["object_id"] >= 0) & (d["part"] == Part.BODY)
+    return PointCloud(d[~body | (rng.random(len(d)) < keep)], pc.t)
+
+
+@dataclass(frozen=True)
+class SparseBody:
+    """A database made from a sparser car body: a callable PointCloud -> PointCloud (a detector variant).
+
+    Each labelled body detection of a target (`Part.BODY`, object_id >= 0) is kept with probability
+    `keep`, then the frame becomes `variant` (`make_variant`). The study this serves: how much the
+    wheels' micro-Doppler matters when the body, a smooth and partly specular surface, returns fewer
+    points than the simulation gives it (real near-field data). Wheels, ghosts and clutter are untouched.
+    Reproducible: the draw of a frame depends on `seed`, the frame's time and its size only. Needs the
+    simulator's labels: a frame with detections and none labelled raises ValueError."""
+
+    keep: float
+    variant: str = "native"
+    seed: int = 0
+    sensor: RadarSensor | None = None  # the set-up of multi-sensor clouds (`extract_wheels`)
+
+    def __post_init__(self) -> None:
+        _check_keep(self.keep)
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.sensor is not None and not isinstance(self.sensor, RadarSensor):
+            raise TypeError(f"sensor must be a RadarSensor or None, got {type(self.sensor).__name__}")
+
+    @property
+    def __name__(self) -> str:  # the detector names its variant by it
+        return f"{self.variant}-body{self.keep:g}"
+
+    def __call__(self, pc: PointCloud) -> PointCloud:
+        _check_pc(pc)
+        d = pc.data
+        if len(d) and np.all(d["part"] == Part.UNKNOWN):
+            raise ValueError("SparseBody needs the simulator's part labels; this frame has none (real data?)")
+        rng = np.random.default_rng([self.seed, int(np.float64(pc.t).view(np.uint64)), len(d)])
+        return make_variant(thin_body(pc, self.keep, rng), self.variant, rng=rng, sensor=self.sensor)

@@ -32,7 +32,9 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                                batch_size=args.batch_size, lr=args.lr, seed=args.seed, val_every=args.val_every,
                                val_frames=args.val_frames, train_frames=args.train_frames,
                                lr_schedule=args.lr_schedule, refit_velocity=args.refit_velocity, bf16=args.bf16,
-                               paste_p=args.paste_p, speed_augment=not args.no_speed_augment)
+                               paste_p=args.paste_p, sparse_body_p=args.sparse_body_p,
+                               sparse_body_min_keep=args.sparse_body_min_keep,
+                               speed_augment=not args.no_speed_augment)
         init = None if args.init is None else _weights_path(args.init, "--init")
         data = args.data[0] if len(args.data) == 1 else args.data
         result = train(data, args.out, options, resume=args.resume, progress=not args.no_progress, init=init)
@@ -343,6 +345,11 @@ def register(groups) -> None:
     t.add_argument("--paste-p", type=float, default=0.0,
                    help="probability of pasting the car of another training frame into a frame (multi-car scenes "
                         "from one-car recordings; 0 = off)")
+    t.add_argument("--sparse-body-p", type=float, default=0.0,
+                   help="probability of thinning a training frame's body detections, so the network also learns cars "
+                        "seen mostly by their wheels (perception.microdoppler.thin_body; 0 = off)")
+    t.add_argument("--sparse-body-min-keep", type=float, default=0.1,
+                   help="with --sparse-body-p: the body fraction kept is drawn uniformly from [this, 1]")
     t.add_argument("--no-speed-augment", action="store_true",
                    help="fit the velocity MLP on the recorded speeds only (velocity.SpeedAugmentation is on by default)")
     t.add_argument("--bf16", action="store_true",

@@ -35,3 +35,18 @@ def test_finetune_detector_compares_shipped_and_fine_tuned(tmp_path):
     assert lines[0].startswith("shipped rdl") and lines[1].startswith("fine-tuned")
     assert all("RMSE x" in line and "FN" in line for line in lines)
     assert (tmp_path / "rdl.h5").is_file() and (tmp_path / "ft.best.pt").is_file()
+
+
+def test_sparse_body_near_field_prints_a_row_per_keep_and_threshold(tmp_path):
+    out = _run("examples/sparse_body_near_field.py", "--runs", "2", "--seed", "11000", "--out", str(tmp_path),
+               "--keep", "1", "0", "--thresholds", "0.3", "0.5", "--bootstrap", "50", "--threads", "1")
+    lines = out.splitlines()
+    assert lines[0].startswith("2 runs of ") and (tmp_path / "near.h5").is_file()
+    rows = [line.replace("/", " ").replace("..", " ").split() for line in lines[2:]]
+    assert [(r[0], r[1]) for r in rows] == [("1.00", "0.30"), ("1.00", "0.50"), ("0.00", "0.30"), ("0.00", "0.50")]
+    fn = {(r[0], r[1]): [int(v) for v in r[2:8]] for r in rows}  # native, chassis, wheelext: all / near
+    assert all(float(r[8]) <= float(r[9]) for r in rows)
+    for t in ("0.30", "0.50"):
+        # no body and no wheels leave nothing of the car: more misses than the full native frame
+        assert fn["0.00", t][4] > fn["1.00", t][0]
+        assert all(near <= total for total, near in zip(fn["1.00", t][::2], fn["1.00", t][1::2]))

@@ -13,6 +13,9 @@ consistent (the views of `views`):
 - rotation by a small angle theta about the sensor: (x, y) rotated, azimuth += theta,
   heading += theta; the Doppler is again unchanged (rotation about the sensor keeps
   ranges and radial velocities);
+- sparse body (`perception.microdoppler.thin_body`): each labelled body detection of the frame's cars kept
+  with one probability drawn per frame from [sparse_body_min_keep, 1], so that the network also learns to
+  find a car whose body returns little (from its wheels), as real near-field bodies can;
 - object paste (`paste`, the ground-truth sampling of LiDAR detectors): the car of another
   recorded frame, its detections and box, joins the frame where it overlaps no box; each
   car's detections behind the other's box (seen from the sensor) are dropped. The recorded
@@ -33,6 +36,7 @@ from perception.complexyolo.heading import ego_compensated_frames
 from perception.complexyolo.views import view_boxes, view_cloud, wrap_angle
 from perception.datasets.h5 import open_info, read_runs
 from perception.evaluation.runs import ego_motion_of_run
+from perception.microdoppler import thin_body
 from perception.sensors import get_sensor
 from perception.types import PointCloud
 
@@ -53,9 +57,11 @@ class Augment:
     mirror_p: float = 0.5
     max_rotation_deg: float = 5.0
     paste_p: float = 0.0  # probability of pasting a second recorded car into a frame (`paste`)
+    sparse_body_p: float = 0.0  # probability of thinning a frame's body detections (`thin_body`)
+    sparse_body_min_keep: float = 0.1  # the body fraction kept is uniform in [this, 1]
 
     def __post_init__(self) -> None:
-        for name in ("mirror_p", "paste_p"):
+        for name in ("mirror_p", "paste_p", "sparse_body_p", "sparse_body_min_keep"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if not 0.0 <= self.max_rotation_deg <= 45.0:
@@ -87,12 +93,17 @@ def load_samples(path: str | os.PathLike[str], split: str | None, bev: BEVConfig
 
 def augment(sample: Sample, rng: np.random.Generator, config: Augment = Augment(),
             donors: Sequence[Sample] = ()) -> Sample:
-    """Paste a car from a random one of `donors` (probability `paste_p`; `paste`), then mirror (probability
-    `mirror_p`) and rotate (uniform +-`max_rotation_deg`) a sample."""
+    """Paste a car from a random one of `donors` (probability `paste_p`; `paste`), thin the body detections
+    (probability `sparse_body_p`; `thin_body`), then mirror (probability `mirror_p`) and rotate (uniform
+    +-`max_rotation_deg`) a sample. A draw is taken only for an augmentation that is on, so the draws of the
+    others do not depend on it being there."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator")
     if config.paste_p > 0.0 and len(donors) and rng.random() < config.paste_p:
         sample = paste(sample, donors[int(rng.integers(len(donors)))]) or sample
+    if config.sparse_body_p > 0.0 and rng.random() < config.sparse_body_p:
+        keep = rng.uniform(config.sparse_body_min_keep, 1.0)
+        sample = Sample(thin_body(sample.pc, keep, rng), sample.boxes, sample.speeds, sample.run_id, sample.family)
     mirror = rng.random() < config.mirror_p
     theta = np.radians(rng.uniform(-config.max_rotation_deg, config.max_rotation_deg))
     return Sample(view_cloud(sample.pc, mirror, theta), view_boxes(sample.boxes, mirror, theta), sample.speeds.copy(),

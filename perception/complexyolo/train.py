@@ -90,6 +90,8 @@ class TrainOptions:
     mirror_p: float = 0.5
     max_rotation_deg: float = 5.0
     paste_p: float = 0.0  # probability of pasting a second recorded car into a training frame (data.paste)
+    sparse_body_p: float = 0.0  # probability of thinning a training frame's body detections (data.augment)
+    sparse_body_min_keep: float = 0.1  # the body fraction kept is uniform in [this, 1]
     lr_schedule: str = "constant"  # "constant" | "cosine"
     lr_min_ratio: float = 0.05
     refit_velocity: bool = False  # on resume: refit the velocity MLP on this data's ground truth
@@ -111,7 +113,7 @@ class TrainOptions:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
-        for name in ("mirror_p", "paste_p"):
+        for name in ("mirror_p", "paste_p", "sparse_body_p", "sparse_body_min_keep"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if not 0.0 < self.lr_min_ratio <= 1.0:
@@ -351,7 +353,8 @@ def _train(train_s, test_s, bev, out, options, resume, progress, log, data_id, s
     opt = torch.optim.Adam(model.parameters(), lr=options.lr)
     if ck is not None:
         opt.load_state_dict(ck["train"]["optimizer"])
-    aug = Augment(options.mirror_p, options.max_rotation_deg, options.paste_p)
+    aug = Augment(options.mirror_p, options.max_rotation_deg, options.paste_p, options.sparse_body_p,
+                  options.sparse_body_min_keep)
     weights = LossWeights()
     detect = DetectConfig()
     val_s = _evenly(test_s, options.val_frames)

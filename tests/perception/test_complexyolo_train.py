@@ -270,13 +270,17 @@ def test_cli_train_detector(tmp_path, samples, capsys):
     write_runs(tmp_path / "d.h5", runs, "rdl", "detection")
     out = tmp_path / "ck.pt"
     assert main(["train-detector", "--data", str(tmp_path / "d.h5"), "--epochs", "1", "--out", str(out),
-                 "--batch-size", "4", "--threads", "1", "--no-progress"]) == 0
+                 "--batch-size", "4", "--threads", "1", "--no-progress", "--sparse-body-p", "0.5"]) == 0
     text = capsys.readouterr().out
     assert "validation after epoch 1" in text and "FN" in text
     det = ComplexYOLODetector.from_checkpoint(out)
     assert det.bev == BEVConfig() and det.dilation == 3
+    assert load_checkpoint(out)["train"]["options"]["sparse_body_p"] == 0.5
     with pytest.raises(SystemExit, match="train-detector"):
         main(["train-detector", "--data", str(tmp_path / "nope.h5"), "--epochs", "1", "--out", str(out)])
+    with pytest.raises(SystemExit, match="sparse_body_min_keep"):
+        main(["train-detector", "--data", str(tmp_path / "d.h5"), "--epochs", "1", "--out", str(out),
+              "--sparse-body-min-keep", "2"])
 
 
 def test_batchnorm_folding_keeps_the_outputs():
@@ -478,6 +482,36 @@ def test_paste_adds_the_donor_car_and_applies_occlusion():
         Augment(paste_p=1.5)
     with pytest.raises(ValueError, match="paste_p"):
         TrainOptions(paste_p=-0.1)
+
+
+def test_sparse_body_augmentation_thins_the_body_only_and_keeps_the_box():
+    from perception.complexyolo.data import Augment, augment
+    from perception.types import Part
+
+    base = _one_car(6.0, 3.0, math.pi / 2, 7)
+    body = base.pc.part == Part.BODY
+    assert body.sum() > 20
+    off = Augment(mirror_p=0.0, max_rotation_deg=0.0)
+    thin = Augment(mirror_p=0.0, max_rotation_deg=0.0, sparse_body_p=1.0, sparse_body_min_keep=0.0)
+    ref = augment(base, np.random.default_rng(0), off).pc.data  # the identity view (azimuths recomputed)
+    assert len(ref) == len(base.pc)
+    shares = []
+    for seed in range(40):
+        out = augment(base, np.random.default_rng(seed), thin)
+        np.testing.assert_array_equal(out.boxes, base.boxes)
+        # every other detection stays, in order
+        np.testing.assert_array_equal(out.pc.data[out.pc.part != Part.BODY], ref[~body])
+        shares.append(np.sum(out.pc.part == Part.BODY) / body.sum())
+    # the kept share is uniform in [0, 1]: mean 1/2, sd of the mean of 40 ~ 0.046
+    assert 0.35 < np.mean(shares) < 0.65 and min(shares) < 0.2 and max(shares) > 0.8
+    # with p = 0 no draw is spent: the other augmentations see the same random numbers
+    a = augment(base, np.random.default_rng(9), Augment(sparse_body_p=0.0))
+    b = augment(base, np.random.default_rng(9), Augment())
+    np.testing.assert_array_equal(a.pc.data, b.pc.data)
+    with pytest.raises(ValueError, match="sparse_body_min_keep"):
+        Augment(sparse_body_min_keep=1.5)
+    with pytest.raises(ValueError, match="sparse_body_p"):
+        TrainOptions(sparse_body_p=2.0)
 
 
 def test_cli_refit_velocity_replaces_only_the_velocity_mlp(samples, tmp_path, capsys):

@@ -11,6 +11,7 @@ from scipy.spatial.distance import cdist
 
 from perception.microdoppler import (
     VARIANTS,
+    SparseBody,
     WheelConfig,
     WheelExtraction,
     chassis_velocity,
@@ -20,6 +21,7 @@ from perception.microdoppler import (
     make_variant,
     ransac_iterations,
     ransac_velocity_profile,
+    thin_body,
 )
 from perception.microdoppler_report import edge_sides, interval_index, target_frame
 from perception.radar import RadarSimulator, VehicleTarget
@@ -319,6 +321,50 @@ def test_variants_of_an_empty_frame():
     for v in VARIANTS:
         out = make_variant(e, v)
         assert len(out) == 0 and out.t == 1.5
+
+
+def test_sparse_body_keeps_the_given_share_of_body_points_only():
+    frames = [synthetic_car(seed=s)[0] for s in range(20)]
+    parts = np.concatenate([f.part for f in frames])
+    for f in frames:  # full body: the native frame; no body: every other point stays
+        np.testing.assert_array_equal(SparseBody(1.0)(f).data, f.data)
+        none = SparseBody(0.0)(f)
+        assert not np.any(none.part == Part.BODY)
+        np.testing.assert_array_equal(none.data, f.data[f.part != Part.BODY])
+    kept = np.concatenate([SparseBody(0.3, seed=1)(f).part for f in frames])
+    n_body = int(np.sum(parts == Part.BODY))
+    share = np.sum(kept == Part.BODY) / n_body  # binomial: sd sqrt(0.3 * 0.7 / 2200) ~ 0.01
+    assert n_body == 2200 and 0.26 < share < 0.34
+    assert np.sum(kept != Part.BODY) == np.sum(parts != Part.BODY)
+
+
+def test_sparse_body_is_reproducible_and_thins_before_the_variant():
+    pc = synthetic_car(seed=3)[0]
+    a, b = SparseBody(0.5, seed=2)(pc), SparseBody(0.5, seed=2)(pc)
+    np.testing.assert_array_equal(a.data, b.data)
+    assert not np.array_equal(SparseBody(0.5, seed=3)(pc).data, a.data)
+    later = PointCloud(pc.data, pc.t + 0.05)  # another frame draws again
+    assert not np.array_equal(SparseBody(0.5, seed=2)(later).x, a.x)
+    # the same points thinned, then the database made of them
+    chassis = SparseBody(0.5, "chassis", seed=2)(pc)
+    np.testing.assert_array_equal(chassis.x, a.x)
+    assert np.any(chassis.doppler != a.doppler)
+    assert len(SparseBody(0.5, "wheelext", seed=2)(pc)) < len(a)
+    assert SparseBody(0.2, "chassis").__name__ == "chassis-body0.2"
+
+
+def test_sparse_body_bad_input():
+    for kw, name in (({"keep": 1.5}, "keep"), ({"keep": True}, "keep"), ({"keep": 0.5, "variant": "wheels"},
+                      "variant"), ({"keep": 0.5, "seed": -1}, "seed")):
+        with pytest.raises(ValueError, match=name):
+            SparseBody(**kw)
+    with pytest.raises(ValueError, match="labels"):
+        SparseBody(0.5)(synthetic_car(seed=0, labels=False)[0])
+    assert len(SparseBody(0.5)(PointCloud.empty(t=2.0))) == 0
+    with pytest.raises(TypeError, match="sensor"):
+        SparseBody(0.5, sensor="srr")
+    with pytest.raises(ValueError, match="keep"):
+        thin_body(synthetic_car(seed=0)[0], -0.1, np.random.default_rng(0))
 
 
 # --- report geometry -----------------------------------------------------------------------
