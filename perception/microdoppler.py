@@ -695,7 +695,6 @@ def make_variant(
     return PointCloud(data, pc.t)
 
 
-
 def _check_keep(keep: float) -> None:
     if isinstance(keep, bool) or not isinstance(keep, numbers.Real) or not 0.0 <= keep <= 1.0:
         raise ValueError(f"keep must be a fraction in [0, 1], got {keep!r}")
@@ -718,7 +717,7 @@ class SparseBody:
     Each labelled body detection of a target (`Part.BODY`, object_id >= 0) is kept with probability
     `keep`, then the frame becomes `variant` (`make_variant`). The study this serves: how much the
     wheels' micro-Doppler matters when the body, a smooth and partly specular surface, returns fewer
-    points than the simulation gives it (real near-field data). Wheels, ghosts and clutter are untouched.
+    points than the simulation gives it (as a real near-field body may). Wheels, ghosts and clutter are untouched.
     Reproducible: the draw of a frame depends on `seed`, the frame's time and its size only. Needs the
     simulator's labels: a frame with detections and none labelled raises ValueError."""
 
