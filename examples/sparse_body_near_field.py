@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from perception.complexyolo import ComplexYOLODetector
+from perception.complexyolo.detector import pretrained_path
 from perception.complexyolo.evaluate import operating_curve
 from perception.datasets.h5 import read_runs
 from perception.evaluation import paired_difference
@@ -29,9 +30,9 @@ DATABASES = ("native", "chassis", "wheelext")
 
 
 def detector(weights: str, variant: SparseBody) -> ComplexYOLODetector:
-    if Path(weights).suffix == ".pt":
-        return ComplexYOLODetector.from_checkpoint(weights, variant=variant)
-    return ComplexYOLODetector.from_pretrained(weights, variant=variant)
+    """A checkpoint file, else the shipped weights of that name (the CLI's rule)."""
+    path = weights if Path(weights).is_file() else pretrained_path(weights)
+    return ComplexYOLODetector.from_checkpoint(path, variant=variant)
 
 
 def main() -> None:
