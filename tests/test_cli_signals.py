@@ -17,7 +17,8 @@ def test_sigterm_during_record_leaves_no_file_behind(tmp_path):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    rc = proc.wait(timeout=60)
+    assert rc == 128 + signal.SIGTERM, proc.communicate()[1].decode()[-4000:]  # why it ended otherwise
     assert list(tmp_path.iterdir()) == []
 
 
