@@ -166,7 +166,8 @@ def ransac_velocity_profile(
         doppler: radial velocities (m/s, positive receding), shape (N,), finite.
         rng: generator (or seed) drawing the hypotheses.
         threshold: inlier band |residual| <= threshold, m/s.
-        outlier_fraction, confidence: eps and rho of the iteration formula.
+        outlier_fraction: eps of the iteration formula (expected share of outliers).
+        confidence: rho of the iteration formula (probability that at least one sample is all inliers).
         min_angle_span: pairs closer than this (rad) are degenerate and not used.
         max_speed: hypotheses faster than this (m/s) are physically implausible and not used
             (two close angles turn Doppler noise into huge cross-range velocities).
@@ -507,8 +508,8 @@ def extract_wheels(
         `config.min_cluster_points` points gets no profile and no wheels.
 
     Raises:
-        TypeError: pc not a PointCloud, bad rng/sensor. ValueError: NaN/inf fields, bad
-        `clusters`, a multi-sensor cloud without `sensor`.
+        TypeError: pc not a PointCloud, bad rng/sensor.
+        ValueError: NaN/inf fields, bad `clusters`, a multi-sensor cloud without `sensor`.
     """
     _check_pc(pc)
     cfg = default_config(sensor) if config is None else config

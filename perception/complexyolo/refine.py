@@ -21,7 +21,8 @@ left), and answers the offset (du, dv) of the true centre and the axial heading 
 - the detector averages them with the refiner's answer on the mirror image of the box's inputs about its
   axis (`BoxRefiner.refine(..., mirror=True)`): the mean is mirror-equivariant, the refiner alone is not.
 
-Defaults and the held-out figures: README (ComplexYOLO, "Box refinement")."""
+How the defaults were chosen: docs/detector-training.md ("Box refiner"); held-out figures:
+docs/measurements/detector.md."""
 
 from __future__ import annotations
 
@@ -158,8 +159,8 @@ class BoxRefiner(nn.Module):
         """The boxes (K, 5) moved and turned by the refiner's clipped corrections; a box without
         detections stays as it is (the head would answer its bias alone). `mirror`: the corrections are
         the mean of the refiner's on the box's inputs and on their mirror image about the box's axis (the
-        refiner is not mirror-equivariant; the mean is, for the cost of a second pass: README); the
-        detector asks for it by default (`DetectConfig.refine_box_mirror`)."""
+        refiner is not mirror-equivariant; the mean is, for the cost of a second pass:
+        docs/detector-training.md); the detector asks for it by default (`DetectConfig.refine_box_mirror`)."""
         if not isinstance(mirror, (bool, np.bool_)):
             raise TypeError(f"mirror must be a bool, got {type(mirror).__name__}")
         b = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)

@@ -278,7 +278,8 @@ def ca_cfar_2d(
 
     Args:
         power_map: (n_range, n_doppler) power, noise exponential (L = 1) or mean of L exponentials.
-        guard, train: cells on each side along (range, Doppler).
+        guard: guard cells on each side of the cell under test along (range, Doppler).
+        train: training cells on each side, beyond the guard cells, along (range, Doppler).
         pfa: design false-alarm probability per cell.
         n_integrated: L, number of exponentials averaged per cell (antennas of `noncoherent_power`).
 
@@ -317,7 +318,11 @@ def os_cfar_2d(
     N = 416 on two cores); CA-CFAR is ~100x cheaper.
 
     Args:
-        power_map, guard, train, pfa, n_integrated: as in `ca_cfar_2d`.
+        power_map: as in `ca_cfar_2d`.
+        guard: as in `ca_cfar_2d`.
+        train: as in `ca_cfar_2d`.
+        pfa: as in `ca_cfar_2d`.
+        n_integrated: as in `ca_cfar_2d`.
         k_fraction: rank of the order statistic as a fraction of the training cells, in (0, 1].
 
     Returns:

@@ -589,7 +589,10 @@ def detections_from_peaks(
             ``mean(|X|^2)`` over antennas, i.e. from a CFAR on `noncoherent_power(rd_cube)`.
         rd_cube: (n_range, n_doppler, n_antennas) complex range-Doppler cube.
         sensor: the radar set-up.
-        method, n_fft, order, window: azimuth estimation, see `estimate_azimuth`.
+        method: azimuth estimation method, see `estimate_azimuth`.
+        n_fft: azimuth grid size, see `estimate_azimuth`.
+        order: AR order (Burg only), see `estimate_azimuth`.
+        window: antenna window (FFT only), see `estimate_azimuth`.
 
     Returns:
         dict of (n_det,) float64 arrays, in C order of the peak cells:
