@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -18,7 +18,8 @@ RESULTS_FORMAT = "precrash-evaluation/1"
 
 
 class Policy(Protocol):
-    def reset(self) -> None: ...
+    """What the harness needs: SB3's `predict` (any SB3 model qualifies). `reset()`, where a
+    policy has it, is called before each episode; `state` is passed back in as SB3 does."""
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[Any, Any]: ...
@@ -50,6 +51,7 @@ class Summary:
     early: int
     misses: int  # collisions without a fire
     false_fires: int  # fires without a collision
+    undecided: int  # cut by max_duration_s before the scenario's end: in no rate
     trigger_rate: float
     in_window_rate: float
     false_fire_rate: float  # per non-collision episode
@@ -61,7 +63,7 @@ class Summary:
 
 def summarise(records: list[EpisodeRecord]) -> Summary:
     col = [r for r in records if r.collision]
-    non = [r for r in records if not r.collision]
+    non = [r for r in records if not r.collision and r.outcome != "undecided"]
     leads = np.array([r.lead_time for r in col if r.lead_time is not None]) * 1000.0
     count = lambda o: sum(r.outcome == o for r in records)  # noqa: E731
     pct = lambda q: float(np.percentile(leads, q)) if leads.size else None  # noqa: E731
@@ -74,6 +76,7 @@ def summarise(records: list[EpisodeRecord]) -> Summary:
         early=count("early"),
         misses=count("unprotected"),
         false_fires=count("false_fire"),
+        undecided=count("undecided"),
         trigger_rate=leads.size / len(col) if col else math.nan,
         in_window_rate=count("protected") / len(col) if col else math.nan,
         false_fire_rate=count("false_fire") / len(non) if non else math.nan,
@@ -84,34 +87,88 @@ def summarise(records: list[EpisodeRecord]) -> Summary:
     )
 
 
-def run_episodes(env_id: str, policy: Policy, episodes: int, seed: int = 0, config: dict | None = None,
-                 progress: bool = True) -> list[EpisodeRecord]:
-    """Episode i is reset with seed + i, so any single episode can be replayed alone."""
-    if not (isinstance(episodes, int) and episodes >= 1):
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
-    env = gym.make(env_id, config=config or {})
+def run_episodes(env_id: str, policy: Policy, episodes: int | None = None, seed: int = 0,
+                 config: dict | None = None, progress: bool = True,
+                 seeds: Sequence[int] | None = None) -> list[EpisodeRecord]:
+    """Run `policy` (deterministic) over seeded episodes: seed + i for i < episodes, or the given `seeds`,
+    so any single episode can be replayed alone. A policy with `needs_contact_time` (`HindsightPolicy`)
+    is told each episode's contact time from a dry run with oracle perception (the same world)."""
+    seeds = _episode_seeds(episodes, seed, seeds)
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"policy must have a predict(observation, state, episode_start, deterministic) method, "
+                        f"got {type(policy).__name__}")
+    config = dict(config or {})
+    env = gym.make(env_id, config=config)
     records = []
     try:
-        for i in tqdm(range(episodes), desc=env_id, disable=not progress, leave=False):
-            obs, info = env.reset(seed=seed + i)
-            policy.reset()
-            total, steps, done, first = 0.0, 0, False, True
+        cycle = env.unwrapped.settings.sensor.cycle_time_s
+        for s in tqdm(seeds, desc=env_id, disable=not progress, leave=False):
+            if getattr(policy, "needs_contact_time", False):
+                policy.begin_episodes([contact_time(env_id, config, s)], cycle)
+            obs, info = env.reset(seed=s)
+            if callable(getattr(policy, "reset", None)):
+                policy.reset()
+            total, steps, done, first, state = 0.0, 0, False, True, None
             while not done:
-                action, _ = policy.predict(obs, episode_start=np.array([first]), deterministic=True)
+                action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=True)
                 first = False
-                obs, reward, terminated, truncated, info = env.step(int(action))
+                obs, reward, terminated, truncated, info = env.step(_scalar_action(action))
                 total += reward
                 steps += 1
                 done = terminated or truncated
-            records.append(EpisodeRecord(
-                seed=seed + i, family=info["family"], steps=steps, reward=total, collision=info["collision"],
-                collision_time=info["collision_time"], delta_v=info["delta_v"],
-                reversible_on_time=info["reversible_on_time"], irreversible_time=info["irreversible_time"],
-                lead_time=info["lead_time"], outcome=info["outcome"], scenario=info["scenario"],
-            ))
+            records.append(record_from_info(s, steps, total, info))
     finally:
         env.close()
     return records
+
+
+def record_from_info(seed: int, steps: int, reward: float, info: dict) -> EpisodeRecord:
+    """The record of a finished episode from the env's last `info`."""
+    return EpisodeRecord(
+        seed=seed, family=info["family"], steps=steps, reward=reward, collision=info["collision"],
+        collision_time=info["collision_time"], delta_v=info["delta_v"],
+        reversible_on_time=info["reversible_on_time"], irreversible_time=info["irreversible_time"],
+        lead_time=info["lead_time"], outcome=info["outcome"], scenario=info["scenario"],
+    )
+
+
+def contact_time(env_id: str, config: dict, seed: int) -> float | None:
+    """The first contact time of a seeded episode (None: none), from an idle run with oracle perception:
+    actions never change the world, so this is the contact time under any policy and perceiver."""
+    dry = {k: v for k, v in config.items() if k not in ("perception", "bank")}
+    dry["perception"] = "oracle"
+    env = gym.make(env_id, config=dry)
+    try:
+        env.reset(seed=seed)
+        done, info = False, {}
+        while not done:
+            _, _, terminated, truncated, info = env.step(0)
+            done = terminated or truncated
+    finally:
+        env.close()
+    return info["collision_time"]
+
+
+def _episode_seeds(episodes: int | None, seed: int, seeds: Sequence[int] | None) -> list[int]:
+    if seeds is not None:
+        if episodes is not None:
+            raise ValueError("give either episodes (with seed) or seeds, not both")
+        out = list(seeds)
+        if not out or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in out):
+            raise ValueError(f"seeds must be a non-empty sequence of ints >= 0, got {seeds!r}")
+        return [int(v) for v in out]
+    if isinstance(episodes, bool) or not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    if isinstance(seed, bool) or not (isinstance(seed, int) and seed >= 0):
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    return list(range(seed, seed + episodes))
+
+
+def _scalar_action(action: Any) -> int:
+    a = np.asarray(action)
+    if a.size != 1:
+        raise ValueError(f"the policy returned {a.size} actions for one observation")
+    return int(a.reshape(()))
 
 
 def format_summary(env_id: str, s: Summary) -> str:
@@ -130,6 +187,7 @@ def format_summary(env_id: str, s: Summary) -> str:
         f"  lead time (ms)     median {ms(s.lead_time_ms_median)}  p5 {ms(s.lead_time_ms_p5)}  p95 {ms(s.lead_time_ms_p95)}",
         f"  misses             {s.misses}",
         f"  false fires        {s.false_fires}  ({rate(s.false_fire_rate)} of non-collision episodes)",
+        *([f"  undecided          {s.undecided}  (cut by max_duration_s; in no rate)"] if s.undecided else []),
         f"  mean reward        {s.mean_reward:.3f}",
     ])
 

@@ -1,4 +1,4 @@
-"""`precrash` entry point: evaluate, demo, record, report, bench, plus every `cmd_*` module.
+"""`precrash` entry point: demo, record, report, bench, plus every `cmd_*` module (evaluate: cmd_policies).
 
 A command family lives in its own `precrash_cli/cmd_<family>.py` with
 `register(groups: Subcommands)`; it is discovered here, so families never edit
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import pkgutil
+import shlex
 import signal
 import sys
 import threading
@@ -19,57 +19,10 @@ import time
 import weakref
 from dataclasses import dataclass
 
-import precrash_env
+import precrash_env  # noqa: F401  (registers the ids)
 from perception.jit import defer_signal, in_compiled_calls, reset_compiled_calls
-from policies.evaluate import (
-    format_summary,
-    results_payload,
-    run_episodes,
-    summarise,
-    write_json_atomic,
-)
-from policies.rules import IDLE, TTCThresholdPolicy
-from precrash_env.perceivers import perceiver_names
-
-POLICIES = {
-    "ttc": TTCThresholdPolicy,
-}
-
-
-class IdlePolicy:
-    """Never activates anything: the baseline of every comparison."""
-
-    def reset(self) -> None:
-        pass
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        return IDLE, None
-
-
-POLICIES["idle"] = IdlePolicy
-
-
-def make_policy(name: str):
-    try:
-        return POLICIES[name]()
-    except KeyError:
-        raise SystemExit(f"unknown policy {name!r}; known: {sorted(POLICIES)}") from None
-
-
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    if args.env not in precrash_env.ENV_IDS:
-        raise SystemExit(f"unknown env {args.env!r}; known: {list(precrash_env.ENV_IDS)}")
-    config = {"perception": args.perception, "sensor": args.sensor}
-    if args.scenario:
-        config["scenario"] = json.loads(args.scenario)
-    records = run_episodes(args.env, make_policy(args.policy), args.episodes, args.seed, config,
-                           progress=not args.no_progress)
-    print(format_summary(f"{args.env}  policy={args.policy}  perception={args.perception}  sensor={args.sensor}",
-                         summarise(records)))
-    if args.out:
-        write_json_atomic(args.out, results_payload(args.env, args.policy, config, args.seed, records))
-        print(f"wrote {args.out}")
-    return 0
+from policies.evaluate import results_payload, run_episodes, summarise, write_json_atomic
+from policies.registry import load_policy
 
 
 # (env id, sensor, perception, share of --episodes): ground truth on both set-ups, then the radar trackers
@@ -99,7 +52,7 @@ def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, objec
         torch.set_num_threads(1)  # rows run in parallel processes: one thread each
     config = {"perception": perception, "sensor": sensor}
     with threadpool_limits(1):  # (BLAS too: the detector's sparse layers are BLAS products)
-        records = run_episodes(env_id, make_policy("ttc"), episodes, seed, config, progress=False)
+        records = run_episodes(env_id, load_policy("ttc"), episodes, seed, config, progress=False)
     return env_id, sensor, perception, summarise(records), results_payload(env_id, "ttc", config, seed, records)
 
 
@@ -207,18 +160,6 @@ def cmd_report(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="precrash", description="Radar pre-crash safety toolkit")
     sub = p.add_subparsers(dest="command", required=True)
-
-    e = sub.add_parser("evaluate", help="run a policy over seeded episodes and print the timing summary")
-    e.add_argument("--env", default="PreCrash-Overlap-v0", help=f"one of {list(precrash_env.ENV_IDS)}")
-    e.add_argument("--policy", default="ttc", choices=sorted(POLICIES))
-    e.add_argument("--perception", default="oracle", choices=perceiver_names())
-    e.add_argument("--sensor", default="srr", choices=["srr", "rdl"])
-    e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--scenario", help="JSON dict of scenario parameters, e.g. '{\"approach\": \"front\"}'")
-    e.add_argument("--out", help="write per-episode results and the summary as JSON")
-    e.add_argument("--no-progress", action="store_true")
-    e.set_defaults(func=cmd_evaluate)
 
     d = sub.add_parser("demo", help="TTC rule on Overlap and Passing: oracle on both sensors, then the radar trackers")
     d.add_argument("--episodes", type=int, default=300,
@@ -342,7 +283,9 @@ class _Termination:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.command_line = "precrash " + " ".join(shlex.quote(a) for a in argv)  # what made the results, for metadata
     termination = _Termination()
     reset_compiled_calls()
     previous = {s: signal.signal(s, termination.handle) for s in termination.signals}

@@ -39,16 +39,20 @@ class PerceiverSpec:
     factory: Callable[[PerceptionContext], Perceiver]
     needs_pointcloud: bool
     doc: str
+    uses_torch: bool = False  # run on one torch thread where results must not depend on the thread count
+    # what else the estimates depend on, for a perception bank's fingerprint (e.g. the weights' digest)
+    identity: Callable[[RadarSensor], dict] | None = None
 
 
 _REGISTRY: dict[str, PerceiverSpec] = {}
 
 
 def register_perceiver(name: str, factory: Callable[[PerceptionContext], Perceiver],
-                       needs_pointcloud: bool = True, doc: str = "") -> None:
+                       needs_pointcloud: bool = True, doc: str = "", uses_torch: bool = False,
+                       identity: Callable[[RadarSensor], dict] | None = None) -> None:
     if not name or not isinstance(name, str):
         raise ValueError("perceiver name must be a non-empty string")
-    _REGISTRY[name] = PerceiverSpec(factory, needs_pointcloud, doc)
+    _REGISTRY[name] = PerceiverSpec(factory, needs_pointcloud, doc, uses_torch, identity)
 
 
 def perceiver_names() -> list[str]:
@@ -124,14 +128,30 @@ def _complexyolo_factory(variant: str, weights_suffix: str = "", **detect: objec
     return make
 
 
-register_perceiver("complexyolo", _complexyolo_factory("native"), needs_pointcloud=True,
-                   doc="ComplexYOLO radar detector, BEV with 3x3 dilation (perception.complexyolo)")
-register_perceiver("complexyolo-chassis", _complexyolo_factory("chassis"), needs_pointcloud=True,
-                   doc="ComplexYOLO on the Chassis variant (micro-Doppler replaced at run time)")
-register_perceiver("complexyolo-wheelext", _complexyolo_factory("wheelext"), needs_pointcloud=True,
-                   doc="ComplexYOLO on the WheelExt variant (wheel detections removed at run time)")
-register_perceiver("complexyolo-nodil", _complexyolo_factory("native", "-nodil"), needs_pointcloud=True,
-                   doc="ComplexYOLO trained and run without radar-image dilation (weights <sensor>-nodil.pt)")
-register_perceiver("complexyolo-tta", _complexyolo_factory("native", mirror_tta=True, rotation_tta_deg=(3.0, 5.0)),
-                   needs_pointcloud=True,
-                   doc="ComplexYOLO with test-time augmentation: 10 views (mirror, +-3, +-5 deg), 10 network runs")
+def _weights_identity(weights_suffix: str = "") -> Callable[[RadarSensor], dict]:
+    def identity(sensor: RadarSensor) -> dict:
+        import hashlib
+
+        from perception.complexyolo.detector import pretrained_path
+
+        path = pretrained_path(sensor.name + weights_suffix)
+        return {"weights": path.name, "weights_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+    return identity
+
+
+def _register_complexyolo(name: str, variant: str, weights_suffix: str = "", doc: str = "", **detect: object) -> None:
+    register_perceiver(name, _complexyolo_factory(variant, weights_suffix, **detect), needs_pointcloud=True, doc=doc,
+                       uses_torch=True, identity=_weights_identity(weights_suffix))
+
+
+_register_complexyolo("complexyolo", "native",
+                      doc="ComplexYOLO radar detector, BEV with 3x3 dilation (perception.complexyolo)")
+_register_complexyolo("complexyolo-chassis", "chassis",
+                      doc="ComplexYOLO on the Chassis variant (micro-Doppler replaced at run time)")
+_register_complexyolo("complexyolo-wheelext", "wheelext",
+                      doc="ComplexYOLO on the WheelExt variant (wheel detections removed at run time)")
+_register_complexyolo("complexyolo-nodil", "native", "-nodil",
+                      doc="ComplexYOLO trained and run without radar-image dilation (weights <sensor>-nodil.pt)")
+_register_complexyolo("complexyolo-tta", "native", mirror_tta=True, rotation_tta_deg=(3.0, 5.0),
+                      doc="ComplexYOLO with test-time augmentation: 10 views (mirror, +-3, +-5 deg), 10 network runs")

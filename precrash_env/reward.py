@@ -7,14 +7,23 @@ b0 = -5.0, b1 = 0.1 per km/h: 1.8 % at 10 km/h, 12 % at 30 km/h, 50 % at 50 km/h
 Benefit = scale * risk * reduction, with reduction = 1 - (1 - e_r r_r)(1 - e_i r_i)
 from the readiness r of each restraint at contact and its effectiveness e.
 Rewards are in percentage points of MAIS3+ risk (scale = 100).
+
+`contact_rewards` and `no_contact_rewards` score a finished episode from the restraints'
+history; the env and the offline replay of a perception bank (`policies.offline`) both
+call them, so both score alike.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-OUTCOMES = ("protected", "late", "early", "unprotected", "false_fire", "correct_rejection", "pending")
+if TYPE_CHECKING:
+    from precrash_env.restraints import Restraints
+
+# "undecided": cut by config["max_duration_s"] before the scenario's end, neither a crash nor a rejection
+OUTCOMES = ("protected", "late", "early", "unprotected", "false_fire", "correct_rejection", "undecided", "pending")
 
 
 @dataclass(frozen=True)
@@ -50,6 +59,24 @@ def risk_reduction(reversible_readiness: float, irreversible_readiness: float, c
     return 1.0 - (1.0 - config.reversible_effectiveness * reversible_readiness) * (
         1.0 - config.irreversible_effectiveness * irreversible_readiness
     )
+
+
+def contact_rewards(restraints: "Restraints", t_contact: float, delta_v: float, config: RewardConfig) -> dict[str, float]:
+    """Reward components at the first contact: the injury risk removed by the restraints' readiness then."""
+    out = zero_rewards()
+    risk = injury_risk(delta_v, config)
+    out["injury_reduction"] = config.scale * risk * risk_reduction(
+        restraints.reversible_readiness(t_contact), restraints.irreversible_readiness(t_contact), config)
+    return out
+
+
+def no_contact_rewards(restraints: "Restraints", config: RewardConfig) -> dict[str, float]:
+    """Reward components of a scenario that ended without contact: the cost of every activation."""
+    out = zero_rewards()
+    out["false_reversible"] = -config.false_reversible_cost * restraints.reversible_activations
+    if restraints.fired:
+        out["false_irreversible"] = -config.false_irreversible_cost
+    return out
 
 
 def classify(collision: bool, lead_time: float | None, fired: bool, window: tuple[float, float]) -> str:

@@ -24,12 +24,13 @@ frame's Doppler is first turned into Doppler over ground (`heading.ego_compensat
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
 import numbers
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -261,6 +262,29 @@ def pretrained_path(name: str) -> Path:
     return path
 
 
+_THREADPOOLS = None  # threadpoolctl's controller, made at first use (the BLAS libraries loaded by then)
+
+
+@contextlib.contextmanager
+def _threads(n: int | None) -> Iterator[None]:
+    """n torch and BLAS threads inside the block (both change the network's last bits), restored after."""
+    global _THREADPOOLS
+    if n is None:
+        yield
+        return
+    if _THREADPOOLS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _THREADPOOLS = ThreadpoolController()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with _THREADPOOLS.limit(limits=n, user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 class ComplexYOLODetector:
     """Single-frame radar object detector (Perceiver protocol: `reset`, `update`)."""
 
@@ -269,7 +293,13 @@ class ComplexYOLODetector:
                  variant: str | Callable[[PointCloud], PointCloud] | None = None, seed: int = 0,
                  sensor: RadarSensor | None = None, heading: HeadingConfig | None = None,
                  ego_motion: Callable[[], tuple[float, float, float]] | None = None,
-                 refiner: BoxRefiner | None = None) -> None:
+                 refiner: BoxRefiner | None = None, threads: int | None = 1) -> None:
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads must be None or an int >= 1, got {threads!r}")
+        # torch and BLAS threads of `update` / `boxes` (set around the network, restored after): a fixed count makes a
+        # frame's result independent of the caller's torch setting (a perception bank replays live runs bit
+        # for bit), and one thread is the fastest in the env loop; None leaves torch's setting alone
+        self.threads = threads
         if not isinstance(model, ComplexYOLO):
             raise TypeError(f"model must be a ComplexYOLO, got {type(model).__name__}")
         if not isinstance(velocity, VelocityMLP):
@@ -329,8 +359,9 @@ class ComplexYOLODetector:
         ego = self._ego_velocity()
         if ego is not None:
             pc = ego_compensated(pc, ego, self.sensor)
-        ((boxes, scores, speeds),) = detect_frames(self.model, self.velocity, [pc], self.bev, self.dilation,
-                                                   self.detect, self.sensor, self.heading, refiner=self.refiner)
+        with _threads(self.threads):
+            ((boxes, scores, speeds),) = detect_frames(self.model, self.velocity, [pc], self.bev, self.dilation,
+                                                       self.detect, self.sensor, self.heading, refiner=self.refiner)
         return boxes, scores, speeds
 
     def _ego_velocity(self) -> tuple[float, float] | None:

@@ -3,18 +3,19 @@ written atomically."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
 from perception.evaluation.metrics import EvaluationResult
 
-__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "new_file_mode", "read_json", "write_csv", "write_json",
+__all__ = ["METRICS_FORMAT", "METRICS_FORMAT_VERSION", "atomic_path", "new_file_mode", "read_json", "write_csv", "write_json",
            "write_text_atomic"]
 
 METRICS_FORMAT = "precrash-evaluation-metrics"
@@ -45,25 +46,41 @@ def new_file_mode() -> int:
     return 0o666 & ~umask
 
 
-def write_text_atomic(path: str | os.PathLike[str], write: Callable[[TextIO], object]) -> Path:
-    """Call write(file) on a temporary text file beside `path` (with `new_file_mode`'s permissions), fsync it
-    and move it onto `path`: a reader sees the old file or the whole new one, never a part; returns the path.
-    The home of the package's atomic text writers (JSON and CSV results here, `policies.evaluate`'s JSON)."""
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside `path` to write a file of any kind (HDF5, zip, text); when the block
+    ends normally the file is given `new_file_mode`'s permissions, fsynced and moved onto `path` (a reader
+    sees the old file or the whole new one, never a part); on any exception it is removed and `path` is
+    left as it was. Missing parent directories are created. The home of the package's atomic writers."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
     try:
-        os.fchmod(fd, new_file_mode())
-        with os.fdopen(fd, "w", newline="") as fh:
-            write(fh)
-            fh.flush()
+        yield tmp
+        os.chmod(tmp, new_file_mode())
+        with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        tmp.unlink(missing_ok=True)
         raise
-    return path
+    if os.name == "posix":  # make the rename itself durable
+        dir_fd = os.open(path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+
+def write_text_atomic(path: str | os.PathLike[str], write: Callable[[TextIO], object]) -> Path:
+    """Call write(file) on a temporary text file beside `path` and move it onto `path` (`atomic_path`);
+    returns the path. JSON and CSV results here, `policies.evaluate`'s JSON."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as fh:
+            write(fh)
+    return Path(path)
 
 
 def _csv_cell(value: Any) -> Any:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
@@ -15,13 +16,14 @@ from highway_env.envs.common.abstract import AbstractEnv
 from perception.radar import FIDELITIES, RadarSimulator, VehicleTarget
 from perception.sensors import RadarSensor, get_sensor
 from perception.types import ObjectEstimate, PointCloud, VehicleState
+from precrash_env.bank import BankReplay, PerceptionBank, bank_config, load_bank
 from precrash_env.collision import time_to_collision
 from precrash_env.impact import BodyState, ImpactParams, resolve_impact
 from precrash_env.observation import (ObservationConfig, build_observation, build_pointcloud_observation,
                                       observation_space)
 from precrash_env.perceivers import PerceptionContext, perceiver_spec
 from precrash_env.restraints import RestraintConfig, Restraints
-from precrash_env.reward import RewardConfig, classify, injury_risk, risk_reduction, zero_rewards
+from precrash_env.reward import RewardConfig, classify, contact_rewards, no_contact_rewards, zero_rewards
 from precrash_env.scenarios import (EGO_LENGTH_DEFAULT, EGO_WIDTH_DEFAULT, Scenario, sample_scenario,
                                     validate_scenario_config)
 from precrash_env.world import ScriptedVehicle, World
@@ -66,6 +68,7 @@ class Settings:
     impact: ImpactParams
     ego: EgoConfig
     max_duration_s: float
+    bank: PerceptionBank | None = None  # replay the estimates from a perception bank
 
 
 def _dataclass_from(cls: type, key: str, given: Any) -> Any:
@@ -100,7 +103,9 @@ class PreCrashEnv(AbstractEnv):
     Action `Discrete(3)`: 0 idle (releases the reversible pretensioner),
     1 reversible pretensioner on, 2 fire the irreversible restraints (latched,
     implies 1). Observation: see `precrash_env.observation`. Terminates right
-    after the first contact; truncates when the scenario is over.
+    after the first contact or when the scenario is over without one (both real
+    ends of the task); truncates only when `max_duration_s` cuts the scenario
+    short (outcome "undecided", nothing scored).
     """
 
     FAMILY = "mixed"
@@ -111,8 +116,15 @@ class PreCrashEnv(AbstractEnv):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.metadata = dict(self.metadata)  # highway-env writes render_fps into it
         self._root_seq: np.random.SeedSequence | None = None
+        self._bank_episode = None
+        self.episode_seed: int | None = None
         self._renderer = None
         super().__init__(config, render_mode)
+
+    @property
+    def settings(self) -> Settings:
+        """The validated configuration (read-only)."""
+        return self._settings
 
     # --- configuration (highway-env conventions) -----------------------
     @classmethod
@@ -128,6 +140,7 @@ class PreCrashEnv(AbstractEnv):
             "impact": {f.name: f.default for f in fields(ImpactParams)},
             "ego": {f.name: f.default for f in fields(EgoConfig)},
             "max_duration_s": 20.0,
+            "bank": None,  # path of a perception bank (precrash_env.bank) to replay the estimates from
             **copy.deepcopy(RENDER_DEFAULTS),
             "policy_frequency": 1.0 / get_sensor("srr").cycle_time_s,
             "simulation_frequency": 1.0 / get_sensor("srr").cycle_time_s,
@@ -162,7 +175,7 @@ class PreCrashEnv(AbstractEnv):
         dur = cfg["max_duration_s"]
         if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
             raise ValueError(f"config['max_duration_s'] must be a number > 0, got {dur!r}")
-        return Settings(
+        settings = Settings(
             family=self.FAMILY,
             scenario=copy.deepcopy(dict(cfg["scenario"])),
             sensor=sensor,
@@ -175,6 +188,16 @@ class PreCrashEnv(AbstractEnv):
             ego=_dataclass_from(EgoConfig, "ego", cfg["ego"]),
             max_duration_s=float(dur),
         )
+        if cfg["bank"] is not None:
+            if not isinstance(cfg["bank"], (str, os.PathLike)):
+                raise ValueError(f"config['bank'] must be a file path or None, got {cfg['bank']!r}")
+            if settings.observation.type != "objects":
+                raise ValueError("config['bank'] replays object estimates: config['observation']['type'] must be "
+                                 f"'objects', got {settings.observation.type!r}")
+            bank = load_bank(cfg["bank"])
+            bank.check_matches(bank_config(settings))
+            settings = replace(settings, bank=bank)
+        return settings
 
     def define_spaces(self) -> None:
         self.action_space = spaces.Discrete(3)
@@ -193,6 +216,13 @@ class PreCrashEnv(AbstractEnv):
                 self.configure(options["config"])
         self.update_metadata()
         self.define_spaces()
+        bank = self._settings.bank
+        if bank is not None:
+            # a banked episode is an integer seed: unseeded resets draw one of the bank's
+            seed = int(bank.seeds[int(self.np_random.integers(len(bank.seeds)))]) if seed is None else seed
+            self._bank_episode = bank.episode(seed)
+        # the integer seed of this episode (None: a seed derived from the last one, by an unseeded reset)
+        self.episode_seed = None if seed is None else int(seed)
         if seed is not None:
             self._root_seq = np.random.SeedSequence(seed)
         elif self._root_seq is None:
@@ -222,10 +252,13 @@ class PreCrashEnv(AbstractEnv):
         spec = perceiver_spec(s.perception)
         # the radar runs only when something consumes its frames (it is the expensive part)
         self.radar = (RadarSimulator(s.sensor, s.fidelity, seed=self.radar_rng)
-                      if spec.needs_pointcloud or s.observation.type == "pointcloud" else None)
+                      if s.bank is None and (spec.needs_pointcloud or s.observation.type == "pointcloud") else None)
         self.pointcloud = PointCloud.empty(0.0)
-        self.perceiver = spec.factory(PerceptionContext(
-            s.sensor, self.perception_rng, self._visible_truth, self._scene_truth, ego_motion=self.ego_motion))
+        if s.bank is not None:
+            self.perceiver = BankReplay(s.bank, self._bank_episode)
+        else:
+            self.perceiver = spec.factory(PerceptionContext(
+                s.sensor, self.perception_rng, self._visible_truth, self._scene_truth, ego_motion=self.ego_motion))
         self.perceiver.reset()
         self.collision_time: float | None = None
         self.collided_with: ScriptedVehicle | None = None
@@ -252,17 +285,21 @@ class PreCrashEnv(AbstractEnv):
         self.steps += 1
         terminated = truncated = False
         self.rewards = zero_rewards()
+        self.time = self.world.time
         if hit is not None:
-            self.time = self.world.time
             self.collision_time = self.time
             self.collided_with = hit
             self._resolve_contact(hit)
             terminated = True
-        else:
-            self.time = self.world.time
-            truncated = self.time >= t_end - 1e-12
-            if truncated:
+        elif self.time >= t_end - 1e-12:
+            if self.scenario.horizon_s <= s.max_duration_s:
+                # the scenario is over without contact: a real end of the task (no value to bootstrap)
                 self._score_no_contact()
+                terminated = True
+            else:
+                # cut by max_duration_s: the outcome is unknown, nothing is scored
+                self.outcome = "undecided"
+                truncated = True
         self.done = terminated or truncated
         reward = float(sum(self.rewards.values()))
         obs = self._observe()
@@ -275,17 +312,12 @@ class PreCrashEnv(AbstractEnv):
     def _resolve_contact(self, hit: ScriptedVehicle) -> None:
         s = self._settings
         self.impact = resolve_impact(_body(self.world.ego), _body(hit), s.impact)
-        r_rev = self.restraints.reversible_readiness(self.time)
-        r_irr = self.restraints.irreversible_readiness(self.time)
-        risk = injury_risk(self.impact.delta_v, s.reward)
-        self.rewards["injury_reduction"] = s.reward.scale * risk * risk_reduction(r_rev, r_irr, s.reward)
+        self.rewards = contact_rewards(self.restraints, self.time, self.impact.delta_v, s.reward)
         self.outcome = classify(True, self._lead_time(), self.restraints.fired, s.restraints.irreversible_window_s)
 
     def _score_no_contact(self) -> None:
         s = self._settings
-        self.rewards["false_reversible"] = -s.reward.false_reversible_cost * self.restraints.reversible_activations
-        if self.restraints.fired:
-            self.rewards["false_irreversible"] = -s.reward.false_irreversible_cost
+        self.rewards = no_contact_rewards(self.restraints, s.reward)
         self.outcome = classify(False, None, self.restraints.fired, s.restraints.irreversible_window_s)
 
     def _lead_time(self) -> float | None:

@@ -1,0 +1,240 @@
+"""Policies on the command line: `evaluate`, `policies`, `bank`, `tune-rule`, `train-policy`.
+
+Every user error (a bad value, a bank that does not match, a missing or foreign file) ends the
+command with one line on stderr and a non-zero exit, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import precrash_env
+
+SENSORS = ("srr", "rdl")
+FIDELITIES = ("detection", "signal")
+
+
+def _user_errors(name: str, fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except (ValueError, FileNotFoundError, TypeError) as err:
+            raise SystemExit(f"precrash {name}: {err}") from None
+
+    return run
+
+
+def _json_arg(text: str | None, name: str) -> dict[str, Any]:
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{name} must be a JSON object, got {text!r} ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{name} must be a JSON object, got {text!r}")
+    return value
+
+
+def _check_env(env_id: str) -> None:
+    if env_id not in precrash_env.ENV_IDS:
+        raise ValueError(f"unknown env {env_id!r}; known: {list(precrash_env.ENV_IDS)}")
+
+
+def env_config(args: argparse.Namespace, bank: str | None = None) -> dict[str, Any]:
+    """The env config of the common options (--config, --scenario, --perception, --sensor, --fidelity)."""
+    config = _json_arg(getattr(args, "config", None), "--config")
+    own = {"perception", "sensor", "fidelity", "bank"} & set(config)
+    if own:
+        raise ValueError(f"--config must not set {sorted(own)}: use their own options")
+    scenario = _json_arg(getattr(args, "scenario", None), "--scenario")
+    if scenario:
+        config["scenario"] = scenario
+    config.update(perception=args.perception, sensor=args.sensor, fidelity=args.fidelity)
+    if bank is not None:
+        config["bank"] = bank
+    return config
+
+
+def _common(p: argparse.ArgumentParser, env_default: str = "PreCrash-Mixed-v0") -> None:
+    from precrash_env.perceivers import perceiver_names
+
+    p.add_argument("--env", default=env_default, help=f"one of {list(precrash_env.ENV_IDS)}")
+    p.add_argument("--perception", default="oracle", choices=perceiver_names())
+    p.add_argument("--sensor", default="srr", choices=SENSORS)
+    p.add_argument("--fidelity", default="detection", choices=FIDELITIES)
+    p.add_argument("--config", help="JSON object of more env config, e.g. '{\"reward\": {\"false_irreversible_cost\": 10}}'")
+    p.add_argument("--no-progress", action="store_true")
+
+
+# --- evaluate ---------------------------------------------------------------------------------
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from policies import load_policy
+    from policies.evaluate import format_summary, results_payload, run_episodes, summarise, write_json_atomic
+
+    _check_env(args.env)
+    policy = load_policy(args.policy)
+    config = env_config(args, args.bank)
+    for key, value in getattr(policy, "env_config", {}).items():
+        if key in config and config[key] != value:
+            raise ValueError(f"the policy was trained with config[{key!r}] = {value!r}, --config gives {config[key]!r}")
+        config[key] = value
+    records = run_episodes(args.env, policy, args.episodes, args.seed, config, progress=not args.no_progress)
+    print(format_summary(f"{args.env}  policy={args.policy}  perception={args.perception}  sensor={args.sensor}"
+                         + (f"  bank={args.bank}" if args.bank else ""), summarise(records)))
+    if args.out:
+        write_json_atomic(args.out, results_payload(args.env, args.policy, config, args.seed, records))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_policies(args: argparse.Namespace) -> int:
+    from policies.registry import ALIASES, policy_doc, policy_names
+
+    width = max(map(len, policy_names()))
+    for name in policy_names():
+        print(f"{name:{width}s}  {policy_doc(name)}")
+    print("\naliases: " + ", ".join(f"{a} -> {n}" for a, n in sorted(ALIASES.items())))
+    print("a path loads too: a rule .json (tune-rule), a run directory (train-policy) or an SB3 .zip")
+    return 0
+
+
+# --- bank ---------------------------------------------------------------------------------------
+
+def cmd_bank(args: argparse.Namespace) -> int:
+    from precrash_env.bank import build_bank, load_bank
+
+    _check_env(args.env)
+    t0 = time.perf_counter()
+    path = build_bank(args.env, env_config(args), args.seed, args.episodes, args.out, workers=args.workers,
+                      progress=not args.no_progress)
+    dt = time.perf_counter() - t0
+    bank = load_bank(path)
+    steps = sum(e.steps for e in bank.episodes.values())
+    print(f"banked {len(bank.episodes)} episodes of {args.env} ({bank.perception} on {args.sensor}, "
+          f"{args.fidelity} fidelity, {bank.describe_seeds()}, {steps} steps) in {dt:.1f} s "
+          f"({1000 * dt / len(bank.episodes):.0f} ms per episode on {args.workers} workers); wrote {path} "
+          f"({os.path.getsize(path) / 1e6:.1f} MB)")
+    return 0
+
+
+# --- tune-rule ------------------------------------------------------------------------------------
+
+def cmd_tune_rule(args: argparse.Namespace) -> int:
+    from perception.evaluation.io import write_text_atomic
+    from policies.rl import parse_seed_range
+    from policies.tune import DEFAULT_GRID, tune_rule
+    from precrash_env.bank import build_bank, load_bank
+
+    _check_env(args.env)
+    lo, hi = parse_seed_range(args.train_seeds, "--train-seeds")
+    grid = _json_arg(args.grid, "--grid") or DEFAULT_GRID
+    with tempfile.TemporaryDirectory(prefix="precrash-tune-") as tmp:
+        bank = args.bank
+        if bank is None:
+            bank = os.path.join(tmp, "train-bank.h5")
+            build_bank(args.env, env_config(args), lo, hi - lo, bank, workers=args.workers,
+                       progress=not args.no_progress)
+        held = set(load_bank(bank).seeds)
+        missing = sorted(set(range(lo, hi)) - held)
+        if missing:
+            raise ValueError(f"--train-seeds {args.train_seeds}: {len(missing)} seeds are not in the bank {bank} "
+                             f"(first {missing[0]})")
+        config = env_config(args, bank)
+        result = tune_rule(args.env, config, range(lo, hi), grid, progress=not args.no_progress)
+        fingerprint = load_bank(bank).fingerprint
+    print(result.table())
+    print(f"\nbest: {result.best!r}: mean reward {result.best_reward:.4f} on seeds {lo}..{hi - 1} "
+          f"(the default rule: {result.default_reward:.4f})")
+    payload = result.best.to_json(
+        tuned_on={"env": args.env, "perception": args.perception, "sensor": args.sensor, "fidelity": args.fidelity,
+                  "config": _json_arg(args.config, "--config"), "train_seeds": [lo, hi],
+                  "bank_fingerprint": fingerprint},
+        objective="mean episode reward", best_mean_reward=result.best_reward,
+        default_mean_reward=result.default_reward, grid={k: list(v) for k, v in grid.items()},
+        command=args.command_line)
+    write_text_atomic(args.out, lambda fh: json.dump(payload, fh, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+# --- train-policy ----------------------------------------------------------------------------------
+
+def cmd_train_policy(args: argparse.Namespace) -> int:
+    from policies.rl import TrainSpec, parse_seed_range, train
+
+    _check_env(args.env)
+    extra = _json_arg(args.config, "--config")
+    spec = TrainSpec(
+        env_id=args.env, perception=args.perception, sensor=args.sensor, fidelity=args.fidelity,
+        bank=args.bank, val_bank=args.val_bank, algo=args.algo, timesteps=args.timesteps, seed=args.seed,
+        n_envs=args.n_envs, train_seeds=parse_seed_range(args.train_seeds, "--train-seeds"),
+        val_seeds=parse_seed_range(args.val_seeds, "--val-seeds"), eval_freq=args.eval_freq, env_config=extra,
+        overrides=_json_arg(args.hyperparams, "--hyperparams"))
+    t0 = time.perf_counter()
+    out = train(spec, args.out, resume=args.resume, progress=not args.no_progress,
+                command=args.command_line)
+    meta = json.loads((Path(out) / "metadata.json").read_text())
+    best = meta["best"]
+    print(f"trained {args.algo} for {args.timesteps} timesteps in {time.perf_counter() - t0:.0f} s; best validation "
+          f"mean reward {best['mean_reward']:.4f} at {best['timesteps']} timesteps; `--policy {out}` evaluates it")
+    return 0
+
+
+def register(groups: Any) -> None:
+    from policies.rl import ALGO_NAMES, TRAIN_SEEDS, VAL_SEEDS
+
+    top = groups.top
+    e = top.add_parser("evaluate", help="run a policy over seeded episodes and print the timing summary")
+    _common(e, "PreCrash-Overlap-v0")
+    e.add_argument("--policy", default="ttc", help="a name of `precrash policies`, a rule .json, a run directory "
+                                                     "or an SB3 .zip")
+    e.add_argument("--bank", help="replay the perception from this bank (`precrash bank`)")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    e.add_argument("--scenario", help="JSON dict of scenario parameters, e.g. '{\"approach\": \"front\"}'")
+    e.add_argument("--out", help="write per-episode results and the summary as JSON")
+    e.set_defaults(func=_user_errors("evaluate", cmd_evaluate))
+
+    p = top.add_parser("policies", help="list the registered policy names")
+    p.set_defaults(func=cmd_policies)
+
+    b = top.add_parser("bank", help="run a perceiver once over seeded episodes and store its estimates (HDF5)")
+    _common(b)
+    b.add_argument("--seed", type=int, default=0, help="first episode seed")
+    b.add_argument("--episodes", type=int, required=True)
+    b.add_argument("--out", required=True, help="bank file to write (atomically)")
+    b.add_argument("--workers", type=int, default=2, help="worker processes (the bytes do not depend on it)")
+    b.set_defaults(func=_user_errors("bank", cmd_bank))
+
+    t = top.add_parser("tune-rule", help="grid-search the TTC rule for mean reward on training seeds")
+    _common(t)
+    t.add_argument("--bank", help="a bank holding the training seeds (default: built for the run, then removed)")
+    t.add_argument("--train-seeds", default="0:2000", help="A:B, the seeds A .. B-1 (default 0:2000)")
+    t.add_argument("--grid", help="JSON {param: [values]} over reversible_ttc_s, irreversible_ttc_s, confirm_frames")
+    t.add_argument("--workers", type=int, default=2, help="worker processes of the bank build")
+    t.add_argument("--out", required=True, help="rule JSON to write; `--policy FILE` loads it")
+    t.set_defaults(func=_user_errors("tune-rule", cmd_tune_rule))
+
+    r = top.add_parser("train-policy", help="train an activation policy with stable-baselines3 / sb3-contrib")
+    _common(r)
+    r.add_argument("--bank", help="training episodes from this bank (radar perception at oracle speed)")
+    r.add_argument("--val-bank", help="validation bank (default: built in --out from --val-seeds)")
+    r.add_argument("--algo", default="maskable-ppo", choices=ALGO_NAMES)
+    r.add_argument("--timesteps", type=int, default=200_000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--n-envs", type=int, default=2, help="parallel envs (SubprocVecEnv for more than one)")
+    r.add_argument("--train-seeds", default=f"{TRAIN_SEEDS[0]}:{TRAIN_SEEDS[1]}", help="A:B, when no --bank")
+    r.add_argument("--val-seeds", default=f"{VAL_SEEDS[0]}:{VAL_SEEDS[1]}", help="A:B, when no --val-bank")
+    r.add_argument("--eval-freq", type=int, default=50_000, help="timesteps between validations (and checkpoints)")
+    r.add_argument("--hyperparams", help="JSON {section: {key: value}} over policies/hyperparams.yml")
+    r.add_argument("--out", required=True, help="run directory")
+    r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    r.set_defaults(func=_user_errors("train-policy", cmd_train_policy))
