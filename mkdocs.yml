@@ -79,6 +79,7 @@ nav:
       - Micro-Doppler: measurements/microdoppler.md
       - Tracking: measurements/tracking.md
       - Detector: measurements/detector.md
+      - Learned policies: measurements/policies.md
   - Performance: performance.md
   - Architecture: architecture.md
   - API reference:

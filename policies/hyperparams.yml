@@ -1,5 +1,6 @@
 # Training presets of `precrash train-policy`, one per algorithm (as the RL Baselines3 Zoo keeps them).
-# pipeline: what the policy sees (saved with it): VecNormalize of the observation, VecFrameStack
+# pipeline: what the policy sees (saved with it): the observation with exp(-TTC / tau) per object for each
+#   tau of ttc_kernels_s (policies.learned.policy_features), VecNormalize of that, VecFrameStack
 #   of the last frame_stack frames, fire masked until the estimated TTC < arm_ttc_s and the reversible
 #   stage until it is < pre_arm_ttc_s (null: never masked; policies.learned.arm_mask says why).
 # training: training-only changes that never touch evaluation (which always uses the env's reward):
@@ -8,7 +9,7 @@
 # model: keyword arguments of the SB3 / sb3-contrib class.
 
 maskable-ppo:
-  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5}
+  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5, ttc_kernels_s: [0.25, 1.0]}
   training: {reward_scale: 0.1, idle_bias: 1.0}
   model:
     n_steps: 2048          # per env
@@ -22,7 +23,7 @@ maskable-ppo:
     policy_kwargs: {net_arch: [128, 128]}
 
 ppo:
-  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5}
+  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5, ttc_kernels_s: [0.25, 1.0]}
   training: {reward_scale: 0.1, idle_bias: 1.0}
   model:
     n_steps: 2048
@@ -36,7 +37,7 @@ ppo:
     policy_kwargs: {net_arch: [128, 128]}
 
 a2c:
-  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5}
+  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5, ttc_kernels_s: [0.25, 1.0]}
   training: {reward_scale: 0.1, idle_bias: 1.0}
   model:
     n_steps: 32
@@ -46,7 +47,7 @@ a2c:
     policy_kwargs: {net_arch: [128, 128]}
 
 dqn:
-  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5}
+  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5, ttc_kernels_s: [0.25, 1.0]}
   training: {reward_scale: 0.1, idle_bias: 0.0}
   model:
     learning_rate: 0.0001
@@ -61,7 +62,7 @@ dqn:
     policy_kwargs: {net_arch: [128, 128]}
 
 qrdqn:
-  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5}
+  pipeline: {normalize: true, frame_stack: 4, arm_ttc_s: 0.5, pre_arm_ttc_s: 1.5, ttc_kernels_s: [0.25, 1.0]}
   training: {reward_scale: 0.1, idle_bias: 0.0}
   model:
     learning_rate: 0.0001

@@ -1,7 +1,7 @@
 """Learned policies for inference: an SB3 network with the observation pipeline it was trained behind.
 
 `LearnedPolicy.predict` reproduces the training-time pipeline of `policies.rl` exactly:
-VecNormalize's observation normalisation (statistics frozen, from `normalizer.json`), then
+`policy_features` (the observation and TTC kernels), VecNormalize's observation normalisation (statistics frozen, from `normalizer.json`), then
 VecFrameStack's stacking (newest frame last, zeros at an episode's start; the stack is the
 SB3 `state`, passed back in as for recurrent policies), then the network, with the fire
 action masked until the estimated TTC is below `arm_ttc_s` (`arm_mask`).
@@ -18,16 +18,18 @@ import math
 import os
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
 from policies.rules import TTCThresholdPolicy
-from precrash_env.observation import EGO_FEATURES
+from precrash_env.observation import EGO_FEATURES, OBJECT_FEATURES
 from precrash_env.restraints import FIRE, IDLE, REVERSIBLE
 
 NORMALIZER_FORMAT = "precrash-obs-normalizer"
 RUN_METADATA = "metadata.json"
+_NF = len(OBJECT_FEATURES)
+_PRESENT, _TTC = OBJECT_FEATURES.index("present"), OBJECT_FEATURES.index("ttc")
 _FIRED, _REV_ON = -1, -3  # indices of the "irreversible_fired" and "reversible_on" ego features
 assert EGO_FEATURES[_FIRED] == "irreversible_fired" and EGO_FEATURES[_REV_ON] == "reversible_on"
 
@@ -61,6 +63,22 @@ def arm_mask(obs: np.ndarray, arm_ttc_s: float | None, pre_arm_ttc_s: float | No
     if pre_arm_ttc_s is not None:
         masks[:, REVERSIBLE] = (ttc < pre_arm_ttc_s) | fired | (obs[:, _REV_ON] > 0.5)
     return masks
+
+
+def policy_features(obs: np.ndarray, ttc_kernels_s: Sequence[float] = ()) -> np.ndarray:
+    """(n, obs_dim + K * len(ttc_kernels_s)) float32: the raw "objects" observations (n, obs_dim) and, per
+    object row k and kernel tau, exp(-ttc_k / tau) (0 for an absent row). Why: after normalisation the raw
+    TTC of 0.2 s and of 0.45 s differ by ~0.1 standard deviations (most frames see no threat, TTC at its
+    10 s clip), while the restraint window is decided between them; the kernels resolve that range."""
+    obs = np.atleast_2d(np.asarray(obs, np.float32))
+    if not len(ttc_kernels_s):
+        return obs
+    k = (obs.shape[1] - len(EGO_FEATURES)) // _NF
+    rows = obs[:, : k * _NF].reshape(obs.shape[0], k, _NF)
+    present = rows[..., _PRESENT] > 0.5
+    ttc = rows[..., _TTC].astype(np.float64)
+    extra = [np.where(present, np.exp(-ttc / tau), 0.0) for tau in ttc_kernels_s]
+    return np.concatenate([obs, np.concatenate(extra, axis=1).astype(np.float32)], axis=1)
 
 
 def masked_action(action: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -113,7 +131,7 @@ class LearnedPolicy:
 
     def __init__(self, net: Any, obs_dim: int, normalizer: ObsNormalizer | None = None, frame_stack: int = 1,
                  arm_ttc_s: float | None = None, maskable: bool = False, metadata: dict | None = None,
-                 pre_arm_ttc_s: float | None = None) -> None:
+                 pre_arm_ttc_s: float | None = None, ttc_kernels_s: Sequence[float] = ()) -> None:
         if not isinstance(frame_stack, int) or frame_stack < 1:
             raise ValueError(f"frame_stack must be an int >= 1, got {frame_stack!r}")
         if normalizer is not None and normalizer.mean.shape != (obs_dim,):
@@ -121,7 +139,7 @@ class LearnedPolicy:
                                   f"network for {obs_dim} (x {frame_stack} frames)")
         self.net, self.obs_dim, self.normalizer = net, int(obs_dim), normalizer
         self.frame_stack, self.arm_ttc_s, self.maskable = frame_stack, arm_ttc_s, maskable
-        self.pre_arm_ttc_s = pre_arm_ttc_s
+        self.pre_arm_ttc_s, self.ttc_kernels_s = pre_arm_ttc_s, tuple(float(t) for t in ttc_kernels_s)
         self.metadata = dict(metadata or {})
 
     @property
@@ -137,11 +155,12 @@ class LearnedPolicy:
         raw = np.asarray(observation, dtype=np.float32)
         single = raw.ndim == 1
         batch = raw[None] if single else raw
-        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
-            raise ValueError(f"observation must have shape ({self.obs_dim},) or (n, {self.obs_dim}), got {raw.shape}; "
-                             f"the policy was trained with env config {self.env_config}")
+        feats = policy_features(batch, self.ttc_kernels_s) if batch.ndim == 2 else batch
+        if batch.ndim != 2 or feats.shape[1] != self.obs_dim:
+            raise ValueError(f"observation of shape {raw.shape} does not fit this policy (its features: {self.obs_dim} "
+                             f"values per frame); it was trained with env config {self.env_config}")
         n = batch.shape[0]
-        x = self.normalizer(batch) if self.normalizer is not None else batch
+        x = self.normalizer(feats) if self.normalizer is not None else feats
         stack = np.zeros((n, self.obs_dim * self.frame_stack), np.float32) if state is None \
             else np.array(state, dtype=np.float32, copy=True)
         if stack.shape != (n, self.obs_dim * self.frame_stack):
@@ -263,10 +282,11 @@ def load_learned(path: str | os.PathLike[str]) -> LearnedPolicy:
         arm, pre_arm = pipe.get("arm_ttc_s"), pipe.get("pre_arm_ttc_s")
         if not isinstance(stack, int) or stack < 1 or dim_stacked % stack:
             raise PolicyFileError(f"{meta_path}: frame_stack {stack!r} does not divide the network input {dim_stacked}")
-        for name, v in (("arm_ttc_s", arm), ("pre_arm_ttc_s", pre_arm)):
+        kernels = pipe.get("ttc_kernels_s") or []
+        for name, v in (("arm_ttc_s", arm), ("pre_arm_ttc_s", pre_arm), *(("ttc_kernels_s", t) for t in kernels)):
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PolicyFileError(f"{meta_path}: {name} must be a number > 0 or null, got {v!r}")
-        return LearnedPolicy(net, dim_stacked // stack, normalizer, stack, arm, maskable, meta, pre_arm)
+        return LearnedPolicy(net, dim_stacked // stack, normalizer, stack, arm, maskable, meta, pre_arm, kernels)
     if path.suffix == ".zip" and path.is_file():
         net, dim, maskable = load_network(path)
         return LearnedPolicy(net, dim, maskable=maskable, metadata={"source": os.fspath(path)})

@@ -37,7 +37,7 @@ import yaml
 import precrash_env  # noqa: F401  (registers the ids)
 from perception.evaluation.io import atomic_path, write_text_atomic
 from policies.evaluate import summarise
-from policies.learned import RUN_METADATA, LearnedPolicy, ObsNormalizer, arm_mask, masked_action
+from policies.learned import RUN_METADATA, LearnedPolicy, ObsNormalizer, arm_mask, masked_action, policy_features
 from policies.offline import rollout
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams.yml"
@@ -134,8 +134,12 @@ class TrainingWrapper(gym.Wrapper):
     unarmed for the others) and the training-only reward scale."""
 
     def __init__(self, env: gym.Env, seeds: Sequence[int] | tuple[int, int], arm_ttc_s: float | None,
-                 pre_arm_ttc_s: float | None, reward_scale: float) -> None:
+                 pre_arm_ttc_s: float | None, reward_scale: float, ttc_kernels_s: Sequence[float] = ()) -> None:
         super().__init__(env)
+        self.ttc_kernels_s = tuple(ttc_kernels_s)
+        if self.ttc_kernels_s:
+            n = self.observation_space.shape[0] + len(self.ttc_kernels_s) * _object_rows(self.observation_space)
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
         self._pool = seeds
         self._rng = np.random.default_rng(0)
         self.arm_ttc_s, self.pre_arm_ttc_s, self.reward_scale = arm_ttc_s, pre_arm_ttc_s, float(reward_scale)
@@ -151,7 +155,7 @@ class TrainingWrapper(gym.Wrapper):
             self._rng = np.random.default_rng(seed)
         obs, info = self.env.reset(seed=self._draw(), options=options)
         self._obs = obs
-        return obs, info
+        return policy_features(obs, self.ttc_kernels_s)[0], info
 
     def action_masks(self) -> np.ndarray:
         return arm_mask(self._obs, self.arm_ttc_s, self.pre_arm_ttc_s)[0]
@@ -160,7 +164,13 @@ class TrainingWrapper(gym.Wrapper):
         a = masked_action(np.asarray(action).reshape(1), self.action_masks()[None])[0]
         obs, reward, terminated, truncated, info = self.env.step(int(a))
         self._obs = obs
-        return obs, reward * self.reward_scale, terminated, truncated, info
+        return policy_features(obs, self.ttc_kernels_s)[0], reward * self.reward_scale, terminated, truncated, info
+
+
+def _object_rows(space: gym.spaces.Box) -> int:
+    from precrash_env.observation import EGO_FEATURES, OBJECT_FEATURES
+
+    return (space.shape[0] - len(EGO_FEATURES)) // len(OBJECT_FEATURES)
 
 
 def _make_env(env_id: str, config: dict, seeds: Any, pipe: dict, scale: float) -> Any:
@@ -168,7 +178,8 @@ def _make_env(env_id: str, config: dict, seeds: Any, pipe: dict, scale: float) -
         from stable_baselines3.common.monitor import Monitor
 
         env = Monitor(gym.make(env_id, config=config))  # episode reward before the training-only scale
-        return TrainingWrapper(env, seeds, pipe.get("arm_ttc_s"), pipe.get("pre_arm_ttc_s"), scale)
+        return TrainingWrapper(env, seeds, pipe.get("arm_ttc_s"), pipe.get("pre_arm_ttc_s"), scale,
+                               pipe.get("ttc_kernels_s") or ())
 
     return make
 
@@ -205,7 +216,7 @@ def learned_from_model(model: Any, normalizer: ObsNormalizer | None, hp: dict, m
     dim = model.observation_space.shape[0] // stack
     return LearnedPolicy(model.policy, dim, normalizer, stack, pipe.get("arm_ttc_s"),
                          maskable="maskable" in type(model.policy).__module__, metadata=meta,
-                         pre_arm_ttc_s=pipe.get("pre_arm_ttc_s"))
+                         pre_arm_ttc_s=pipe.get("pre_arm_ttc_s"), ttc_kernels_s=pipe.get("ttc_kernels_s") or ())
 
 
 def _idle_bias(model: Any, bias: float) -> None:
@@ -297,7 +308,8 @@ def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, pr
         "spec": _jsonable(asdict(spec)),
         "hyperparams": hp,
         "pipeline": {"normalize": bool(pipe.get("normalize", True)), "frame_stack": int(pipe.get("frame_stack", 1)),
-                     "arm_ttc_s": pipe.get("arm_ttc_s"), "pre_arm_ttc_s": pipe.get("pre_arm_ttc_s")},
+                     "arm_ttc_s": pipe.get("arm_ttc_s"), "pre_arm_ttc_s": pipe.get("pre_arm_ttc_s"),
+                     "ttc_kernels_s": list(pipe.get("ttc_kernels_s") or [])},
         "env_config_for_policy": {k: v for k, v in spec.env_config.items() if k == "observation"},
         "val_bank": os.path.relpath(val_bank, out) if Path(val_bank).is_relative_to(out) else val_bank,
         "val_seeds": [min(val_seeds), max(val_seeds)],

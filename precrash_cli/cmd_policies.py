@@ -81,11 +81,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     _check_env(args.env)
     policy = load_policy(args.policy)
-    config = env_config(args, args.bank)
-    for key, value in getattr(policy, "env_config", {}).items():
-        if key in config and config[key] != value:
-            raise ValueError(f"the policy was trained with config[{key!r}] = {value!r}, --config gives {config[key]!r}")
-        config[key] = value
+    config = _with_policy_config(env_config(args, args.bank), policy)
     records = run_episodes(args.env, policy, args.episodes, args.seed, config, progress=not args.no_progress)
     print(format_summary(f"{args.env}  policy={args.policy}  perception={args.perception}  sensor={args.sensor}"
                          + (f"  bank={args.bank}" if args.bank else ""), summarise(records)))
@@ -188,6 +184,73 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- compare ----------------------------------------------------------------------------------------
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from perception.evaluation.io import write_text_atomic
+    from policies import load_policy
+    from policies.compare import compare, format_markdown
+    from policies.evaluate import run_episodes
+    from policies.offline import rollout
+    from precrash_env.bank import load_bank
+
+    _check_env(args.env)
+    names = [n for n in args.policies.split(",") if n]
+    if len(set(names)) != len(names) or len(names) < 1:
+        raise ValueError(f"--policies must name distinct policies, got {args.policies!r}")
+    reference = args.reference or names[0]
+    if reference not in names:
+        raise ValueError(f"--reference {reference!r} is not one of --policies {names}")
+    policies = {n: load_policy(n) for n in names}  # every name checked before any work
+    if args.bank:
+        bank = load_bank(args.bank)
+        lo, hi = (bank.seeds[0], bank.seeds[-1] + 1) if args.seeds is None else _seed_range(args.seeds)
+        seeds = [s for s in bank.seeds if lo <= s < hi]
+        config = env_config(args, args.bank)
+        records = {n: rollout(p, args.env, _with_policy_config(config, p), seeds, progress=not args.no_progress)
+                   for n, p in policies.items()}
+    else:
+        if args.seeds is None:
+            raise ValueError("give --seeds A:B (and optionally --bank)")
+        lo, hi = _seed_range(args.seeds)
+        config = env_config(args)
+        records = {n: run_episodes(args.env, p, seeds=range(lo, hi), config=_with_policy_config(config, p),
+                                   progress=not args.no_progress) for n, p in policies.items()}
+    result = compare(records, reference, n=args.bootstrap, seed=0)
+    title = (f"{args.env}, perception {args.perception}, sensor {args.sensor}, seeds {lo}..{hi - 1}"
+             + (f", bank {os.path.basename(args.bank)}" if args.bank else ""))
+    text = format_markdown(result, title)
+    print(text)
+    if args.markdown:
+        write_text_atomic(args.markdown, lambda fh: fh.write(text))
+    if args.out:
+        write_text_atomic(args.out, lambda fh: json.dump({"command": args.command_line, "title": title,
+                                                          **result.to_json()}, fh, indent=1))
+    return 0
+
+
+def _seed_range(text: str) -> tuple[int, int]:
+    from policies.rl import parse_seed_range
+
+    return parse_seed_range(text, "--seeds")
+
+
+def _with_policy_config(config: dict, policy: Any) -> dict:
+    out = dict(config)
+    for key, value in getattr(policy, "env_config", {}).items():
+        if key in out and out[key] != value:
+            raise ValueError(f"the policy was trained with config[{key!r}] = {value!r}, the env has {out[key]!r}")
+        out[key] = value
+    return out
+
+
+def cmd_bench_policies(args: argparse.Namespace) -> int:
+    from benchmarks.bench_policies import format_rows, run
+
+    print(format_rows(run(args.steps, args.repeats, args.bank_episodes)))
+    return 0
+
+
 def register(groups: Any) -> None:
     from policies.rl import ALGO_NAMES, TRAIN_SEEDS, VAL_SEEDS
 
@@ -202,6 +265,23 @@ def register(groups: Any) -> None:
     e.add_argument("--scenario", help="JSON dict of scenario parameters, e.g. '{\"approach\": \"front\"}'")
     e.add_argument("--out", help="write per-episode results and the summary as JSON")
     e.set_defaults(func=_user_errors("evaluate", cmd_evaluate))
+
+    c = top.add_parser("compare", help="paired comparison of policies on the same episodes, bootstrap intervals")
+    _common(c)
+    c.add_argument("--policies", required=True, help="comma-separated names or paths, e.g. ttc,hindsight,rule.json")
+    c.add_argument("--reference", help="the policy the others are differenced against (default: the first)")
+    c.add_argument("--bank", help="score on this bank's episodes (fast, offline); without it episodes run live")
+    c.add_argument("--seeds", help="A:B, the seeds A .. B-1 (default with --bank: all of the bank's)")
+    c.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
+    c.add_argument("--out", help="write the comparison as JSON")
+    c.add_argument("--markdown", help="write the tables as markdown")
+    c.set_defaults(func=_user_errors("compare", cmd_compare))
+
+    bp = groups.bench.add_parser("policies", help="training env steps/s live and from a bank, bank build ms/episode")
+    bp.add_argument("--steps", type=int, default=2000)
+    bp.add_argument("--repeats", type=int, default=3)
+    bp.add_argument("--bank-episodes", type=int, default=20)
+    bp.set_defaults(func=cmd_bench_policies)
 
     p = top.add_parser("policies", help="list the registered policy names")
     p.set_defaults(func=cmd_policies)

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from perception.evaluation.metrics import MPS_TO_KMH, EvaluationResult
 
-__all__ = ["BOOTSTRAP_METRICS", "bootstrap", "format_bootstrap", "paired_difference"]
+__all__ = ["BOOTSTRAP_METRICS", "bootstrap", "difference_intervals", "format_bootstrap", "paired_difference",
+           "ratio_intervals", "resample_counts"]
 
 #: What the intervals are given for: RMSE x, y (m), heading (deg), speed (km/h), FN rate (fraction)
 BOOTSTRAP_METRICS = ("rmse_x", "rmse_y", "rmse_heading_deg", "rmse_speed_kmh", "fn_rate")
@@ -69,15 +70,71 @@ def _metrics(sums: np.ndarray) -> np.ndarray:
     return out
 
 
-def _draws(result: EvaluationResult, n: int, seed: int) -> np.ndarray:
-    """(n, runs) how often each run is drawn in each of n replicates, runs drawn within their family."""
+def resample_counts(units: int, n: int = 2000, seed: int = 0, strata: Sequence | None = None) -> np.ndarray:
+    """(n, units) how often each unit is drawn in each of n bootstrap replicates: `units` draws with
+    replacement, or, with `strata` (one label per unit), as many draws within each stratum as it has units.
+    The one home of the package's resampling: runs here, episodes in `policies.compare`."""
+    if isinstance(units, bool) or not isinstance(units, numbers.Integral) or units < 1:
+        raise ValueError(f"units must be an integer >= 1, got {units!r}")
+    _check_settings(n, seed, 0.5)
     rng = np.random.default_rng(seed)
-    family = np.array([r["family"] for r in result.runs], dtype=object)
-    out = np.zeros((n, family.size))
-    for f in sorted(set(family)):
-        idx = np.flatnonzero(family == f)
+    labels = np.zeros(units, dtype=np.int64) if strata is None else np.asarray(strata, dtype=object)
+    if labels.shape != (units,):
+        raise ValueError(f"strata must hold one label per unit ({units}), got shape {labels.shape}")
+    out = np.zeros((n, units))
+    for f in sorted(set(labels.tolist()), key=str):
+        idx = np.flatnonzero(labels == f)
         out[:, idx] = rng.multinomial(idx.size, np.full(idx.size, 1.0 / idx.size), size=n)
     return out
+
+
+def ratio_intervals(numerator: np.ndarray, denominator: np.ndarray, counts: np.ndarray, level: float = 0.95
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(estimate, low, high) of sum(numerator) / sum(denominator) over the units (axis 0; more columns are
+    more statistics), the interval from the replicates `counts` (`resample_counts`), percentile method.
+    A mean is a ratio with denominator 1 per unit, a rate one with 0/1 columns; NaN where a replicate has a
+    zero denominator is left out of the percentiles (NaN bounds if all are)."""
+    num, den = np.asarray(numerator, float), np.asarray(denominator, float)
+    if num.shape != den.shape or num.shape[0] != counts.shape[1]:
+        raise ValueError(f"numerator {num.shape}, denominator {den.shape} and counts {counts.shape} do not fit")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        est = num.sum(axis=0) / den.sum(axis=0)
+        reps = (counts @ num) / (counts @ den)
+    lo, hi = _finite_percentiles(reps, level)
+    return est, lo, hi
+
+
+def difference_intervals(values_a: np.ndarray, values_b: np.ndarray, counts: np.ndarray, level: float = 0.95,
+                         denominator_a: np.ndarray | None = None, denominator_b: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(estimate, low, high) of ratio(b) - ratio(a) over paired units (the same units drawn for both in each
+    replicate), ratios as in `ratio_intervals` (denominators default to 1 per unit: means)."""
+    a, b = np.asarray(values_a, float), np.asarray(values_b, float)
+    da = np.ones_like(a) if denominator_a is None else np.asarray(denominator_a, float)
+    db = np.ones_like(b) if denominator_b is None else np.asarray(denominator_b, float)
+    if not a.shape == b.shape == da.shape == db.shape or a.shape[0] != counts.shape[1]:
+        raise ValueError("paired values, their denominators and counts must have matching shapes")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        est = b.sum(axis=0) / db.sum(axis=0) - a.sum(axis=0) / da.sum(axis=0)
+        reps = (counts @ b) / (counts @ db) - (counts @ a) / (counts @ da)
+    lo, hi = _finite_percentiles(reps, level)
+    return est, lo, hi
+
+
+def _finite_percentiles(reps: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    tail = 50.0 * (1.0 - level)
+    reps = reps.reshape(reps.shape[0], -1)
+    lo, hi = np.full(reps.shape[1], math.nan), np.full(reps.shape[1], math.nan)
+    for j in range(reps.shape[1]):
+        v = reps[:, j][np.isfinite(reps[:, j])]
+        if v.size:
+            lo[j], hi[j] = np.percentile(v, tail), np.percentile(v, 100.0 - tail)
+    return lo.squeeze(), hi.squeeze()
+
+
+def _draws(result: EvaluationResult, n: int, seed: int) -> np.ndarray:
+    """(n, runs) how often each run is drawn in each of n replicates, runs drawn within their family."""
+    return resample_counts(len(result.runs), n, seed, [r["family"] for r in result.runs])
 
 
 def _percentiles(values: np.ndarray, level: float) -> dict[str, tuple[float, float]]:

@@ -114,7 +114,7 @@ def test_learned_policy_reproduces_the_training_pipeline():
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
     def make():
-        return TrainingWrapper(gym.make(ENV), (0, 100), 0.5, 1.5, 1.0)
+        return TrainingWrapper(gym.make(ENV), (0, 100), 0.5, 1.5, 1.0, (0.25, 1.0))
 
     norm = VecNormalize(DummyVecEnv([make, make]), norm_reward=False, clip_obs=10.0)
     env = VecFrameStack(norm, 3)
@@ -123,11 +123,11 @@ def test_learned_policy_reproduces_the_training_pipeline():
     model.learn(128)  # some statistics and some weights
     norm.training = False
     policy = LearnedPolicy(model.policy, norm.observation_space.shape[0], ObsNormalizer.from_vec_normalize(norm), 3,
-                           0.5, maskable=True, pre_arm_ttc_s=1.5)
+                           0.5, maskable=True, pre_arm_ttc_s=1.5, ttc_kernels_s=(0.25, 1.0))
     stacked = env.reset()
     state, start, fired = None, np.array([True, True]), 0
     for _ in range(200):
-        raw = norm.get_original_obs()
+        raw = np.stack([w._obs for w in norm.venv.envs])  # the env's own observations, before the features
         action, state = policy.predict(raw, state=state, episode_start=start)
         assert np.array_equal(state, stacked)
         expected, _ = model.predict(stacked, deterministic=True, action_masks=get_action_masks(env))
@@ -172,6 +172,16 @@ def test_a_bare_sb3_zip_loads_and_predicts_like_sb3(tmp_path):
     policy = load_policy(str(tmp_path / "m.zip"))
     obs = np.stack([gym.make(ENV).reset(seed=s)[0] for s in range(5)])
     assert np.array_equal(policy.predict(obs)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_the_harness_takes_an_sb3_model_as_it_is():
+    from stable_baselines3 import PPO
+
+    from policies.evaluate import run_episodes
+
+    model = PPO("MlpPolicy", gym.make(ENV), n_steps=64, batch_size=32, seed=0, device="cpu")
+    records = run_episodes(ENV, model, 2, 2_000_000, progress=False)  # no reset(), SB3's own predict
+    assert [r.seed for r in records] == [2_000_000, 2_000_001] and all(r.outcome != "pending" for r in records)
 
 
 def test_pickled_policy_kwargs_are_refused(tmp_path):

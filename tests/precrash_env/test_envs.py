@@ -16,7 +16,7 @@ IDS = list(precrash_env.ENV_IDS)
 INFO_KEYS = {"time", "ego", "target", "ttc", "collision", "collision_time", "delta_v", "closing_speed",
              "reversible_on_time", "irreversible_time", "lead_time", "outcome", "rewards"}
 STATE_KEYS = {"x", "y", "heading", "speed", "length", "width"}
-OUTCOMES = {"protected", "late", "early", "unprotected", "false_fire", "correct_rejection", "pending"}
+OUTCOMES = {"protected", "late", "early", "unprotected", "false_fire", "correct_rejection", "undecided", "pending"}
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -59,7 +59,8 @@ def test_observations_and_info_contract_over_whole_episodes(env_id):
             done = terminated or truncated
         assert env.observation_space.contains(obs)
         assert info["outcome"] != "pending"
-        assert info["collision"] == terminated
+        # a contact or the scenario's end terminate (both real ends); the default 20 s never cuts a scenario
+        assert terminated and not truncated
         if info["collision"]:
             assert info["delta_v"] > 0 and info["collision_time"] == info["time"]
 
@@ -248,6 +249,30 @@ def test_false_fire_is_costly():
         done = te or tr
     assert info["outcome"] == "false_fire"
     assert total == pytest.approx(-20.0 - 0.05)
+
+
+def test_the_scenario_end_terminates_and_a_max_duration_cut_truncates():
+    # a near miss that runs to its horizon: a real end of the task, terminated, scored
+    env = gym.make("PreCrash-Passing-v0")
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, r, te, tr, info = env.step(0)
+        done = te or tr
+    assert (te, tr) == (True, False) and info["outcome"] == "correct_rejection"
+    assert info["time"] == pytest.approx(env.unwrapped.scenario.horizon_s, abs=1e-9)
+    # the same near miss cut at 1 s, after a fire: neither a false fire nor a rejection, nothing scored
+    env = gym.make("PreCrash-Passing-v0", config={"max_duration_s": 1.0})
+    env.reset(seed=0)
+    done, total = False, 0.0
+    while not done:
+        _, r, te, tr, info = env.step(2)
+        total += r
+        done = te or tr
+    assert (te, tr) == (False, True) and info["outcome"] == "undecided" and total == 0.0
+    s = summarise(run_episodes("PreCrash-Passing-v0", TTCThresholdPolicy(), 3, 0, {"max_duration_s": 1.0},
+                               progress=False))
+    assert s.undecided == 3 and math.isnan(s.false_fire_rate)
 
 
 def test_ttc_rule_with_oracle_meets_the_acceptance_figures():
