@@ -291,3 +291,24 @@ def load_learned(path: str | os.PathLike[str]) -> LearnedPolicy:
         net, dim, maskable = load_network(path)
         return LearnedPolicy(net, dim, maskable=maskable, metadata={"source": os.fspath(path)})
     raise PolicyFileError(f"{path}: neither a training run directory nor an SB3 .zip file")
+
+
+def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str]) -> Path:
+    """Copy what inference needs of a training run (metadata.json, normalizer.json, policy.zip without the
+    optimizer state) into the directory `out`, each file atomically; returns `out`. The copy loads as the
+    run does (`load_learned`) and is a few hundred kB (shipped policies)."""
+    from perception.evaluation.io import atomic_path
+
+    run, out = Path(run), Path(out)
+    load_learned(run)  # a complete, loadable run
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (RUN_METADATA, "normalizer.json"):
+        if (run / name).is_file():
+            with atomic_path(out / name) as tmp:
+                tmp.write_bytes((run / name).read_bytes())
+    with zipfile.ZipFile(run / "policy.zip") as src, atomic_path(out / "policy.zip") as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename != "policy.optimizer.pth":
+                    dst.writestr(info.filename, src.read(info.filename))
+    return out

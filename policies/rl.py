@@ -42,7 +42,7 @@ from policies.offline import rollout
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams.yml"
 TRAIN_SEEDS = (0, 1_000_000)  # [lo, hi): training and rule tuning draw episodes from here
-VAL_SEEDS = (1_000_000, 1_000_300)  # validation during training (best model selection)
+VAL_SEEDS = (1_000_000, 1_000_300)  # validation during training (best model selection), of [1e6, 2e6)
 HELD_OUT_SEED = 2_000_000  # held-out comparisons start here; never used for training, tuning or validation
 RUN_FORMAT = "precrash-policy-run"
 
@@ -237,6 +237,66 @@ def _idle_bias(model: Any, bias: float) -> None:
         layer.bias[0] += bias
 
 
+def behaviour_clone(model: Any, env: Any, teacher: Any, steps: int, epochs: int, gamma: float, seed: int) -> dict:
+    """Warm start (training only): step the training envs with `teacher`'s actions for `steps` steps, then fit
+    the actor to those actions (cross-entropy, masks applied) and the critic to their discounted returns,
+    so that RL starts from the teacher's behaviour with a critic that values it. Returns a few figures."""
+    import torch
+
+    if not hasattr(model.policy, "evaluate_actions"):
+        raise ValueError(f"a warm start needs an actor-critic algorithm, not {type(model).__name__}")
+    n = env.num_envs
+    obs = env.reset()
+    start = np.ones(n, dtype=bool)
+    xs, acts, masks, rews, dones = [], [], [], [], []
+    if callable(getattr(teacher, "reset", None)):
+        teacher.reset()
+    for _ in range(max(1, steps // n)):
+        raw = np.stack(env.get_attr("_obs"))
+        action, _ = teacher.predict(raw, episode_start=start, deterministic=True)
+        m = np.stack(env.env_method("action_masks"))
+        action = masked_action(np.asarray(action).reshape(n), m)
+        xs.append(obs.copy())
+        acts.append(action)
+        masks.append(m)
+        obs, reward, done, _ = env.step(action)
+        rews.append(reward)
+        dones.append(done)
+        start = done
+    x = np.concatenate(xs).astype(np.float32)
+    a, m = np.concatenate(acts), np.concatenate(masks)
+    # discounted returns per env, backwards, cut at episode ends (the last partial episodes bootstrap 0)
+    r, d = np.array(rews), np.array(dones)
+    g = np.zeros_like(r)
+    acc = np.zeros(n)
+    for t in range(r.shape[0] - 1, -1, -1):
+        acc = r[t] + gamma * acc * (1.0 - d[t])
+        g[t] = acc
+    g = g.reshape(-1).astype(np.float32)
+    pol = model.policy
+    pol.set_training_mode(True)
+    rng = np.random.default_rng(seed)
+    batch = 512
+    maskable = "maskable" in type(pol).__module__
+    for _ in range(epochs):
+        order = rng.permutation(x.shape[0])
+        for lo in range(0, x.shape[0], batch):
+            idx = order[lo:lo + batch]
+            ox, oa = torch.as_tensor(x[idx]), torch.as_tensor(a[idx])
+            if maskable:
+                values, logp, _ = pol.evaluate_actions(ox, oa, action_masks=torch.as_tensor(m[idx]))
+            else:
+                values, logp, _ = pol.evaluate_actions(ox, oa)
+            loss = -logp.mean() + 0.5 * torch.mean((values.flatten() - torch.as_tensor(g[idx])) ** 2)
+            pol.optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(pol.parameters(), 0.5)
+            pol.optimizer.step()
+    pol.set_training_mode(False)
+    return {"steps": int(x.shape[0]), "episodes": int(d.sum()), "fires": int(np.sum(a == 2)),
+            "mean_return": float(g.mean())}
+
+
 def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, progress: bool = True,
           workers: int | None = None, command: str | None = None) -> Path:
     """Train (or continue) the run `out`; returns the run directory. See the module docstring."""
@@ -301,6 +361,13 @@ def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, pr
         model.num_timesteps = int(state["num_timesteps"])
     else:
         _idle_bias(model, float(tr.get("idle_bias", 0.0)))
+        if tr.get("warm_start"):
+            from policies.registry import load_policy
+
+            w = tr["warm_start"]
+            state["warm_start"] = {"teacher": w["teacher"], **behaviour_clone(
+                model, env, load_policy(w["teacher"]), int(w.get("steps", 100_000)), int(w.get("epochs", 10)),
+                float(hp["model"].get("gamma", 0.99)), spec.seed)}
     model.set_logger(configure(os.fspath(out / "logs"), ["csv", "tensorboard"]))
 
     meta = {
@@ -313,6 +380,8 @@ def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, pr
         "env_config_for_policy": {k: v for k, v in spec.env_config.items() if k == "observation"},
         "val_bank": os.path.relpath(val_bank, out) if Path(val_bank).is_relative_to(out) else val_bank,
         "val_seeds": [min(val_seeds), max(val_seeds)],
+        "bank_fingerprints": {"train": None if spec.bank is None else load_bank(spec.bank).fingerprint,
+                              "val": load_bank(val_bank).fingerprint},
         "command": command or " ".join(shlex.quote(a) for a in sys.argv),
         "versions": _versions(),
     }
@@ -340,12 +409,14 @@ def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, pr
         _write_json(out / "last" / "normalizer.json", ObsNormalizer.from_vec_normalize(norm).to_json())
         state["num_timesteps"] = int(model.num_timesteps)
         _write_json(out / "last" / "state.json", state)
-        _write_json(meta_path, {**meta, "validation": state["history"],
+        _write_json(meta_path, {**meta, "validation": state["history"], "warm_start": state.get("warm_start"),
                                 "best": {"mean_reward": state["best_mean_reward"],
                                          "timesteps": state.get("best_timesteps")}})
 
     callback = _Callbacks(validate, spec.eval_freq, spec.timesteps, progress)
     try:
+        if state.get("warm_start") and not state["history"]:
+            validate()  # the warm-started policy, before any RL update
         remaining = spec.timesteps - int(model.num_timesteps)
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=not resume)

@@ -22,6 +22,7 @@ from precrash_env.restraints import FIRE, IDLE, REVERSIBLE
 
 _NF = len(OBJECT_FEATURES)
 _PRESENT, _TTC = OBJECT_FEATURES.index("present"), OBJECT_FEATURES.index("ttc")
+_X, _Y, _VX, _VY = (OBJECT_FEATURES.index(f) for f in ("x", "y", "vx", "vy"))
 RULE_FORMAT = "precrash-rule"
 RULE_FORMAT_VERSION = 1
 
@@ -60,22 +61,28 @@ class TTCThresholdPolicy:
     """
 
     def __init__(self, reversible_ttc_s: float = 1.0, irreversible_ttc_s: float = 0.25,
-                 confirm_frames: int = 2) -> None:
-        for name, v in (("reversible_ttc_s", reversible_ttc_s), ("irreversible_ttc_s", irreversible_ttc_s)):
-            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0 s, got {v!r}")
+                 confirm_frames: int = 2, min_closing_speed_mps: float = 0.0) -> None:
+        for name, v in (("reversible_ttc_s", reversible_ttc_s), ("irreversible_ttc_s", irreversible_ttc_s),
+                        ("min_closing_speed_mps", min_closing_speed_mps)):
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if reversible_ttc_s == 0:
+            raise ValueError("reversible_ttc_s must be > 0 s, got 0")
         if not (isinstance(confirm_frames, numbers.Integral) and not isinstance(confirm_frames, bool)
                 and confirm_frames >= 1):
             raise ValueError(f"confirm_frames must be an int >= 1, got {confirm_frames!r}")
         self.reversible_ttc_s = float(reversible_ttc_s)
-        self.irreversible_ttc_s = float(irreversible_ttc_s)
+        self.irreversible_ttc_s = float(irreversible_ttc_s)  # 0: the irreversible stage never fires
         self.confirm_frames = int(confirm_frames)
+        # gate: objects closing slower than this (m/s, range rate to the sensor frame's origin) are ignored;
+        # an estimated box that overlaps the ego (TTC 0) while it hardly approaches is a perception artefact
+        self.min_closing_speed_mps = float(min_closing_speed_mps)
         self.reset()
 
     @property
     def params(self) -> dict[str, float | int]:
         return {"reversible_ttc_s": self.reversible_ttc_s, "irreversible_ttc_s": self.irreversible_ttc_s,
-                "confirm_frames": self.confirm_frames}
+                "confirm_frames": self.confirm_frames, "min_closing_speed_mps": self.min_closing_speed_mps}
 
     def __repr__(self) -> str:
         return f"TTCThresholdPolicy({', '.join(f'{k}={v!r}' for k, v in self.params.items())})"
@@ -86,13 +93,19 @@ class TTCThresholdPolicy:
         self._fired = np.zeros(0, dtype=bool)
 
     @staticmethod
-    def min_ttc(obs: np.ndarray) -> np.ndarray:
-        """Smallest estimated TTC over present objects, per row of a (n, obs_dim) batch (inf if none)."""
+    def min_ttc(obs: np.ndarray, min_closing_speed_mps: float = 0.0) -> np.ndarray:
+        """Smallest estimated TTC over present objects, per row of a (n, obs_dim) batch (inf if none); with
+        `min_closing_speed_mps` > 0 only over objects whose range rate closes at least that fast."""
         k = (obs.shape[1] - len(EGO_FEATURES)) // _NF
         if k < 1 or k * _NF + len(EGO_FEATURES) != obs.shape[1]:
             raise ValueError(f"observation of size {obs.shape[1]} is not an 'objects' observation")
         rows = obs[:, : k * _NF].reshape(obs.shape[0], k, _NF)
-        ttc = np.where(rows[..., _PRESENT] > 0.5, rows[..., _TTC], np.inf)
+        keep = rows[..., _PRESENT] > 0.5
+        if min_closing_speed_mps > 0:
+            x, y, vx, vy = (rows[..., i] for i in (_X, _Y, _VX, _VY))
+            r = np.maximum(np.hypot(x, y), 1e-6)
+            keep &= -(x * vx + y * vy) / r >= min_closing_speed_mps
+        ttc = np.where(keep, rows[..., _TTC], np.inf)
         return ttc.min(axis=1)
 
     def predict(self, observation: np.ndarray, state: object = None, episode_start: np.ndarray | None = None,
@@ -104,7 +117,7 @@ class TTCThresholdPolicy:
         if episode_start is not None:
             start = np.asarray(episode_start, dtype=bool).reshape(n)
             self._rev[start], self._irr[start], self._fired[start] = 0, 0, False
-        ttc = self.min_ttc(batch)
+        ttc = self.min_ttc(batch, self.min_closing_speed_mps)
         self._rev = np.where(ttc < self.reversible_ttc_s, self._rev + 1, 0)
         self._irr = np.where(ttc < self.irreversible_ttc_s, self._irr + 1, 0)
         self._fired |= self._irr >= self.confirm_frames
@@ -124,7 +137,7 @@ class TTCThresholdPolicy:
             raise ValueError(f"{where}: rule {payload.get('rule')!r} version {payload.get('format_version')!r} is not "
                              f"a 'ttc-threshold' rule of version {RULE_FORMAT_VERSION}")
         params = payload.get("params")
-        allowed = {"reversible_ttc_s", "irreversible_ttc_s", "confirm_frames"}
+        allowed = {"reversible_ttc_s", "irreversible_ttc_s", "confirm_frames", "min_closing_speed_mps"}
         if not isinstance(params, dict) or set(params) - allowed:
             raise ValueError(f"{where}: 'params' must be a dict with keys from {sorted(allowed)}, got {params!r}")
         try:

@@ -20,9 +20,11 @@ from policies.offline import banked_settings, rollout
 from policies.rules import TTCThresholdPolicy
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
-    "reversible_ttc_s": (0.4, 0.6, 0.8, 1.0, 1.2, 1.5),
-    "irreversible_ttc_s": (0.1, 0.125, 0.15, 0.175, 0.2, 0.225, 0.25, 0.275, 0.3, 0.35, 0.4),
-    "confirm_frames": (1, 2, 3, 4),
+    "reversible_ttc_s": (0.4, 1.0),
+    # 0: never fire (the reversible stage alone), a candidate where the perceiver's TTC is too noisy
+    "irreversible_ttc_s": (0.0, 0.05, 0.1, 0.15, 0.175, 0.2, 0.25, 0.3),
+    "confirm_frames": (1, 2, 3, 4, 6, 8, 12),
+    "min_closing_speed_mps": (0.0, 1.0, 2.0),  # gate: 0 off
 }
 
 
@@ -35,11 +37,13 @@ class TuningResult:
 
     def table(self, top: int = 10) -> str:
         rows = sorted(self.rows, key=lambda r: -r["mean_reward"])[:top]
-        head = f"{'rev s':>6} {'irr s':>6} {'N':>2} {'mean reward':>11} {'in-window %':>11} {'false fires':>11}"
+        head = (f"{'rev s':>6} {'irr s':>6} {'N':>2} {'gate':>4} {'mean reward':>11} {'in-window %':>11} "
+                f"{'false fires':>11}")
         lines = [head]
         for r in rows:
             iw = "-" if math.isnan(r["in_window_rate"]) else f"{100 * r['in_window_rate']:.1f}"
             lines.append(f"{r['reversible_ttc_s']:6.3f} {r['irreversible_ttc_s']:6.3f} {r['confirm_frames']:2d} "
+                         f"{r['min_closing_speed_mps']:4.1f} "
                          f"{r['mean_reward']:11.4f} {iw:>11} {r['false_fires']:11d}")
         return "\n".join(lines)
 

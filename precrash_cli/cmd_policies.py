@@ -168,12 +168,21 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
 
     _check_env(args.env)
     extra = _json_arg(args.config, "--config")
+    overrides = _json_arg(args.hyperparams, "--hyperparams")
+    if args.warm_start:
+        from policies import load_policy
+
+        load_policy(args.warm_start)  # the teacher exists, before any work
+        training = dict(overrides.get("training", {}))
+        training["warm_start"] = {**training.get("warm_start", {}), "teacher": args.warm_start,
+                                  "steps": args.warm_start_steps}
+        overrides["training"] = training
     spec = TrainSpec(
         env_id=args.env, perception=args.perception, sensor=args.sensor, fidelity=args.fidelity,
         bank=args.bank, val_bank=args.val_bank, algo=args.algo, timesteps=args.timesteps, seed=args.seed,
         n_envs=args.n_envs, train_seeds=parse_seed_range(args.train_seeds, "--train-seeds"),
         val_seeds=parse_seed_range(args.val_seeds, "--val-seeds"), eval_freq=args.eval_freq, env_config=extra,
-        overrides=_json_arg(args.hyperparams, "--hyperparams"))
+        overrides=overrides)
     t0 = time.perf_counter()
     out = train(spec, args.out, resume=args.resume, progress=not args.no_progress,
                 command=args.command_line)
@@ -244,6 +253,15 @@ def _with_policy_config(config: dict, policy: Any) -> dict:
     return out
 
 
+def cmd_export_policy(args: argparse.Namespace) -> int:
+    from policies.learned import export_run
+
+    out = export_run(args.run, args.out)
+    size = sum(p.stat().st_size for p in out.iterdir())
+    print(f"exported {args.run} to {out} ({size / 1e3:.0f} kB): `--policy {out}` loads it")
+    return 0
+
+
 def cmd_bench_policies(args: argparse.Namespace) -> int:
     from benchmarks.bench_policies import format_rows, run
 
@@ -276,6 +294,11 @@ def register(groups: Any) -> None:
     c.add_argument("--out", help="write the comparison as JSON")
     c.add_argument("--markdown", help="write the tables as markdown")
     c.set_defaults(func=_user_errors("compare", cmd_compare))
+
+    x = top.add_parser("export-policy", help="copy a training run's policy for inference (no optimizer state)")
+    x.add_argument("--run", required=True, help="run directory of `precrash train-policy`")
+    x.add_argument("--out", required=True, help="directory to write (e.g. policies/shipped/rl-mixed-oracle)")
+    x.set_defaults(func=_user_errors("export-policy", cmd_export_policy))
 
     bp = groups.bench.add_parser("policies", help="training env steps/s live and from a bank, bank build ms/episode")
     bp.add_argument("--steps", type=int, default=2000)
@@ -315,6 +338,9 @@ def register(groups: Any) -> None:
     r.add_argument("--val-seeds", default=f"{VAL_SEEDS[0]}:{VAL_SEEDS[1]}", help="A:B, when no --val-bank")
     r.add_argument("--eval-freq", type=int, default=50_000, help="timesteps between validations (and checkpoints)")
     r.add_argument("--hyperparams", help="JSON {section: {key: value}} over policies/hyperparams.yml")
+    r.add_argument("--warm-start", help="a policy (name or path) to clone before RL: actor on its actions, critic "
+                                        "on its returns (actor-critic algorithms)")
+    r.add_argument("--warm-start-steps", type=int, default=200_000, help="env steps of the teacher to clone")
     r.add_argument("--out", required=True, help="run directory")
     r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     r.set_defaults(func=_user_errors("train-policy", cmd_train_policy))

@@ -50,3 +50,14 @@ def test_sparse_body_near_field_prints_a_row_per_keep_and_threshold(tmp_path):
         # no body and no wheels leave nothing of the car: more misses than the full native frame
         assert fn["0.00", t][4] > fn["1.00", t][0]
         assert all(near <= total for total, near in zip(fn["1.00", t][::2], fn["1.00", t][1::2]))
+
+
+def test_policy_results_writes_the_results_page(tmp_path):
+    out = tmp_path / "policies.md"
+    _run("examples/policy_results.py", "--episodes", "6", "--workers", "1", "--out", str(out), "--banks", str(tmp_path))
+    text = out.read_text()
+    assert text.startswith("# Results: learned policies")
+    for env in ("PreCrash-Mixed-v0", "PreCrash-Passing-v0"):
+        for perception in ("oracle", "imm-eot"):
+            assert f"### {env}, {perception} perception, srr" in text
+    assert "| rl-mixed-imm-eot | " in text and "Paired difference, policy - ttc-tuned-mixed-oracle" in text

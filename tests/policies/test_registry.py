@@ -55,7 +55,8 @@ def test_aliases_and_paths(tmp_path):
     assert set(ALIASES.values()) <= set(policy_names())
     rule = tmp_path / "r.json"
     rule.write_text(json.dumps(TTCThresholdPolicy(0.8, 0.2, 3).to_json()))
-    assert load_policy(rule).params == {"reversible_ttc_s": 0.8, "irreversible_ttc_s": 0.2, "confirm_frames": 3}
+    assert load_policy(rule).params == {"reversible_ttc_s": 0.8, "irreversible_ttc_s": 0.2, "confirm_frames": 3,
+                                        "min_closing_speed_mps": 0.0}
 
 
 def test_unknown_names_and_bad_files_are_refused(tmp_path):

@@ -51,6 +51,15 @@ def test_cli_training_run_that_evaluate_loads(tmp_path, capsys):
     assert "best validation mean reward" in capsys.readouterr().out
     rc = main(["evaluate", "--env", ENV, "--policy", str(out), "--episodes", "3", "--seed", "2000000", "--no-progress"])
     assert rc == 0 and "episodes           3" in capsys.readouterr().out
+    # the exported copy: no optimizer state, the same actions
+    rc = main(["export-policy", "--run", str(out), "--out", str(tmp_path / "export")])
+    assert rc == 0 and sorted(p.name for p in (tmp_path / "export").iterdir()) == [
+        "metadata.json", "normalizer.json", "policy.zip"]
+    with zipfile.ZipFile(tmp_path / "export" / "policy.zip") as z:
+        assert "policy.optimizer.pth" not in z.namelist()
+    a, b = load_policy(str(out)), load_policy(str(tmp_path / "export"))
+    obs = np.stack([gym.make(ENV).reset(seed=s)[0] for s in range(4)])
+    assert np.array_equal(a.predict(obs)[0], b.predict(obs)[0])
 
 
 def test_training_is_reproducible_for_a_seed_and_n_envs(tmp_path):
@@ -86,6 +95,21 @@ def test_resume_continues_an_interrupted_run(tmp_path, monkeypatch):
     meta = json.loads((tmp_path / "run" / "metadata.json").read_text())
     steps = [h["timesteps"] for h in meta["validation"]]
     assert steps[0] == 256 and steps[-1] >= 768 and steps == sorted(steps)
+
+
+def test_warm_start_clones_the_teacher_before_rl(tmp_path):
+    warm = {"training": {"warm_start": {"teacher": "ttc", "steps": 3000, "epochs": 30}}}
+    run = train(_spec(timesteps=256, eval_freq=256, overrides={**TINY, **warm}), tmp_path / "run", progress=False)
+    meta = json.loads((run / "metadata.json").read_text())
+    ws = meta["warm_start"]
+    assert ws["teacher"] == "ttc" and ws["steps"] == 3000 and ws["fires"] > 0
+    first = meta["validation"][0]
+    assert first["timesteps"] == 0  # the cloned policy, validated before any RL update
+    # the clone acts like its teacher: it fires in the validation collisions (an idle policy misses them all)
+    from precrash_env.bank import load_bank
+
+    collisions = sum(e.end == "contact" for e in load_bank(run / "val-bank.h5").episodes.values())
+    assert collisions > 0 and first["misses"] < collisions
 
 
 def test_resume_and_reuse_are_checked(tmp_path):

@@ -230,3 +230,25 @@ def test_other_max_objects_accepted():
     o[NF + P], o[NF + TTC] = 1.0, 0.1
     p = TTCThresholdPolicy()
     assert [int(p.predict(o)[0]) for _ in range(2)] == [0, 2]
+
+
+def test_irreversible_threshold_zero_never_fires():
+    p = TTCThresholdPolicy(irreversible_ttc_s=0.0)
+    assert run(p, [0.9, 0.5, 0.1, 0.0, 0.0, 0.0]) == [0, 1, 1, 1, 1, 1]
+
+
+def test_closing_speed_gate_ignores_a_box_that_does_not_approach():
+    def at(x, vx, ttc):
+        o = obs((1.0, ttc))
+        o[1], o[3] = x, vx  # x (m) and vx (m/s) of row 0, y = 1 m, vy = 0
+        return o
+
+    gated = TTCThresholdPolicy(min_closing_speed_mps=1.0)
+    plain = TTCThresholdPolicy()
+    phantom = [at(2.0, 0.2, 0.0)] * 4  # overlapping the ego box (TTC 0) but closing at ~0.2 m/s
+    threat = [at(2.0, -8.0, 0.2)] * 4  # closing at ~7 m/s
+    for policy, frames, expected in ((plain, phantom, 2), (gated, phantom, 0), (gated, threat, 2)):
+        acts = [int(policy.predict(f, episode_start=np.array([i == 0]))[0]) for i, f in enumerate(frames)]
+        assert acts[-1] == expected
+    with pytest.raises(ValueError, match="min_closing_speed_mps must be a finite number >= 0"):
+        TTCThresholdPolicy(min_closing_speed_mps=-1.0)
