@@ -5,7 +5,9 @@
 #   stage until it is < pre_arm_ttc_s (null: never masked; policies.learned.arm_mask says why).
 # training: training-only changes that never touch evaluation (which always uses the env's reward):
 #   reward_scale multiplies the reward the learner sees; idle_bias starts the policy near idle
-#   (the idle logit / Q-value bias of the last layer).
+#   (the idle logit / Q-value bias of the last layer); curriculum: {families: [...], fraction: f} trains
+#   the first fraction f of the steps on episodes of those families only; warm_start: {teacher, steps,
+#   epochs} clones a policy first (`--warm-start`).
 # model: keyword arguments of the SB3 / sb3-contrib class.
 
 maskable-ppo:

@@ -131,11 +131,16 @@ class TrainSpec:
 
 class TrainingWrapper(gym.Wrapper):
     """Seeds from a fixed pool, the arm mask (action_masks for MaskablePPO, fire -> reversible while
-    unarmed for the others) and the training-only reward scale."""
+    unarmed for the others), the training-only reward scale and curriculum: for this env's first
+    `curriculum_steps` steps, only episodes of the `curriculum_families` (drawn from the pool, others
+    skipped)."""
 
     def __init__(self, env: gym.Env, seeds: Sequence[int] | tuple[int, int], arm_ttc_s: float | None,
-                 pre_arm_ttc_s: float | None, reward_scale: float, ttc_kernels_s: Sequence[float] = ()) -> None:
+                 pre_arm_ttc_s: float | None, reward_scale: float, ttc_kernels_s: Sequence[float] = (),
+                 curriculum_families: Sequence[str] = (), curriculum_steps: int = 0) -> None:
         super().__init__(env)
+        self.curriculum_families, self.curriculum_steps = frozenset(curriculum_families), int(curriculum_steps)
+        self._steps = 0
         self.ttc_kernels_s = tuple(ttc_kernels_s)
         if self.ttc_kernels_s:
             n = self.observation_space.shape[0] + len(self.ttc_kernels_s) * _object_rows(self.observation_space)
@@ -154,6 +159,13 @@ class TrainingWrapper(gym.Wrapper):
         if seed is not None:  # SB3 seeds each env once (seed + rank): it seeds the pool's draws
             self._rng = np.random.default_rng(seed)
         obs, info = self.env.reset(seed=self._draw(), options=options)
+        if self.curriculum_families and self._steps < self.curriculum_steps:
+            for _ in range(10_000):
+                if info["family"] in self.curriculum_families:
+                    break
+                obs, info = self.env.reset(seed=self._draw(), options=options)
+            else:
+                raise ValueError(f"curriculum: no episode of {sorted(self.curriculum_families)} in 10,000 draws")
         self._obs = obs
         return policy_features(obs, self.ttc_kernels_s)[0], info
 
@@ -164,6 +176,7 @@ class TrainingWrapper(gym.Wrapper):
         a = masked_action(np.asarray(action).reshape(1), self.action_masks()[None])[0]
         obs, reward, terminated, truncated, info = self.env.step(int(a))
         self._obs = obs
+        self._steps += 1
         return policy_features(obs, self.ttc_kernels_s)[0], reward * self.reward_scale, terminated, truncated, info
 
 
@@ -173,13 +186,16 @@ def _object_rows(space: gym.spaces.Box) -> int:
     return (space.shape[0] - len(EGO_FEATURES)) // len(OBJECT_FEATURES)
 
 
-def _make_env(env_id: str, config: dict, seeds: Any, pipe: dict, scale: float) -> Any:
+def _make_env(env_id: str, config: dict, seeds: Any, pipe: dict, tr: dict, steps_per_env: int) -> Any:
+    cur = tr.get("curriculum") or {}
+
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
         env = Monitor(gym.make(env_id, config=config))  # episode reward before the training-only scale
-        return TrainingWrapper(env, seeds, pipe.get("arm_ttc_s"), pipe.get("pre_arm_ttc_s"), scale,
-                               pipe.get("ttc_kernels_s") or ())
+        return TrainingWrapper(env, seeds, pipe.get("arm_ttc_s"), pipe.get("pre_arm_ttc_s"), tr.get("reward_scale", 1.0),
+                               pipe.get("ttc_kernels_s") or (), cur.get("families", ()),
+                               int(float(cur.get("fraction", 0.0)) * steps_per_env))
 
     return make
 
@@ -343,7 +359,7 @@ def train(spec: TrainSpec, out: str | os.PathLike[str], resume: bool = False, pr
         overlap = set(pool) & set(val_seeds)
         if overlap:
             raise ValueError(f"the training bank and the validation bank share {len(overlap)} seeds")
-    fns = [_make_env(spec.env_id, spec.config(spec.bank), pool, pipe, tr.get("reward_scale", 1.0))
+    fns = [_make_env(spec.env_id, spec.config(spec.bank), pool, pipe, tr, spec.timesteps // spec.n_envs)
            for _ in range(spec.n_envs)]
     venv = SubprocVecEnv(fns) if spec.n_envs > 1 else DummyVecEnv(fns)
     norm = VecNormalize(venv, norm_obs=bool(pipe.get("normalize", True)), norm_reward=False, clip_obs=10.0)

@@ -186,6 +186,24 @@ def test_training_wrapper_draws_only_from_its_pool():
     assert seen <= {7, 9, 11} and len(seen) > 1
 
 
+def test_curriculum_draws_only_its_families_for_its_steps():
+    env = TrainingWrapper(gym.make(ENV), (0, 10_000), None, None, 1.0, curriculum_families=["crossing"],
+                          curriculum_steps=150)
+    env.reset(seed=0)
+    families, steps = [], 0
+    while steps < 600:
+        _, info = env.reset()
+        families.append((steps, info["family"]))
+        done = False
+        while not done:
+            _, _, te, tr, info = env.step(0)
+            steps += 1
+            done = te or tr
+    early = {f for k, f in families if k < 150}
+    late = {f for k, f in families if k >= 150}
+    assert early == {"crossing"} and len(late) > 1
+
+
 def test_a_bare_sb3_zip_loads_and_predicts_like_sb3(tmp_path):
     from stable_baselines3 import PPO
 
