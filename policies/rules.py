@@ -23,6 +23,7 @@ from precrash_env.restraints import FIRE, IDLE, REVERSIBLE
 _NF = len(OBJECT_FEATURES)
 _PRESENT, _TTC = OBJECT_FEATURES.index("present"), OBJECT_FEATURES.index("ttc")
 _X, _Y, _VX, _VY = (OBJECT_FEATURES.index(f) for f in ("x", "y", "vx", "vy"))
+_FIRED = EGO_FEATURES.index("irreversible_fired") - len(EGO_FEATURES)  # counted from the observation's end
 RULE_FORMAT = "precrash-rule"
 RULE_FORMAT_VERSION = 1
 
@@ -117,6 +118,10 @@ class TTCThresholdPolicy:
         if episode_start is not None:
             start = np.asarray(episode_start, dtype=bool).reshape(n)
             self._rev[start], self._irr[start], self._fired[start] = 0, 0, False
+        # a latched fire that the observation does not show (its irreversible_fired flag is 0) belongs to
+        # an earlier episode: a new one began without reset() or episode_start, so start it afresh
+        stale = self._fired & (batch[:, _FIRED] < 0.5)
+        self._rev[stale], self._irr[stale], self._fired[stale] = 0, 0, False
         ttc = self.min_ttc(batch, self.min_closing_speed_mps)
         self._rev = np.where(ttc < self.reversible_ttc_s, self._rev + 1, 0)
         self._irr = np.where(ttc < self.irreversible_ttc_s, self._irr + 1, 0)

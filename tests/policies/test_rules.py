@@ -30,16 +30,22 @@ def obs(*objects: tuple[float, float], ego_speed: float = 0.0) -> np.ndarray:
     return o
 
 
-def ttc_obs(ttc: float) -> np.ndarray:
-    return obs((1.0, ttc))
+def ttc_obs(ttc: float, fired: bool = False) -> np.ndarray:
+    o = obs((1.0, ttc))
+    o[-1] = float(fired)  # the env's irreversible_fired flag: set from the step after a fire
+    return o
 
 
-def run(policy: TTCThresholdPolicy, ttcs) -> list[int]:
-    out = []
+def run(policy: TTCThresholdPolicy, ttcs, episode_start: bool = True) -> list[int]:
+    """Actions over a TTC sequence; as in the env, the observation shows the fire from the step after it."""
+    out, fired = [], False
     for i, t in enumerate(ttcs):
-        a, state = policy.predict(ttc_obs(t), episode_start=np.array([i == 0]))
+        o = ttc_obs(t)
+        o[-1] = float(fired)
+        a, state = policy.predict(o, episode_start=np.array([i == 0]) if episode_start else None)
         assert state is None
         out.append(int(a))
+        fired |= int(a) == FIRE
     return out
 
 
@@ -134,11 +140,12 @@ def test_batch_predict_keeps_per_row_counters():
         [0, 0, 0, 0, 0, 0],
         [0, 2, 2, 2, 2, 2],
     ]
-    got = []
+    got, fired = [], [False] * 3
     for step in range(6):
-        b = np.stack([ttc_obs(s[step]) for s in seqs])
+        b = np.stack([ttc_obs(s[step], f) for s, f in zip(seqs, fired)])
         assert b.shape == (3, 48)
         a, _ = p.predict(b, episode_start=np.array([step == 0] * 3))
+        fired = [f or int(x) == 2 for f, x in zip(fired, a)]
         assert a.shape == (3,)
         got.append(a.tolist())
     assert np.array(got).T.tolist() == expected
@@ -148,8 +155,13 @@ def test_batch_matches_single_env_runs():
     rng = np.random.default_rng(1)
     seqs = rng.uniform(0.0, 1.5, size=(5, 30))
     batch_policy = TTCThresholdPolicy()
-    batch_actions = np.stack([batch_policy.predict(np.stack([ttc_obs(t) for t in seqs[:, i]]))[0]
-                              for i in range(seqs.shape[1])], axis=1)
+    fired = np.zeros(seqs.shape[0], bool)
+    cols = []
+    for i in range(seqs.shape[1]):
+        a = batch_policy.predict(np.stack([ttc_obs(t, f) for t, f in zip(seqs[:, i], fired)]))[0]
+        fired |= a == 2
+        cols.append(a)
+    batch_actions = np.stack(cols, axis=1)
     for r in range(seqs.shape[0]):
         assert batch_actions[r].tolist() == run(TTCThresholdPolicy(), seqs[r])
 
@@ -161,13 +173,13 @@ def test_episode_start_resets_only_that_row():
     a, _ = p.predict(b)
     assert a.tolist() == [2, 2]
     # new episode in row 1 only: its latch and counters clear, row 0 stays fired
-    b2 = np.stack([ttc_obs(5.0), ttc_obs(0.1)])
+    b2 = np.stack([ttc_obs(5.0, fired=True), ttc_obs(0.1)])
     a, _ = p.predict(b2, episode_start=np.array([False, True]))
     assert a.tolist() == [2, 0]
     a, _ = p.predict(b2, episode_start=np.array([False, False]))
     assert a.tolist() == [2, 2]
     # reset of row 0 with a safe TTC
-    b3 = np.stack([ttc_obs(5.0), ttc_obs(5.0)])
+    b3 = np.stack([ttc_obs(5.0), ttc_obs(5.0, fired=True)])
     a, _ = p.predict(b3, episode_start=np.array([True, False]))
     assert a.tolist() == [0, 2]
 
@@ -183,7 +195,7 @@ def test_episode_start_clears_partial_counts():
 def test_reset_clears_latch():
     p = TTCThresholdPolicy()
     assert run(p, [0.1, 0.1]) == [0, 2]
-    assert int(p.predict(ttc_obs(5.0))[0]) == 2
+    assert int(p.predict(ttc_obs(5.0, fired=True))[0]) == 2
     p.reset()
     assert int(p.predict(ttc_obs(5.0))[0]) == 0
     assert int(p.predict(ttc_obs(0.1))[0]) == 0
@@ -252,3 +264,10 @@ def test_closing_speed_gate_ignores_a_box_that_does_not_approach():
         assert acts[-1] == expected
     with pytest.raises(ValueError, match="min_closing_speed_mps must be a finite number >= 0"):
         TTCThresholdPolicy(min_closing_speed_mps=-1.0)
+
+
+def test_a_reused_policy_carries_no_fire_into_the_next_episode():
+    # no reset() and no episode_start: the first observation of the new episode shows no fire
+    p = TTCThresholdPolicy()
+    assert run(p, [0.2, 0.2, 0.1], episode_start=False) == [0, 2, 2]
+    assert run(p, [5.0, 5.0, 0.9, 0.9], episode_start=False) == [0, 0, 0, 1]
