@@ -16,7 +16,7 @@ import os
 import platform
 import sys
 
-from perception.evaluation.io import write_text_atomic
+from perception.atomic import write_text_atomic
 from policies import load_policy
 from policies.compare import compare, format_markdown
 from policies.offline import rollout

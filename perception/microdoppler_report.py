@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.atomic import atomic_path
 from perception.datasets.h5 import Run, iter_runs, open_info
 from perception.microdoppler import (
     WheelConfig,
@@ -292,7 +293,7 @@ def format_distribution(dist: Distribution) -> str:
 def save_heatmaps(dist: Distribution, out_dir: str | os.PathLike[str], inner: float = EDGE_INNER_M) -> list[Path]:
     """One PNG per variant: cumulative detections in 10 x 10 cm bins of the target frame, panels
     all / I1 / I2 / I3, with the chassis outline and the inner edge of the 0.3 m band.
-    Files are written atomically (temporary file + os.replace)."""
+    Files are written atomically (`perception.atomic.atomic_path`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -320,12 +321,10 @@ def save_heatmaps(dist: Distribution, out_dir: str | os.PathLike[str], inner: fl
             ax.set_ylabel("y (m, left)")
             fig.colorbar(im, ax=ax, shrink=0.8, label="detections / 10x10 cm")
         path = out / f"heatmap_{label.lower().replace(' ', '_')}.png"
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
         try:
-            fig.savefig(tmp, dpi=90)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=90, format="png")
         finally:
             plt.close(fig)
-            tmp.unlink(missing_ok=True)
         written.append(path)
     return written

@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 import precrash_env  # noqa: F401  (registers the ids)
-from perception.evaluation.io import write_text_atomic
+from perception.atomic import write_text_atomic
 
 RESULTS_FORMAT = "precrash-evaluation/1"
 
@@ -194,7 +194,7 @@ def format_summary(env_id: str, s: Summary) -> str:
 
 def write_json_atomic(path: str, payload: dict) -> None:
     """Write JSON via a temporary file and rename, so an interruption leaves no half file
-    (`perception.evaluation.io.write_text_atomic`)."""
+    (`perception.atomic.write_text_atomic`)."""
     write_text_atomic(path, lambda fh: json.dump(payload, fh, indent=1, default=_json_default))
 
 

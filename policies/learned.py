@@ -297,7 +297,7 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str]) -> Path
     """Copy what inference needs of a training run (metadata.json, normalizer.json, policy.zip without the
     optimizer state) into the directory `out`, each file atomically; returns `out`. The copy loads as the
     run does (`load_learned`) and is a few hundred kB (shipped policies)."""
-    from perception.evaluation.io import atomic_path
+    from perception.atomic import atomic_path
 
     run, out = Path(run), Path(out)
     load_learned(run)  # a complete, loadable run

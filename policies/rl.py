@@ -35,7 +35,7 @@ import numpy as np
 import yaml
 
 import precrash_env  # noqa: F401  (registers the ids)
-from perception.evaluation.io import atomic_path, write_text_atomic
+from perception.atomic import atomic_path, write_text_atomic
 from policies.evaluate import summarise
 from policies.learned import RUN_METADATA, LearnedPolicy, ObsNormalizer, arm_mask, masked_action, policy_features
 from policies.offline import rollout

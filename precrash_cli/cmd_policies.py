@@ -124,7 +124,7 @@ def cmd_bank(args: argparse.Namespace) -> int:
 # --- tune-rule ------------------------------------------------------------------------------------
 
 def cmd_tune_rule(args: argparse.Namespace) -> int:
-    from perception.evaluation.io import write_text_atomic
+    from perception.atomic import write_text_atomic
     from policies.rl import parse_seed_range
     from policies.tune import DEFAULT_GRID, tune_rule
     from precrash_env.bank import build_bank, load_bank
@@ -196,7 +196,7 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
 # --- compare ----------------------------------------------------------------------------------------
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from perception.evaluation.io import write_text_atomic
+    from perception.atomic import write_text_atomic
     from policies import load_policy
     from policies.compare import compare, format_markdown
     from policies.evaluate import run_episodes

@@ -43,7 +43,7 @@ from typing import Any, Mapping, Sequence
 import h5py
 import numpy as np
 
-from perception.evaluation.io import atomic_path
+from perception.atomic import atomic_path
 from perception.types import ObjectEstimate, PointCloud
 
 FORMAT = "precrash-perception-bank"

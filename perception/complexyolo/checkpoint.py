@@ -8,19 +8,20 @@ so it loads with ``torch.load(weights_only=True)`` (no pickled code)::
     detect (score_threshold, nms_iou, max_candidates), train (epoch, history, options,
     optimizer state for resuming; absent in shipped weights)
 
-Writing is atomic (temporary file in the target directory + os.replace).
+Writing is atomic (`perception.atomic.atomic_path`).
 """
 
 from __future__ import annotations
 
 import os
 import pickle
-import secrets
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from perception.atomic import atomic_path
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "MAX_SHIPPED_BYTES", "CheckpointError", "export_weights", "load_checkpoint",
            "save_checkpoint"]
@@ -41,17 +42,9 @@ def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> Pa
     if missing:
         raise ValueError(f"checkpoint payload lacks {missing}")
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     data = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
-    try:
+    with atomic_path(target) as tmp:
         torch.save(data, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return target
 
 

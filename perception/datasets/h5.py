@@ -24,8 +24,8 @@ A file holds whole runs (episodes). Layout::
                                      the env's perceivers get them; absent: unknown (Run.
                                      ego_motion None), e.g. every version-1 file
 
-Writing is atomic (temporary file in the target directory, fsync, `os.replace`): a
-failure leaves no partial file and an existing target untouched. Reading a file that is
+Writing is atomic (`perception.atomic.atomic_path`: temporary file in the target directory, fsync,
+`os.replace`): a failure leaves no partial file and an existing target untouched. Reading a file that is
 not HDF5, is truncated, or carries another format or a newer version raises
 `DatasetError` (a `ValueError`) naming the path and the problem.
 
@@ -39,7 +39,6 @@ import dataclasses
 import json
 import numbers
 import os
-import secrets
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -48,6 +47,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import h5py
 import numpy as np
 
+from perception.atomic import atomic_path
 from perception.sensors import RadarSensor, get_sensor
 from perception.types import POINT_DTYPE, PointCloud, VehicleState
 
@@ -245,15 +245,6 @@ def _write_run(runs_group: h5py.Group, run: Run) -> int:
     return run_id
 
 
-def _fsync_path(path: str | os.PathLike[str], directory: bool = False) -> None:
-    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
-    fd = os.open(path, flags)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def write_runs(
     path: str | os.PathLike[str],
     runs: Iterable[Run],
@@ -273,28 +264,18 @@ def write_runs(
     if not isinstance(fidelity, str) or not fidelity:
         raise ValueError(f"fidelity must be a non-empty string, got {fidelity!r}")
     target = Path(path)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     count = 0
-    try:
-        with h5py.File(tmp, "x") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = np.int64(FORMAT_VERSION)
-            f.attrs["sensor"] = sensor.name
-            f.attrs["sensor_json"] = json.dumps(dataclasses.asdict(sensor), sort_keys=True)
-            f.attrs["fidelity"] = fidelity
-            f.attrs["created_by"] = _package_version()
-            runs_group = f.create_group("runs")
-            for run in runs:
-                _write_run(runs_group, run)
-                count += 1
-            f.flush()
-        _fsync_path(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    if os.name == "posix":
-        _fsync_path(target.parent, directory=True)  # make the rename itself durable
+    with atomic_path(target) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = np.int64(FORMAT_VERSION)
+        f.attrs["sensor"] = sensor.name
+        f.attrs["sensor_json"] = json.dumps(dataclasses.asdict(sensor), sort_keys=True)
+        f.attrs["fidelity"] = fidelity
+        f.attrs["created_by"] = _package_version()
+        runs_group = f.create_group("runs")
+        for run in runs:
+            _write_run(runs_group, run)
+            count += 1
     return count
 
 

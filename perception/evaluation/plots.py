@@ -7,13 +7,12 @@ at the origin. One colour per run. Written with matplotlib's Agg backend (no dis
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from perception.evaluation.io import new_file_mode
+from perception.atomic import atomic_path
 from perception.evaluation.metrics import EvaluationResult
 
 __all__ = ["plot_trajectories"]
@@ -52,15 +51,6 @@ def plot_trajectories(result: EvaluationResult, path: str | os.PathLike[str],
     ax.legend(fontsize=6, loc="best")
     ax.set_title(title or "reference (dashed) and predicted centre (triangles)", fontsize=9)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-        os.chmod(tmp, new_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
