@@ -26,6 +26,10 @@ KMH = 1.0 / 3.6
 MAX_LATERAL_ACCEL_MPS2 = 8.0
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class Param:
     """One scenario parameter: sampling range or choices, hard limits, unit, meaning."""
@@ -40,26 +44,32 @@ class Param:
     def is_choice(self) -> bool:
         return isinstance(self.sample[0], str)
 
-    def draw(self, rng: np.random.Generator, given: Any) -> Any:
+    def check_given(self, given: Any) -> None:
+        """Raise ValueError unless `given` is a value this parameter accepts: one of its choices, or a
+        number or a [low, high] range within its limits (bools are not numbers here)."""
         if self.is_choice:
-            if given is None:
-                return self.sample[int(rng.integers(len(self.sample)))]
             if given not in self.sample:
                 raise ValueError(f"scenario[{self.name!r}] must be one of {list(self.sample)}, got {given!r}")
-            return given
-        lo, hi = self.sample
+        elif isinstance(given, (list, tuple)):
+            if (len(given) != 2 or not all(_is_number(g) for g in given) or given[0] > given[1]):
+                raise ValueError(f"scenario[{self.name!r}] as a range must be [low, high] numbers, got {given!r}")
+            self._check(float(given[0]))
+            self._check(float(given[1]))
+        elif _is_number(given):
+            self._check(float(given))
+        else:
+            raise ValueError(f"scenario[{self.name!r}] must be a number or [low, high], got {given!r}")
+
+    def draw(self, rng: np.random.Generator, given: Any) -> Any:
         if given is not None:
-            if isinstance(given, (list, tuple)):
-                if len(given) != 2 or not all(isinstance(g, (int, float)) for g in given) or given[0] > given[1]:
-                    raise ValueError(f"scenario[{self.name!r}] as a range must be [low, high] numbers, got {given!r}")
-                lo, hi = float(given[0]), float(given[1])
-                self._check(lo)
-                self._check(hi)
-            elif isinstance(given, (int, float)) and not isinstance(given, bool):
-                self._check(float(given))
-                return float(given)
-            else:
-                raise ValueError(f"scenario[{self.name!r}] must be a number or [low, high], got {given!r}")
+            self.check_given(given)
+        if self.is_choice:
+            return self.sample[int(rng.integers(len(self.sample)))] if given is None else given
+        lo, hi = self.sample
+        if isinstance(given, (list, tuple)):
+            lo, hi = float(given[0]), float(given[1])
+        elif given is not None:
+            return float(given)
         return float(lo if lo == hi else rng.uniform(lo, hi))
 
     def _check(self, v: float) -> None:
@@ -163,7 +173,7 @@ def family_of(name: str) -> tuple[Param, ...]:
 
 
 def validate_scenario_config(family: str, given: Mapping[str, Any]) -> None:
-    """Raise ValueError for keys this family does not know (values are checked when drawn)."""
+    """Raise ValueError for keys this family does not know and for values outside a parameter's limits."""
     if not isinstance(given, Mapping):
         raise ValueError(f"config['scenario'] must be a dict, got {type(given).__name__}")
     if family == "mixed":
@@ -173,7 +183,7 @@ def validate_scenario_config(family: str, given: Mapping[str, Any]) -> None:
             raise ValueError("scenario['weights'] must be a non-empty dict family -> weight")
         for k, w in weights.items():
             family_of(k)
-            if not (isinstance(w, (int, float)) and w >= 0):
+            if not (_is_number(w) and math.isfinite(w) and w >= 0):
                 raise ValueError(f"scenario['weights'][{k!r}] must be a number >= 0, got {w!r}")
         if sum(weights.values()) <= 0:
             raise ValueError("scenario['weights'] must have a positive sum")
@@ -182,6 +192,10 @@ def validate_scenario_config(family: str, given: Mapping[str, Any]) -> None:
     unknown = set(given) - allowed
     if unknown:
         raise ValueError(f"unknown scenario keys {sorted(unknown)} for family {family!r}; allowed: {sorted(allowed)}")
+    params = {p.name: p for p in (COMMON if family == "mixed" else family_of(family))}
+    for key, value in given.items():
+        if key in params and value is not None:
+            params[key].check_given(value)
 
 
 def sample_scenario(

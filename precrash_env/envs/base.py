@@ -78,6 +78,10 @@ def _dataclass_from(cls: type, key: str, given: Any) -> Any:
     unknown = set(given) - names
     if unknown:
         raise ValueError(f"unknown keys {sorted(unknown)} in config[{key!r}]; allowed: {sorted(names)}")
+    for f in fields(cls):
+        v = given.get(f.name)
+        if isinstance(v, (bool, np.bool_)) and not isinstance(f.default, bool):
+            raise ValueError(f"config[{key!r}][{f.name!r}] must be a number, got {v!r}")
     try:
         return cls(**given)
     except ValueError as err:
@@ -85,6 +89,26 @@ def _dataclass_from(cls: type, key: str, given: Any) -> Any:
         raise ValueError(msg if key in msg else f"config[{key!r}]: {msg}") from None
     except TypeError as err:
         raise ValueError(f"config[{key!r}]: {err}") from None
+
+
+def _validate_render(cfg: Mapping[str, Any]) -> None:
+    """The viewer's settings, checked with the rest (not first when render() runs)."""
+    for key in ("screen_width", "screen_height"):
+        v = cfg[key]
+        if isinstance(v, bool) or not (isinstance(v, (int, np.integer)) and 1 <= v <= 16384):
+            raise ValueError(f"config[{key!r}] must be an int in [1, 16384] px, got {v!r}")
+    v = cfg["scaling"]
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise ValueError(f"config['scaling'] must be a number > 0 (px per m), got {v!r}")
+    c = cfg["centering_position"]
+    if (not isinstance(c, (list, tuple)) or len(c) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1 for x in c)):
+        raise ValueError(f"config['centering_position'] must be [x, y] with both in [0, 1], got {c!r}")
+    for key in ("real_time_rendering", "show_fov"):
+        if not isinstance(cfg[key], bool):
+            raise ValueError(f"config[{key!r}] must be True or False, got {cfg[key]!r}")
+    if cfg["offscreen_rendering"] is not None and not isinstance(cfg["offscreen_rendering"], bool):
+        raise ValueError(f"config['offscreen_rendering'] must be True, False or None, got {cfg['offscreen_rendering']!r}")
 
 
 def _merge(base: dict, update: Mapping) -> dict:
@@ -119,7 +143,8 @@ class PreCrashEnv(AbstractEnv):
         self._bank_episode = None
         self.episode_seed: int | None = None
         self._renderer = None
-        super().__init__(config, render_mode)
+        super().__init__(config, render_mode)  # highway-env resets once here
+        self._user_reset = False  # step() needs a reset() of the caller's
 
     @property
     def settings(self) -> Settings:
@@ -172,8 +197,9 @@ class PreCrashEnv(AbstractEnv):
         if cfg["fidelity"] not in FIDELITIES:
             raise ValueError(f"config['fidelity'] must be one of {list(FIDELITIES)}, got {cfg['fidelity']!r}")
         validate_scenario_config(self.FAMILY, cfg["scenario"])
+        _validate_render(cfg)
         dur = cfg["max_duration_s"]
-        if not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
+        if isinstance(dur, bool) or not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
             raise ValueError(f"config['max_duration_s'] must be a number > 0, got {dur!r}")
         settings = Settings(
             family=self.FAMILY,
@@ -207,6 +233,12 @@ class PreCrashEnv(AbstractEnv):
 
     # --- episode ----------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        if seed is not None:
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"seed must be an int >= 0 or None, got {type(seed).__name__}")
+            if seed < 0:
+                raise ValueError(f"seed must be an int >= 0 or None, got {seed}")
+            seed = int(seed)  # numpy integers too
         gym.Env.reset(self, seed=seed)
         if options:
             unknown = set(options) - {"config"}
@@ -214,6 +246,7 @@ class PreCrashEnv(AbstractEnv):
                 raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: ['config']")
             if "config" in options:
                 self.configure(options["config"])
+        self._user_reset = True
         self.update_metadata()
         self.define_spaces()
         bank = self._settings.bank
@@ -274,6 +307,8 @@ class PreCrashEnv(AbstractEnv):
         return float(self.world.ego.speed), 0.0, float(self.world.ego.yaw_rate)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if not self._user_reset:
+            raise RuntimeError("call reset() before step()")
         if self.done:
             raise RuntimeError("the episode is over: call reset() before step()")
         a = _as_action(action)

@@ -1,5 +1,6 @@
 """The Gymnasium contract of every id, determinism, config validation, exact timing, the TTC rule's acceptance."""
 
+import copy
 import math
 import warnings
 
@@ -345,3 +346,61 @@ def test_pointcloud_env_is_reproducible():
 
     assert np.array_equal(frames(4), frames(4))
     assert not np.array_equal(frames(4), frames(5))
+
+
+@pytest.mark.parametrize("bad", [{"scenario": {"target_speed_kmh": 500}}, {"scenario": {"approach": "above"}},
+                                 {"reward": {"scale": -1}}, {"screen_width": -5}])
+def test_a_refused_config_leaves_the_env_as_it_was(bad):
+    env = gym.make("PreCrash-Overlap-v0")
+    env.reset(seed=0)
+    before = copy.deepcopy(env.unwrapped.config)
+    with pytest.raises(ValueError):
+        env.reset(options={"config": bad})
+    with pytest.raises(ValueError):
+        env.unwrapped.configure(bad)
+    assert env.unwrapped.config == before
+    obs, _ = env.reset(seed=1)  # still usable
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("config, key", [
+    ({"max_duration_s": True}, "max_duration_s"),
+    ({"reward": {"scale": True}}, "scale"),
+    ({"restraints": {"reversible_takeup_s": False}}, "reversible_takeup_s"),
+    ({"observation": {"ttc_max_s": True}}, "ttc_max_s"),
+    ({"scenario": {"target_speed_kmh": True}}, "target_speed_kmh"),
+    ({"scenario": {"target_speed_kmh": [True, 30]}}, "target_speed_kmh"),
+    ({"screen_width": -5}, "screen_width"),
+    ({"screen_height": 2.5}, "screen_height"),
+    ({"scaling": 0}, "scaling"),
+    ({"centering_position": [0.5]}, "centering_position"),
+    ({"show_fov": "yes"}, "show_fov"),
+])
+def test_bools_and_bad_render_settings_are_refused(config, key):
+    with pytest.raises(ValueError, match=key):
+        gym.make("PreCrash-Overlap-v0", config=config)
+
+
+def test_mixed_weights_refuse_bools():
+    with pytest.raises(ValueError, match="weights"):
+        gym.make("PreCrash-Mixed-v0", config={"scenario": {"weights": {"overlap": True}}})
+
+
+def test_seeds_numpy_integers_yes_bools_no():
+    env = gym.make("PreCrash-Overlap-v0")
+    a = env.reset(seed=np.int64(5))[0]
+    assert np.array_equal(a, env.reset(seed=5)[0])
+    with pytest.raises(TypeError, match="seed"):
+        env.reset(seed=True)
+    with pytest.raises(TypeError, match="seed"):
+        env.reset(seed=1.5)
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=-1)
+
+
+def test_step_before_reset_raises_on_the_unwrapped_env():
+    env = gym.make("PreCrash-Overlap-v0").unwrapped
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
+    env.reset(seed=0)
+    env.step(0)
