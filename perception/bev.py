@@ -105,7 +105,7 @@ def project(pc: PointCloud, roi: tuple[float, float] | None = None, size: tuple[
             config: BEVConfig | None = None) -> np.ndarray:
     """BEV image of one radar frame: float32 array of shape (3, H, W), channels distance, Doppler, RCS.
 
-    Detections outside the ROI are dropped; when several fall into one pixel the first
+    Detections outside the ROI or with a non-finite field are dropped; when several fall into one pixel the first
     one in the point cloud's order wins (as in the paper). `roi` (m) and `size` (px)
     override those of `config` (default `DEFAULT_BEV`). Normalisation: module docstring.
     """
@@ -119,6 +119,7 @@ def project(pc: PointCloud, roi: tuple[float, float] | None = None, size: tuple[
                         doppler_max=cfg.doppler_max, rcs_range=cfg.rcs_range)
     h, w = cfg.size
     img = np.zeros((N_CHANNELS, h, w), dtype=np.float32)
+    pc = pc.finite()  # a NaN Doppler or RCS would be written into the image
     if len(pc) == 0:
         return img
     rowf, colf = metre_to_pixel(pc.x, pc.y, cfg)

@@ -41,6 +41,7 @@ POINT_DTYPE = np.dtype(
     ]
 )
 
+_MEASURED = ("x", "y", "range", "azimuth", "doppler", "rcs", "snr")
 _LABEL_DEFAULTS = {"object_id": -1, "part": int(Part.UNKNOWN), "wheel_index": -1, "sensor": 0}
 
 
@@ -112,6 +113,15 @@ class PointCloud:
 
     def __getitem__(self, index: object) -> "PointCloud":
         return PointCloud(np.atleast_1d(self._data[index]), self.t)
+
+    def finite(self) -> "PointCloud":
+        """The detections whose measured fields (x, y, range, azimuth, Doppler, RCS, SNR) are all finite:
+        what a detector may use (a NaN would reach its image or its estimate). Itself when all are."""
+        d = self._data
+        ok = np.ones(len(d), dtype=bool)
+        for name in _MEASURED:
+            ok &= np.isfinite(d[name])
+        return self if ok.all() else PointCloud(d[ok], self.t)
 
     def __repr__(self) -> str:
         return f"PointCloud(n={len(self)}, t={self.t:.4f})"

@@ -352,10 +352,11 @@ class ComplexYOLODetector:
         self._rng = np.random.default_rng(self.seed)
 
     def boxes(self, pointcloud: PointCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(boxes (K, 5), scores (K,), speeds (K,) m/s) of one frame, variant applied."""
+        """(boxes (K, 5), scores (K,), speeds (K,) m/s) of one frame, variant applied; detections with a
+        non-finite field are dropped first (`PointCloud.finite`)."""
         if not isinstance(pointcloud, PointCloud):
             raise TypeError(f"pointcloud must be a PointCloud, got {type(pointcloud).__name__}")
-        pc = self._variant(pointcloud) if self._variant is not None else pointcloud
+        pc = self._variant(pointcloud.finite()) if self._variant is not None else pointcloud.finite()
         ego = self._ego_velocity()
         if ego is not None:
             pc = ego_compensated(pc, ego, self.sensor)
@@ -377,12 +378,18 @@ class ComplexYOLODetector:
         (n_frames, 3) vx, vy m/s, yaw rate rad/s per frame (`Run.ego_motion`), whose velocity
         compensates each frame's Doppler as `update` does with the `ego_motion` callable (which
         this method does not call)."""
-        pcs = [self._variant(pc) if self._variant is not None else pc for pc in pointclouds]
+        for i, pc in enumerate(pointclouds):
+            if not isinstance(pc, PointCloud):
+                raise TypeError(f"pointclouds[{i}] must be a PointCloud, got {type(pc).__name__}")
+        pcs = [pc.finite() for pc in pointclouds]  # a NaN Doppler would reach the speed estimate
+        pcs = [self._variant(pc) if self._variant is not None else pc for pc in pcs]
         pcs = ego_compensated_frames(pcs, ego_motion, self.sensor)
         return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,
                              self.heading, refiner=self.refiner)
 
     def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
+        if isinstance(t, bool) or not (isinstance(t, numbers.Real) and math.isfinite(t)):
+            raise ValueError(f"t must be a finite time in s, got {t!r}")
         boxes, scores, speeds = self.boxes(pointcloud)
         return estimates_from_boxes(boxes, scores, speeds, self._ego_velocity())
 

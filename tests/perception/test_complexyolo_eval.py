@@ -287,3 +287,31 @@ def test_cli_operating_curve(dataset, tmp_path, capsys):
     with pytest.raises(SystemExit, match="one-view"):
         main(["eval-detector", "--data", str(dataset), "--pretrained", "rdl", "--mirror-tta",
               "--operating-curve", "0.3", "--threads", "1"])
+
+
+def test_non_finite_detections_are_dropped_before_the_image_and_the_estimate():
+    import gymnasium as gym
+
+    import precrash_env  # noqa: F401
+    from perception.bev import project
+    from perception.types import PointCloud
+
+    env = gym.make("PreCrash-Overlap-v0", config={"sensor": "rdl", "perception": "standard"})
+    env.reset(seed=0)
+    for _ in range(60):
+        env.step(0)
+    pc = env.unwrapped.pointcloud
+    assert len(pc) > 5
+    det = ComplexYOLODetector.from_pretrained("rdl")
+    clean = det.update(pc, pc.t)
+    assert clean  # the target is seen
+    for field in ("doppler", "azimuth", "rcs", "x"):
+        data = np.concatenate([pc.data, pc.data[:2]])
+        data[field][-2:] = (np.nan, np.inf)
+        dirty = PointCloud(data, pc.t)
+        assert np.array_equal(project(dirty), project(pc))
+        est = det.update(dirty, pc.t)
+        assert est == clean and all(np.isfinite([e.x, e.y, e.vx, e.vy, e.heading]).all() for e in est)
+    for bad in (float("nan"), float("inf"), True, "1"):
+        with pytest.raises(ValueError, match="t must be a finite time"):
+            det.update(pc, bad)
