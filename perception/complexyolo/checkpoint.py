@@ -13,6 +13,7 @@ Writing is atomic (`perception.atomic.atomic_path`).
 
 from __future__ import annotations
 
+import math
 import os
 import pickle
 import zipfile
@@ -69,7 +70,45 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
         raise CheckpointError(f"{spath}: checkpoint lacks {missing}")
+    problem = _geometry_problem(data)
+    if problem:
+        raise CheckpointError(f"{spath}: {problem}")
     return data
+
+
+MAX_BEV_SIDE = 4096  # px: a larger image is no radar BEV of this package (and would exhaust memory)
+MAX_ROI_M = 1000.0
+MAX_DILATION = 31
+
+
+def _real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _geometry_problem(ck: dict[str, Any]) -> str | None:
+    """What is wrong with a checkpoint's geometry and settings fields, checked (types first, then bounds)
+    before anything is built from them; None when they are fine."""
+    for key in ("model_config", "bev", "detect", "model", "velocity"):
+        if not isinstance(ck[key], dict):
+            return f"{key} must be a dict, got {type(ck[key]).__name__}"
+    bev = ck["bev"]
+    roi, size = bev.get("roi"), bev.get("size")
+    if not (isinstance(roi, (list, tuple)) and len(roi) == 2 and all(_real(v) and 0 < v <= MAX_ROI_M for v in roi)):
+        return f"bev['roi'] must be two extents in (0, {MAX_ROI_M:g}] m, got {roi!r}"
+    if not (isinstance(size, (list, tuple)) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 8 <= v <= MAX_BEV_SIDE for v in size)):
+        return f"bev['size'] must be two ints in [8, {MAX_BEV_SIDE}] px, got {size!r}"
+    for key in ("doppler_max",):
+        if key in bev and not (_real(bev[key]) and bev[key] > 0):
+            return f"bev[{key!r}] must be a finite number > 0, got {bev[key]!r}"
+    rcs = bev.get("rcs_range")
+    if rcs is not None and not (isinstance(rcs, (list, tuple)) and len(rcs) == 2 and all(_real(v) for v in rcs)
+                                and rcs[0] < rcs[1]):
+        return f"bev['rcs_range'] must be [low, high] dBsm with low < high, got {rcs!r}"
+    d = ck["dilation"]
+    if not (isinstance(d, int) and not isinstance(d, bool) and 1 <= d <= MAX_DILATION and d % 2 == 1):
+        return f"dilation must be an odd int in [1, {MAX_DILATION}], got {d!r}"
+    return None
 
 
 def export_weights(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[Path, int]:

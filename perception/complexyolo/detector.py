@@ -404,8 +404,11 @@ class ComplexYOLODetector:
         `dilation` overrides the one trained with (e.g. 1 for the no-dilation variant). The box refiner
         comes with the file (`precrash fit-refiner`); a file without one detects without it."""
         model, vel, refiner, ck = _inference_network(path)
-        bev = bev_from_dict(ck["bev"])
-        det = detect or DetectConfig(**ck["detect"])
+        try:
+            bev = bev_from_dict(ck["bev"])
+            det = detect or DetectConfig(**ck["detect"])
+        except (TypeError, ValueError) as err:
+            raise CheckpointError(f"{os.fspath(path)}: bev or detect settings: {err}") from None
         return cls(model, vel, bev, ck["dilation"] if dilation is None else dilation, det, variant, seed,
                    sensor, heading, ego_motion, refiner)
 
@@ -418,12 +421,24 @@ class ComplexYOLODetector:
 
 def networks_from_checkpoint(ck: dict) -> tuple[ModelConfig, ComplexYOLO, VelocityMLP]:
     """(model config, detector network, velocity MLP) with the weights of a loaded checkpoint (`load_checkpoint`)."""
-    mcfg = ModelConfig.from_dict(ck["model_config"])
-    model = ComplexYOLO(mcfg)
-    model.load_state_dict(ck["model"])
+    try:
+        mcfg = ModelConfig.from_dict(ck["model_config"])
+        model = ComplexYOLO(mcfg)
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"model_config: {err}") from None
+    _load_weights(model, ck["model"], "detector")
     velocity = VelocityMLP()
-    velocity.load_state_dict(ck["velocity"])
+    _load_weights(velocity, ck["velocity"], "velocity MLP")
     return mcfg, model, velocity
+
+
+def _load_weights(net: torch.nn.Module, state: Any, name: str) -> None:
+    """load_state_dict, with a mismatch reported as CheckpointError naming the keys and shapes."""
+    try:
+        net.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as err:
+        detail = " ".join(str(err).split())
+        raise CheckpointError(f"the {name} weights do not fit its architecture: {detail}") from None
 
 
 #: checkpoint keys of the box refiner: weights, `RefinerConfig` fields, how it was fitted
@@ -457,11 +472,15 @@ def _inference_network(path: str | os.PathLike[str]) -> tuple[ComplexYOLO, Veloc
     hit = _NETWORKS.get(key)
     if hit is None:
         ck = load_checkpoint(path)
-        _, model, vel = networks_from_checkpoint(ck)
+        try:
+            _, model, vel = networks_from_checkpoint(ck)
+            refiner = refiner_from_checkpoint(ck)
+        except CheckpointError as err:
+            raise CheckpointError(f"{os.fspath(path)}: {err}") from None
         model = model.eval().fuse_batchnorm().inference_layout()
         if len(_NETWORKS) >= _NETWORKS_MAX:
             _NETWORKS.pop(next(iter(_NETWORKS)))
-        hit = _NETWORKS[key] = (model, vel.eval(), refiner_from_checkpoint(ck),
+        hit = _NETWORKS[key] = (model, vel.eval(), refiner,
                                 {k: ck[k] for k in ("bev", "dilation", "detect")})
     return hit
 

@@ -153,6 +153,32 @@ def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path, samples, mon
         ComplexYOLODetector.from_pretrained("lidar")
 
 
+@pytest.mark.parametrize("edit, match", [
+    (lambda p: p["model_config"].update(width=0.25), "detector weights do not fit its architecture: .*size mismatch for stem"),
+    (lambda p: p["velocity"].pop(next(iter(p["velocity"]))), "velocity MLP weights do not fit .*Missing key"),
+    (lambda p: p.update(model_config="hello"), "model_config must be a dict, got str"),
+    (lambda p: p["model_config"].update(anchors="x"), "model_config: "),
+    (lambda p: p["bev"].update(size=[1_000_000, 1_000_000]), r"bev\['size'\] must be two ints in \[8, 4096\]"),
+    (lambda p: p["bev"].update(roi=[40.0, float("nan")]), r"bev\['roi'\]"),
+    (lambda p: p["bev"].update(rcs_range=[20.0, -60.0]), r"bev\['rcs_range'\] must be"),
+    (lambda p: p.update(dilation=10**9), "dilation must be an odd int"),
+    (lambda p: p.update(dilation=True), "dilation must be an odd int"),
+    (lambda p: p.update(detect=[1]), "detect must be a dict"),
+])
+def test_checkpoints_with_wrong_shapes_or_geometry_give_checkpoint_errors(tmp_path, edit, match):
+    import copy
+
+    from perception.complexyolo.checkpoint import save_checkpoint
+    from perception.complexyolo.detector import pretrained_path
+
+    ck = load_checkpoint(pretrained_path("rdl"))
+    payload = copy.deepcopy({k: v for k, v in ck.items() if k not in ("format", "format_version")})
+    edit(payload)
+    path = save_checkpoint(tmp_path / "edited.pt", payload)
+    with pytest.raises(CheckpointError, match="edited.pt: (the )?" + match):
+        ComplexYOLODetector.from_checkpoint(path)
+
+
 def test_variant_hook_is_applied_before_projection(samples):
     seen = []
 
