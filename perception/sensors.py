@@ -13,6 +13,9 @@ from dataclasses import dataclass
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
 
 
+# radar models: "signal" (chirps, FFTs, CFAR) or "detection" (detections drawn from the link budget)
+FIDELITIES = ("signal", "detection")
+
 @dataclass(frozen=True)
 class Mount:
     """Sensor pose in the sensor set-up's fusion frame (x forward, y left, yaw CCW)."""

@@ -1,4 +1,4 @@
-"""Policies on the command line: `evaluate`, `policies`, `bank`, `tune-rule`, `train-policy`.
+"""Policies on the command line: `evaluate`, `policies`, `bank`, `tune-rule`, `train-policy`, `train-stopping`.
 
 Every user error (a bad value, a bank that does not match, a missing or foreign file) ends the
 command with one line on stderr and a non-zero exit, never a traceback.
@@ -17,7 +17,7 @@ from typing import Any, Callable
 import precrash_env
 
 SENSORS = ("srr", "rdl")
-FIDELITIES = ("detection", "signal")
+FIDELITIES = ("detection", "signal")  # perception.sensors.FIDELITIES, detection first (the default)
 
 
 def _user_errors(name: str, fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -193,6 +193,50 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- train-stopping --------------------------------------------------------------------------------
+
+def cmd_train_stopping(args: argparse.Namespace) -> int:
+    from policies import load_policy
+    from policies.rl import HELD_OUT_SEED
+    from policies.rules import TTCThresholdPolicy
+    from policies.stopping import describe, fit_stopping, stopping_data
+    from precrash_env.bank import load_bank
+
+    _check_env(args.env)
+    banks = {"--bank": load_bank(args.bank), "--val-bank": load_bank(args.val_bank)}
+    for flag, bank in banks.items():
+        if max(bank.seeds) >= HELD_OUT_SEED:
+            raise ValueError(f"{flag} {bank.path} holds seeds from {HELD_OUT_SEED} on, which are kept for held-out "
+                             f"comparisons; train and validate on seeds below it")
+    shared = set(banks["--bank"].seeds) & set(banks["--val-bank"].seeds)
+    if shared:
+        raise ValueError(f"--bank and --val-bank share {len(shared)} seeds (first {min(shared)}): validation "
+                         f"episodes must not be trained on")
+    rule = load_policy(args.reversible)
+    if not isinstance(rule, TTCThresholdPolicy):
+        raise ValueError(f"--reversible must name a TTC rule (a name or a rule .json), got {type(rule).__name__}")
+    trees = _json_arg(args.trees, "--trees")
+    t0 = time.perf_counter()
+    train = stopping_data(args.env, env_config(args, args.bank), rule.params, args.arm_ttc, not args.no_progress)
+    val = stopping_data(args.env, env_config(args, args.val_bank), rule.params, args.arm_ttc, not args.no_progress)
+    meta = {"trained_on": {"env": args.env, "perception": args.perception, "sensor": args.sensor,
+                           "fidelity": args.fidelity, "config": _json_arg(args.config, "--config"),
+                           "train_seeds": [min(banks["--bank"].seeds), max(banks["--bank"].seeds) + 1],
+                           "val_seeds": [min(banks["--val-bank"].seeds), max(banks["--val-bank"].seeds) + 1],
+                           "episodes": {"train": len(banks["--bank"].seeds), "val": len(banks["--val-bank"].seeds)},
+                           "bank_fingerprint": banks["--bank"].fingerprint,
+                           "reversible_from": str(args.reversible)},
+            "armed_steps": {"train": int(len(train.x)), "val": int(len(val.x))},
+            "command": args.command_line}
+    fit = fit_stopping(train, val, rule.params, args.arm_ttc, args.iterations, trees, args.seed, metadata=meta)
+    print(describe(fit.history))
+    best = fit.history[fit.best_iteration - 1]
+    fit.policy.save(args.out)
+    print(f"kept iteration {fit.best_iteration}: validation mean reward {best['val_mean_reward']:.4f} "
+          f"({time.perf_counter() - t0:.0f} s); wrote {args.out}; `--policy {args.out}` evaluates it")
+    return 0
+
+
 # --- compare ----------------------------------------------------------------------------------------
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -271,6 +315,7 @@ def cmd_bench_policies(args: argparse.Namespace) -> int:
 
 def register(groups: Any) -> None:
     from policies.rl import ALGO_NAMES, TRAIN_SEEDS, VAL_SEEDS
+    from policies.stopping import DEFAULT_TREES
 
     top = groups.top
     e = top.add_parser("evaluate", help="run a policy over seeded episodes and print the timing summary")
@@ -344,3 +389,16 @@ def register(groups: Any) -> None:
     r.add_argument("--out", required=True, help="run directory")
     r.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     r.set_defaults(func=_user_errors("train-policy", cmd_train_policy))
+
+    st = top.add_parser("train-stopping", help="fit the fire timing by policy iteration for optimal stopping "
+                                                "on banks (boosted trees; seconds to minutes)")
+    _common(st)
+    st.add_argument("--bank", required=True, help="training bank (`precrash bank`)")
+    st.add_argument("--val-bank", required=True, help="validation bank (picks the iteration), seeds apart from --bank")
+    st.add_argument("--reversible", default="ttc", help="the TTC rule (name or .json) whose reversible stage is kept")
+    st.add_argument("--arm-ttc", type=float, default=0.5, help="steps with an estimated TTC below this (s) may fire")
+    st.add_argument("--iterations", type=int, default=5, help="policy iterations")
+    st.add_argument("--trees", help=f"JSON over the boosting parameters (keys of {sorted(DEFAULT_TREES)})")
+    st.add_argument("--seed", type=int, default=0, help="seed of the trees' subsampling")
+    st.add_argument("--out", required=True, help="policy .json to write; `--policy FILE` loads it")
+    st.set_defaults(func=_user_errors("train-stopping", cmd_train_stopping))

@@ -48,7 +48,7 @@ import h5py
 import numpy as np
 
 from perception.atomic import atomic_path
-from perception.sensors import RadarSensor, get_sensor
+from perception.sensors import FIDELITIES, SENSORS, RadarSensor, get_sensor
 from perception.types import POINT_DTYPE, PointCloud, VehicleState
 
 __all__ = [
@@ -188,6 +188,8 @@ def _validate_run(run: Run) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np
     frame_time = np.asarray(run.frame_time, dtype=np.float64)
     if frame_time.shape != (n,):
         raise ValueError(f"{where}: frame_time must have shape ({n},) (one per frame), got {frame_time.shape}")
+    if not np.all(np.isfinite(frame_time)) or np.any(np.diff(frame_time) <= 0):
+        raise ValueError(f"{where}: frame_time must be finite and strictly increasing")
     t_frames = np.array([f.t for f in frames], dtype=np.float64)
     mismatch = np.flatnonzero(t_frames != frame_time)
     if mismatch.size:
@@ -261,8 +263,10 @@ def write_runs(
         sensor = get_sensor(sensor)
     if not isinstance(sensor, RadarSensor):
         raise ValueError(f"sensor must be a RadarSensor or a preset name, got {type(sensor).__name__}")
-    if not isinstance(fidelity, str) or not fidelity:
-        raise ValueError(f"fidelity must be a non-empty string, got {fidelity!r}")
+    if sensor.name not in SENSORS:  # readers rebuild the sensor from its name
+        raise ValueError(f"sensor {sensor.name!r} is not one of the known sensors {sorted(SENSORS)}")
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {list(FIDELITIES)}, got {fidelity!r}")
     target = Path(path)
     count = 0
     with atomic_path(target) as tmp, h5py.File(tmp, "w") as f:
@@ -328,6 +332,11 @@ def _check_header(f: h5py.File, path: str) -> dict[str, Any]:
         raise DatasetError(f"{path}: missing root attributes {missing}")
     if "runs" not in f or not isinstance(f["runs"], h5py.Group):
         raise DatasetError(f"{path}: no 'runs' group")
+    sensor, fidelity = _attr_str(f.attrs, "sensor", path), _attr_str(f.attrs, "fidelity", path)
+    if sensor not in SENSORS:
+        raise DatasetError(f"{path}: sensor {sensor!r} is not one of the known sensors {sorted(SENSORS)}")
+    if fidelity not in FIDELITIES:
+        raise DatasetError(f"{path}: fidelity {fidelity!r} is not one of {list(FIDELITIES)}")
     return {
         "format": fmt,
         "format_version": file_version,
@@ -377,6 +386,8 @@ def _read_run(g: h5py.Group, run_id: int, where: str, split: str) -> Run:
     n = frame_time.shape[0]
     if frame_time.ndim != 1 or offsets.shape != (n + 1,):
         raise DatasetError(f"{where}: frame_offset has shape {offsets.shape}, expected ({n + 1},)")
+    if not np.all(np.isfinite(frame_time)) or np.any(np.diff(frame_time) <= 0):
+        raise DatasetError(f"{where}: frame_time must be finite and strictly increasing")
     if offsets[0] != 0 or offsets[-1] != detections.shape[0] or np.any(np.diff(offsets) < 0):
         raise DatasetError(f"{where}: frame_offset is not a valid CSR index into {detections.shape[0]} detections")
     if truth.shape != (n,) or truth_valid.shape != (n,):

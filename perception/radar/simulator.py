@@ -22,10 +22,9 @@ from perception.scene import (
     rows_scene_set,
     target_rows,
 )
-from perception.sensors import Mount, RadarSensor
+from perception.sensors import FIDELITIES, Mount, RadarSensor
 from perception.types import POINT_DTYPE, Part, PointCloud
 
-FIDELITIES = ("signal", "detection")
 
 
 @dataclass(frozen=True)

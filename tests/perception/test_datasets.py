@@ -261,3 +261,34 @@ def test_split_bad_params():
         split_runs(range(5), test_fraction=1.5)
     with pytest.raises(ValueError, match="unique"):
         split_runs([1, 1, 2])
+
+
+def _run0(f):
+    return f["runs"][next(iter(f["runs"]))]
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda f: _run0(f)["frame_time"].__setitem__(1, np.nan), "run 0: frame_time must be finite and strictly increasing"),
+    (lambda f: _run0(f)["frame_time"].__setitem__(2, 0.0), "run 0: frame_time must be finite and strictly increasing"),
+    (lambda f: f.attrs.__setitem__("sensor", "lidar"), "sensor 'lidar' is not one of the known sensors"),
+    (lambda f: f.attrs.__setitem__("fidelity", "perfect"), "fidelity 'perfect' is not one of"),
+])
+def test_files_edited_after_writing_are_refused_on_load(tmp_path, edit, match):
+    import h5py
+
+    path = tmp_path / "runs.h5"
+    write_runs(path, [make_run(0, [3, 4, 5, 6])], RDL, "detection")
+    with h5py.File(path, "r+") as f:
+        edit(f)
+    with pytest.raises(DatasetError, match=match):
+        read_runs(path)
+
+
+def test_writing_refuses_what_reading_would():
+    bad = make_run(0, [3, 4])
+    bad.frame_time = np.array([0.1, 0.1])
+    bad.frames = [PointCloud(fr.data, t) for fr, t in zip(bad.frames, bad.frame_time)]
+    with pytest.raises(ValueError, match="strictly increasing"):
+        write_runs("/nonexistent/never.h5", [bad], RDL, "detection")
+    with pytest.raises(ValueError, match="fidelity must be one of"):
+        write_runs("/nonexistent/never.h5", [make_run(1, [3])], RDL, "perfect")
