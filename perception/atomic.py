@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TextIO
 
-__all__ = ["atomic_path", "new_file_mode", "write_text_atomic"]
+__all__ = ["atomic_path", "check_writable", "new_file_mode", "write_text_atomic"]
 
 
 def new_file_mode() -> int:
@@ -61,3 +61,19 @@ def write_text_atomic(path: str | os.PathLike[str], write: Callable[[TextIO], ob
         with open(tmp, "w", newline="") as fh:
             write(fh)
     return Path(path)
+
+
+def check_writable(path: str | os.PathLike[str], name: str = "path") -> Path:
+    """Refuse now what the atomic write of `path` would refuse at the end of a long job: a directory, or a
+    place where no file can be made (ValueError naming `name`). Creates missing parent directories, as the
+    write would, and a probe file beside `path` that is removed at once; `path` itself is not touched."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{name} {path} is a directory; give a file path")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(prefix=f".{path.name}.", suffix=".probe", dir=path.parent):
+            pass
+    except OSError as err:
+        raise ValueError(f"{name} {path}: cannot write there ({err.strerror or err})") from None
+    return path

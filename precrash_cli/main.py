@@ -282,6 +282,32 @@ class _Termination:
             signal.raise_signal(signum)
 
 
+_DIRECTORY_OUTPUTS = ("train-policy", "export-policy")  # their --out is a directory
+
+
+def _check_outputs(args: argparse.Namespace, argv: list[str]) -> None:
+    """Every output file option (--out, --json, --markdown) is a place a file can be written, checked before
+    the command's work starts (not when its results are ready)."""
+    from perception.atomic import check_writable
+
+    if _command_name(argv) in _DIRECTORY_OUTPUTS:
+        return
+    for key in ("out", "json", "markdown"):
+        value = getattr(args, key, None)
+        if isinstance(value, str) and value:
+            check_writable(value, f"--{key}")
+
+
+def _command_name(argv: list[str]) -> str:
+    """The (sub)command words of `argv`, e.g. "report wheels"."""
+    words = []
+    for a in argv[:2]:
+        if a.startswith("-"):
+            break
+        words.append(a)
+    return " ".join(words)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
@@ -290,7 +316,12 @@ def main(argv: list[str] | None = None) -> int:
     reset_compiled_calls()
     previous = {s: signal.signal(s, termination.handle) for s in termination.signals}
     try:
+        _check_outputs(args, argv)
         return args.func(args)
+    except (ValueError, OSError) as err:  # a user's error (bad value, file, place): one line, not a traceback
+        if os.environ.get("PRECRASH_TRACEBACK"):
+            raise
+        raise SystemExit(f"precrash {_command_name(argv)}: {err}") from None
     finally:
         termination.done = True
         if not termination.requested:  # (else a late retry must not meet the default action: keep ours)
