@@ -467,14 +467,10 @@ def _wheel_bands(cross: np.ndarray, half_width: float, min_points: int, max_whee
     n = cross.size
     out = np.full(n, -1, np.int64)
     free = np.ones(n, bool)
-    d = np.abs(cross[:, None] - cross[None, :])  # (hypotheses, points)
-    within = d <= half_width
     for w in range(max_wheels):
-        score = (within & free[None, :]).sum(axis=1) - (np.where(within, d, 0.0) * free[None, :]).sum(axis=1) / (
-            half_width * (n + 1))
-        score = np.where(free, score, -1.0)
+        score = _band_scores(cross, free, half_width)
         best = int(np.argmax(score))
-        members = within[best] & free
+        members = (np.abs(cross - cross[best]) <= half_width) & free
         if members.sum() < min_points:
             break
         out[members] = w
@@ -482,6 +478,25 @@ def _wheel_bands(cross: np.ndarray, half_width: float, min_points: int, max_whee
         if not free.any():
             break
     return out
+
+
+_BAND_BLOCK_ELEMENTS = 1 << 21  # hypotheses x points per block: memory stays ~50 MB for any n
+
+
+def _band_scores(cross: np.ndarray, free: np.ndarray, half_width: float) -> np.ndarray:
+    """Score of each hypothesis band (free points in it, less their summed offset / (half_width (n + 1))),
+    -1 for taken centres; computed in blocks of hypotheses, so memory is O(n) and each row's sums are
+    the same numbers as over the whole (hypotheses, points) matrix at once."""
+    n = cross.size
+    score = np.full(n, -1.0)
+    step = max(1, _BAND_BLOCK_ELEMENTS // max(n, 1))
+    for lo in range(0, n, step):
+        d = np.abs(cross[lo:lo + step, None] - cross[None, :])
+        within = d <= half_width
+        block = (within & free[None, :]).sum(axis=1) - (np.where(within, d, 0.0) * free[None, :]).sum(axis=1) / (
+            half_width * (n + 1))
+        score[lo:lo + step] = np.where(free[lo:lo + step], block, -1.0)
+    return score
 
 
 def extract_wheels(

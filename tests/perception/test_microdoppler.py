@@ -381,3 +381,48 @@ def test_edge_sides_and_target_frame():
     np.testing.assert_allclose(fu, [2.0, 0.0], atol=1e-12)  # ahead of a target heading +y
     np.testing.assert_allclose(fw, [0.0, 1.0], atol=1e-12)  # x = 9 is on its left
     np.testing.assert_array_equal(interval_index(np.array([20.0, 12.0, 11.9, 5.0, 4.9, np.nan])), [0, 0, 1, 1, 2, -1])
+
+
+def _bands_reference(cross, half_width, min_points, max_wheels):
+    """The band RANSAC over the whole (hypotheses, points) matrix at once."""
+    n = cross.size
+    out, free = np.full(n, -1, np.int64), np.ones(n, bool)
+    d = np.abs(cross[:, None] - cross[None, :])
+    within = d <= half_width
+    for w in range(max_wheels):
+        score = (within & free[None, :]).sum(axis=1) - (np.where(within, d, 0.0) * free[None, :]).sum(axis=1) / (
+            half_width * (n + 1))
+        best = int(np.argmax(np.where(free, score, -1.0)))
+        members = within[best] & free
+        if members.sum() < min_points:
+            break
+        out[members] = w
+        free &= ~members
+        if not free.any():
+            break
+    return out
+
+
+@pytest.mark.parametrize("n", [1, 7, 300, 2500])
+def test_wheel_bands_in_blocks_equal_the_whole_matrix(n, monkeypatch):
+    import perception.microdoppler as md
+
+    rng = np.random.default_rng(n)
+    cross = np.concatenate([rng.normal(c, 0.15, n // 3 + 1) for c in (-0.8, 0.0, 0.9)])[:n]
+    monkeypatch.setattr(md, "_BAND_BLOCK_ELEMENTS", 5000)  # many blocks
+    assert np.array_equal(md._wheel_bands(cross, 0.25, 3, 4), _bands_reference(cross, 0.25, 3, 4))
+
+
+def test_extraction_memory_grows_linearly_not_quadratically():
+    import tracemalloc
+
+    rng = np.random.default_rng(0)
+    peaks = []
+    for n in (3000, 12000):  # one dense object of wheel-like scatter; the whole matrix would take 2.3 GB at 12k
+        pc = PointCloud.from_fields(x=10 + rng.normal(0, 1.0, n), y=rng.normal(0, 1.0, n),
+                                    doppler=-10 + rng.normal(0, 5, n), rcs=np.zeros(n), snr=np.full(n, 20.0))
+        tracemalloc.start()
+        extract_wheels(pc)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 250e6 and peaks[1] < 8 * peaks[0]  # 4x the points: well under 16x the memory
