@@ -70,11 +70,8 @@ depend on the process layout -- parallelism comes from the workers).
 from __future__ import annotations
 
 import itertools
-import multiprocessing
 import numbers
 import os
-from collections import deque
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -98,6 +95,7 @@ from perception.sensors import get_sensor
 from perception.types import POINT_DTYPE, PointCloud, VehicleState
 from precrash_env.collision import point_box_distance
 from precrash_env.envs import ENV_IDS
+from precrash_env.pool import ordered_map
 from precrash_env.scenarios import FAMILIES
 
 __all__ = [
@@ -123,7 +121,6 @@ __all__ = [
 SENSORS = ("rdl", "srr")
 TEST_FRACTION = 0.3  # the paper: 70 % train / 30 % test, by whole runs
 _FAMILY_ENV = {cls.FAMILY: env_id for env_id, cls in ENV_IDS.items()}
-_IN_FLIGHT_PER_WORKER = 4  # runs submitted ahead per worker (bounds memory of finished runs)
 
 
 @dataclass(frozen=True)
@@ -429,27 +426,7 @@ def _task(args: tuple[str, int, str, str, int]) -> _RawRun:
 
 def _raw_runs(catalog: str, sensor: str, fidelity: str, runs: int, seed: int, workers: int) -> Iterator[_RawRun]:
     """The runs in index order, computed on `workers` spawned processes (in-process for 1)."""
-    tasks = [(catalog, i, sensor, fidelity, seed) for i in range(runs)]
-    if workers == 1:
-        for t in tasks:
-            yield _task(t)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending: deque[Future] = deque()
-        it = iter(tasks)
-        try:
-            for t in itertools.islice(it, workers * _IN_FLIGHT_PER_WORKER):
-                pending.append(pool.submit(_task, t))
-            while pending:
-                result = pending.popleft().result()
-                nxt = next(it, None)
-                if nxt is not None:
-                    pending.append(pool.submit(_task, nxt))
-                yield result
-        finally:
-            for f in pending:
-                f.cancel()
+    return ordered_map(_task, [(catalog, i, sensor, fidelity, seed) for i in range(runs)], workers)
 
 
 def record(
