@@ -115,6 +115,13 @@ def cmd_bench_radar(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from benchmarks.bench_soak import format_rows, run
+
+    print(format_rows(run(args.oracle, args.radar)))
+    return 0
+
+
 def cmd_bench_env(args: argparse.Namespace) -> int:
     from benchmarks.bench_env import format_rows, run
 
@@ -185,6 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=2000)
     b.add_argument("--repeats", type=int, default=5)
     b.set_defaults(func=cmd_bench_env)
+    b = benches.add_parser("soak", help="many episodes in one process: RSS and open fds along the way")
+    b.add_argument("--oracle", type=int, default=10_000, help="oracle episodes")
+    b.add_argument("--radar", type=int, default=500, help="radar-perception (imm-eot) episodes")
+    b.set_defaults(func=cmd_bench_soak)
     b = benches.add_parser("radar", help="signal and detection fidelity frame times vs the FFT floor")
     b.add_argument("--repeats", type=int, default=11)
     b.set_defaults(func=cmd_bench_radar)

@@ -22,3 +22,13 @@ def test_median_ratio_is_taken_round_by_round():
         interleaved_ms({"a": lambda: None}, repeats=0)
     with pytest.raises(ValueError, match="warmup"):
         interleaved_ms({"a": lambda: None}, repeats=1, warmup=-1)
+
+
+def test_soak_reports_checkpoints_of_memory_and_descriptors():
+    from benchmarks.bench_soak import format_rows, run
+
+    res = run(oracle=10, radar=0)
+    rows = res["oracle"]
+    assert [r["episodes"] for r in rows] == [2, 4, 6, 8, 10]
+    assert all(r["rss_mb"] > 10 and r["fds"] >= 3 for r in rows) and rows[-1]["steps"] > rows[0]["steps"]
+    assert "RSS from the first checkpoint to the last" in format_rows(res)
