@@ -24,7 +24,7 @@ from perception.tracking import IMMEOTTracker, StandardTracker
 from perception.tracking.measurement import (
     ClusterConfig,
     SensorGeometry,
-    _one_thread,
+    one_thread,
     extract_clusters,
 )
 from perception.types import PointCloud
@@ -66,7 +66,7 @@ def time_dbscan(seq: list[PointCloud], cfg: ClusterConfig) -> list[float]:
     for pc in seq[WARMUP:]:
         xy = np.column_stack([pc.x, pc.y])
         t0 = time.perf_counter()
-        with _one_thread():
+        with one_thread():
             dbscan(xy, cfg.eps_xy, cfg.min_samples)
         out.append(time.perf_counter() - t0)
     return out

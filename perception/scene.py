@@ -641,18 +641,18 @@ def _box_out_of_view(x: float, y: float, heading: float, length: float, width: f
     return bool(left or right)
 
 
-# columns of `_scene`'s target rows: kind, x, y, then per kind (vehicle: heading, speed, length, width, yaw rate;
+# columns of `scene_rows_kernel`'s target rows: kind, x, y, then per kind (vehicle: heading, speed, length, width, yaw rate;
 # point: z, vx, vy, amplitude), object id
 _VEHICLE, _VEHICLE_CULLED, _POINT = 0, 1, 2
 
-#: `_scene`'s arguments between the target rows and the ego velocity (`scene_constants`)
+#: `scene_rows_kernel`'s arguments between the target rows and the ego velocity (`scene_constants`)
 SCENE_CONSTANTS = (F8_1D_RO, I8, I8, F8, I8, F8, F8, F8, F8, F8, F8)
 
 
 def target_rows(targets: Sequence[PointTarget | VehicleTarget], pose: tuple[float, ...] | None, cull: bool,
                 half_angle_rad: float, max_range_m: float | None, horizon_s: float,
                 ego_speed: float) -> list[tuple]:
-    """`_scene`'s target rows of targets given in a frame where the sensor sits at pose (x, y, yaw, cos yaw,
+    """`scene_rows_kernel`'s target rows of targets given in a frame where the sensor sits at pose (x, y, yaw, cos yaw,
     sin yaw; None: at the origin, looking along +x): positions, headings and point velocities in the sensor's
     frame. With `cull`, a car `out_of_view` (half_angle_rad, max_range_m; its box grown by what it moves
     relative to the sensor, at ego_speed, in horizon_s) is marked culled."""
@@ -682,7 +682,7 @@ def target_rows(targets: Sequence[PointTarget | VehicleTarget], pose: tuple[floa
 
 
 @kernel(GENERATOR, F8_2D_C, *SCENE_CONSTANTS, F8, F8)
-def _scene(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, mirror_y, mirror_gain, clutter_mean,
+def scene_rows_kernel(rng, targets, vehicle, wheel_points, n_bounce, bounce_gain, mirror, mirror_y, mirror_gain, clutter_mean,
            clutter_range, clutter_rcs_m2, fov_half, ego_vx, ego_vy):
     """`build_scene` on target rows: the direct returns of the targets in order (culled cars have none, but
     their boxes occlude), minus the occluded ones; their double-bounce (and, if `mirror`, mirror) ghosts;
@@ -745,7 +745,7 @@ def build_scene(targets: Sequence[PointTarget | VehicleTarget], cfg: SceneConfig
     cull_half_angle_rad / cull_range_m: cars wholly outside that view (`out_of_view`) get no scatterers
     (they still occlude); for a sensor that cannot see there, it saves their cost. The box is grown by what
     the car moves relative to the sensor in cull_horizon_s (at least the coherent interval the scatterers are
-    evaluated over). Not with mirror ghosts, whose images may fall in view. One compiled pass (`_scene`)."""
+    evaluated over). Not with mirror ghosts, whose images may fall in view. One compiled pass (`scene_rows_kernel`)."""
     return _unpack(*scene_set(targets, cfg, rng, fov_half_rad, ego_velocity, cull_half_angle_rad,
                               cull_range_m, cull_horizon_s))
 
@@ -766,13 +766,13 @@ def rows_scene_set(rows: list[tuple], cfg: SceneConfig, rng: np.random.Generator
                    ego_velocity: tuple[float, float]) -> tuple[np.ndarray, ...]:
     """`scene_set` of `target_rows` (the ego velocity in the sensor's frame)."""
     with compiled_calls():
-        return _scene(rng, np.array(rows, np.float64).reshape(-1, 9), *scene_constants(cfg, fov_half_rad),
+        return scene_rows_kernel(rng, np.array(rows, np.float64).reshape(-1, 9), *scene_constants(cfg, fov_half_rad),
                       float(ego_velocity[0]), float(ego_velocity[1]))
 
 
 @by_identity
 def scene_constants(cfg: SceneConfig, fov_half_rad: float) -> tuple:
-    """`_scene`'s arguments between the target rows and the ego velocity (`SCENE_CONSTANTS`; kept per
+    """`scene_rows_kernel`'s arguments between the target rows and the ego velocity (`SCENE_CONSTANTS`; kept per
     configuration object and field of view)."""
     vehicle, wheel_points = _vehicle_params(cfg)
     mirror = cfg.mirror_line_y is not None

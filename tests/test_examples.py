@@ -60,4 +60,4 @@ def test_policy_results_writes_the_results_page(tmp_path):
     for env in ("PreCrash-Mixed-v0", "PreCrash-Passing-v0"):
         for perception in ("oracle", "imm-eot"):
             assert f"### {env}, {perception} perception, srr" in text
-    assert "| rl-mixed-imm-eot | " in text and "Paired difference, policy - ttc-tuned-mixed-oracle" in text
+    assert "| rl-mixed-imm-eot | " in text and "| ppo-mixed-oracle | " in text and "Paired difference, policy - ttc-tuned-mixed-oracle" in text

@@ -18,3 +18,17 @@ def test_perception_imports_without_the_env():
     code = "import sys, perception, perception.sensors, perception.types; " \
            "sys.exit(any(m.split('.')[0] in ('precrash_env', 'policies') for m in sys.modules))"
     assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+def test_no_module_imports_another_modules_private_names():
+    import ast
+
+    packages = ("perception", "precrash_env", "policies", "precrash_cli", "benchmarks")
+    found = []
+    for root in (*packages, "examples"):
+        for path in sorted((ROOT / root).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in packages:
+                    found += [f"{path.relative_to(ROOT)}:{node.lineno} {node.module}.{a.name}" for a in node.names
+                              if a.name.startswith("_") and not a.name.startswith("__")]
+    assert found == []

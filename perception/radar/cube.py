@@ -60,7 +60,7 @@ class LinkBudget:
         rcs, r, az = (np.asarray(v, np.float64) for v in (rcs_amplitude, path_range, azimuth))
         if not (rcs.ndim == 1 and rcs.shape == r.shape == az.shape):  # (the common case needs no broadcast)
             rcs, r, az = (np.array(v) for v in np.broadcast_arrays(rcs, r, az))  # (copies: broadcast views warn)
-        factor = _amplitude_factor(self, sensor)
+        factor = amplitude_factor(self, sensor)
         with compiled_calls():
             out = kernels.received_amplitude(rcs.reshape(-1), r.reshape(-1), az.reshape(-1), factor)
         return out.reshape(rcs.shape)[()] if rcs.ndim != 1 else out
@@ -70,11 +70,11 @@ class LinkBudget:
         at least 1e-30 (1-D float64 arrays; the inverse of the radar equation divides by it)."""
         r, az = np.asarray(range_m, np.float64), np.asarray(azimuth, np.float64)
         with compiled_calls():
-            return kernels.unit_snr(r, az, _amplitude_factor(self, sensor), float(gain))
+            return kernels.unit_snr(r, az, amplitude_factor(self, sensor), float(gain))
 
 
 @by_identity
-def _amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
+def amplitude_factor(link: LinkBudget, sensor: RadarSensor) -> float:
     """sqrt(P_t G_t G_r lambda^2 / ((4 pi)^3 L) / P_noise): the amplitude of 1 m^2 at 1 m on boresight (kept per
     (link, sensor) object)."""
     pt = 10 ** ((link.tx_power_dbm - 30) / 10)

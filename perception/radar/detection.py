@@ -41,12 +41,12 @@ from perception.jit import F8_2D_C, GENERATOR, compiled_calls, kernel
 from perception.memo import by_identity
 from perception.radar import kernels
 from perception.radar.cfar import pfa_threshold_factor
-from perception.radar.cube import LinkBudget, _amplitude_factor
+from perception.radar.cube import LinkBudget, amplitude_factor
 from perception.scene import (
     SCENE_CONSTANTS,
     Scatterers,
     SceneConfig,
-    _scene,
+    scene_rows_kernel,
     scene_constants,
 )
 from perception.sensors import Mount, RadarSensor
@@ -100,7 +100,7 @@ def rcs_estimate(snr_db: np.ndarray, range_m: np.ndarray, azimuth: np.ndarray, s
     snr_db, range_m, azimuth = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (snr_db, range_m, azimuth)))
     with compiled_calls():
         out = kernels.rcs_estimate(*(np.ascontiguousarray(v).reshape(-1) for v in (snr_db, range_m, azimuth)),
-                                   _amplitude_factor(link, sensor), float(sensor.n_samples * sensor.n_chirps))
+                                   amplitude_factor(link, sensor), float(sensor.n_samples * sensor.n_chirps))
     return out.reshape(snr_db.shape)
 
 
@@ -187,11 +187,11 @@ def _mounts_constants(sensor: RadarSensor, scene: SceneConfig, link: LinkBudget,
 @kernel(GENERATOR, types.float64[:, :, ::1], F8_2D_C, types.Tuple(SCENE_CONSTANTS), F8_2D_C,
         types.Tuple(kernels._FRAME_TAIL))
 def _mounts_points(rng, rows, ego, scene_args, poses, frame):
-    """`mounts_points`: each mount's scene (`scene._scene`) straight into its frame (`kernels.detection_points`)."""
+    """`mounts_points`: each mount's scene (`scene.scene_rows_kernel`) straight into its frame (`kernels.detection_points`)."""
     parts = []
     n = 0
     for k in range(rows.shape[0]):
-        f, o, p, w, pf = _scene(rng, rows[k], *scene_args, ego[k, 0], ego[k, 1])
+        f, o, p, w, pf = scene_rows_kernel(rng, rows[k], *scene_args, ego[k, 0], ego[k, 1])
         parts.append(kernels.detection_points(rng, f, o, p, w, pf, 0.0, poses[k, 0], *frame, poses[k, 1],
                                               poses[k, 2], poses[k, 3], poses[k, 4], k))
         n += len(parts[-1])
@@ -226,7 +226,7 @@ def _frame_constants(sensor: RadarSensor, link: LinkBudget, pfa: float, window_l
     """The sensor's and the model's constants in `kernels.detection_frame`'s order, from the CPI to the CFAR
     window (kept per (sensor, link) object)."""
     n_r, n_d = sensor.n_samples, sensor.n_chirps
-    return (float(sensor.cpi_s), _amplitude_factor(link, sensor), _amplitude_gain(sensor, window_loss_db), n_r, n_d,
+    return (float(sensor.cpi_s), amplitude_factor(link, sensor), _amplitude_gain(sensor, window_loss_db), n_r, n_d,
             float(sensor.range_resolution_m), float(sensor.doppler_resolution_mps),
             float(sensor.max_unambiguous_velocity_mps), float(sensor.max_range_m), float(sensor.fov_half_rad),
             float(sensor.beamwidth_rad), math.radians(sensor.azimuth_accuracy_deg), int(sensor.n_virtual),

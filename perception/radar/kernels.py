@@ -1117,7 +1117,7 @@ def detection_frame(rng, floats, object_id, part, wheel_index, path_factor, t0, 
     central half), the decisions and measurements (`dense_detections` or `peak_detections`, drawing from
     `rng`), then dB, the RCS estimate and, if max_detections > 0, the strongest that many by cell power (ties
     to the first, original order kept). amplitude_factor: the radar equation's 1 m^2 at 1 m (`cube.
-    _amplitude_factor`); map_gain: the power map's amplitude gain (`detection._amplitude_gain`).
+    amplitude_factor`); map_gain: the power map's amplitude gain (`detection._amplitude_gain`).
     Returns per detection: range, azimuth, Doppler, RCS (dBsm), SNR (dB), cell power (dB), object_id, part,
     wheel_index. The scatterers as the kernels' set (`perception.scene.Scatterers.as_set`)."""
     times = np.array([t0 + 0.5 * cpi, t0 + 0.25 * cpi, t0 + 0.75 * cpi]) if dense else np.array([t0 + 0.5 * cpi])

@@ -25,7 +25,7 @@ __all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters", "gr
 _THREADPOOLS: ThreadpoolController | None = None
 
 
-def _one_thread():
+def one_thread():
     """Run scikit-learn's OpenMP kernels single-threaded: a frame has tens to hundreds of points, and a
     thread team on a loaded machine costs tens of ms of spin-waiting (measured: 44 ms vs 0.6 ms)."""
     global _THREADPOOLS
@@ -139,7 +139,7 @@ def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterCo
     if config.min_samples == 1 and xy.shape[0] <= SMALL_FRAME:
         labels = single_linkage_labels(xy, config.eps_xy)
     else:
-        with _one_thread():
+        with one_thread():
             labels = dbscan(xy, config.eps_xy, config.min_samples)
     return summarise(xy, doppler, sensor, labels, geometry)
 

@@ -1,4 +1,4 @@
-"""The compiled scene assembly (`scene.build_scene`: `_scene` and its pieces) against the numpy version it
+"""The compiled scene assembly (`scene.build_scene`: `scene_rows_kernel` and its pieces) against the numpy version it
 replaced, frozen below: the same scatterers bit for bit and the same RNG draws, on random scenes (several cars
 that occlude each other, point targets, culled cars, mirror and double-bounce ghosts, clutter, ego motion).
 Ties of the double bounce's amplitudes (none in random scenes) now keep the points' order: tested on its own."""

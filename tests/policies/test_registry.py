@@ -10,9 +10,10 @@ import precrash_env  # noqa: F401
 from policies import load_policy, policy_names
 from policies.registry import ALIASES, SHIPPED_DIR
 from policies.rules import IdlePolicy, TTCThresholdPolicy
+from policies.stopping import StoppingPolicy
 
 SHIPPED = ("idle", "ttc", "hindsight", "ttc-tuned-mixed-oracle", "ttc-tuned-mixed-imm-eot", "rl-mixed-oracle",
-           "rl-mixed-imm-eot")
+           "rl-mixed-imm-eot", "ppo-mixed-oracle", "ppo-mixed-imm-eot")
 
 
 def test_the_shipped_names():
@@ -40,14 +41,28 @@ def test_shipped_rules_carry_their_provenance(name):
     assert isinstance(load_policy(name), TTCThresholdPolicy)
 
 
-@pytest.mark.parametrize("name", ["rl-mixed-oracle", "rl-mixed-imm-eot"])
+@pytest.mark.parametrize("name", ["ppo-mixed-oracle", "ppo-mixed-imm-eot"])
 def test_shipped_runs_carry_their_provenance(name):
     run = SHIPPED_DIR / name
     meta = json.loads((run / "metadata.json").read_text())
     assert meta["spec"]["env_id"] == "PreCrash-Mixed-v0" and meta["spec"]["sensor"] == "srr"
-    assert meta["spec"]["perception"] == name.removeprefix("rl-mixed-")
+    assert meta["spec"]["perception"] == name.removeprefix("ppo-mixed-")
     assert meta["command"].startswith("precrash train-policy") and meta["validation"]
     assert sum(p.stat().st_size for p in run.iterdir()) < 2_000_000  # small files in the package
+
+
+@pytest.mark.parametrize("name", ["rl-mixed-oracle", "rl-mixed-imm-eot"])
+def test_shipped_stopping_policies_carry_their_provenance(name):
+    path = SHIPPED_DIR / f"{name}.json"
+    meta = json.loads(path.read_text())
+    assert meta["trained_on"]["env"] == "PreCrash-Mixed-v0" and meta["trained_on"]["sensor"] == "srr"
+    assert meta["trained_on"]["perception"] == name.removeprefix("rl-mixed-")
+    assert meta["command"].startswith("precrash train-stopping") and meta["history"]
+    (lo, hi), (vlo, vhi) = meta["trained_on"]["train_seeds"], meta["trained_on"]["val_seeds"]
+    assert hi <= vlo or vhi <= lo  # apart
+    assert max(hi, vhi) <= 2_000_000  # never the held-out seeds
+    assert path.stat().st_size < 1_000_000  # a small file in the package
+    assert isinstance(load_policy(name), StoppingPolicy)
 
 
 def test_aliases_and_paths(tmp_path):
