@@ -9,11 +9,12 @@ Both take an optional `ego_motion()` callable (the vehicle bus: sensor velocity 
 and yaw rate, see `perception.tracking.base`) and then report speed and heading over ground.
 """
 
+from perception.tracking.base import MAX_FRAME_DETECTIONS
 from perception.tracking.imm_eot import IMMEOTConfig, IMMEOTTracker
 from perception.tracking.management import ManagementConfig
 from perception.tracking.measurement import ClusterConfig
 from perception.tracking.models import CAModel, CTModel, CVModel
 from perception.tracking.standard import StandardTracker, StandardTrackerConfig
 
-__all__ = ["CAModel", "CTModel", "CVModel", "ClusterConfig", "IMMEOTConfig", "IMMEOTTracker", "ManagementConfig",
+__all__ = ["MAX_FRAME_DETECTIONS", "CAModel", "CTModel", "CVModel", "ClusterConfig", "IMMEOTConfig", "IMMEOTTracker", "ManagementConfig",
            "StandardTracker", "StandardTrackerConfig"]

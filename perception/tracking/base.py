@@ -29,9 +29,14 @@ from perception.tracking.measurement import (
 )
 from perception.types import ObjectEstimate, PointCloud
 
-__all__ = ["EgoMotion", "EgoStep", "TrackerBase"]
+__all__ = ["MAX_FRAME_DETECTIONS", "EgoMotion", "EgoStep", "TrackerBase"]
 
 EgoMotion = Callable[[], tuple[float, float, float]]
+
+# Clustering keeps each detection's neighbours: a dense frame of n detections costs O(n^2) time and memory
+# (a 10,000-detection car-sized blob: seconds and ~1 GB). Real frames are far smaller (the simulated SRR set-up
+# gives ~10 a frame at detection level, a few hundred at signal level), so larger ones are refused.
+MAX_FRAME_DETECTIONS = 10_000
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,9 @@ class TrackerBase:
             raise ValueError(f"t must be finite (s), got {t}")
         if self.t_last is not None and t < self.t_last:
             raise ValueError(f"t must not decrease: got {t} after {self.t_last}")
+        if isinstance(pointcloud, PointCloud) and len(pointcloud) > MAX_FRAME_DETECTIONS:
+            raise ValueError(f"pointcloud has {len(pointcloud)} detections; a tracker takes at most "
+                             f"{MAX_FRAME_DETECTIONS} per frame (a radar frame of this package has hundreds)")
         clusters = extract_clusters(pointcloud, self.geometry, self.clustering)
         v_ego, w_ego = self._read_ego()
         if self.t_last is not None and t - self.t_last > self.max_dt:

@@ -241,3 +241,14 @@ def test_ego_motion_at_rest_changes_nothing_and_bad_ego_input_is_rejected():
             cls(SRR, ego_motion=lambda: (1.0, 0.0)).update(PointCloud.empty(), 0.0)
         with pytest.raises(ValueError, match="non-finite"):
             cls(SRR, ego_motion=lambda: (math.nan, 0.0, 0.0)).update(PointCloud.empty(), 0.0)
+
+
+def test_frames_above_the_documented_size_are_refused_before_clustering():
+    from perception.tracking.base import MAX_FRAME_DETECTIONS
+
+    n = MAX_FRAME_DETECTIONS + 1
+    pc = PointCloud.from_fields(0.05, x=np.full(n, 10.0), y=np.zeros(n), doppler=np.zeros(n))
+    for tr in (IMMEOTTracker(SRR), StandardTracker(SRR)):
+        with pytest.raises(ValueError, match=f"pointcloud has {n} detections; a tracker takes at most"):
+            tr.update(pc, 0.05)
+        assert tr.update(pc[:100], 0.05) is not None  # the tracker is still usable
