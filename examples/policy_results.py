@@ -4,7 +4,7 @@
 
 Builds (once, into --banks) the held-out banks of PreCrash-Mixed-v0 and PreCrash-Passing-v0 from seed
 2,000,000 (never used for training, tuning or validation) for oracle and imm-eot perception on srr, then
-scores idle, ttc, the tuned rule, the learned policy and the hindsight bound on the same episodes
+scores idle, ttc, the tuned rule, the learned policies (fitted stopping and MaskablePPO) and the hindsight bound on the same episodes
 (`precrash compare`, offline from the banks) and writes the tables.
 """
 
@@ -36,7 +36,7 @@ def bank(env_id: str, perception: str, episodes: int, workers: int, folder: str)
 
 
 def section(env_id: str, perception: str, path: str, reference: str) -> str:
-    names = [reference, f"rl-mixed-{perception}", "ttc", "idle", "hindsight"]
+    names = [reference, f"rl-mixed-{perception}", f"ppo-mixed-{perception}", "ttc", "idle", "hindsight"]
     config = {"perception": perception, "bank": path}
     records = {n: rollout(load_policy(n), env_id, config) for n in names}
     c = compare(records, reference, n=4000, seed=0)

@@ -101,7 +101,7 @@ def _rollout_batch(policy: Policy, settings: Any, episodes: list[BankEpisode]) -
             r.apply(int(actions[i]), float(ep.time[k]))
             t = float(ep.time[k + 1])
             if k + 1 == ep.steps:  # the episode ends with this step
-                rewards[i], outcomes[i] = _score(settings, ep, r)
+                rewards[i], outcomes[i] = score_episode(settings, ep, r)
             step_reward = float(sum(rewards[i].values())) if k + 1 == ep.steps else 0.0
             totals[i] += step_reward
             row = base[i][k + 1].copy()
@@ -119,7 +119,8 @@ def _rollout_batch(policy: Policy, settings: Any, episodes: list[BankEpisode]) -
     return records
 
 
-def _score(settings: Any, ep: BankEpisode, r: Restraints) -> tuple[dict[str, float], str]:
+def score_episode(settings: Any, ep: BankEpisode, r: Restraints) -> tuple[dict[str, float], str]:
+    """Reward components and outcome of a banked episode under the restraints' history (as the env scores)."""
     window = settings.restraints.irreversible_window_s
     if ep.end == "contact":
         lead = None if r.irreversible_time is None else ep.collision_time - r.irreversible_time

@@ -5,7 +5,8 @@
 
 - a name of `policy_names()` (shipped files live in `policies/shipped/`, each with the
   command and seeds that rebuild it in its metadata);
-- a rule file (`.json`, `precrash tune-rule`), a training run directory
+- a rule file (`.json`, `precrash tune-rule`), a stopping policy (`.json`, `precrash train-stopping`),
+  a training run directory
   (`precrash train-policy --out DIR`) or a bare SB3 model `.zip`.
 """
 
@@ -40,6 +41,15 @@ def _shipped_run(name: str) -> Callable[[], Any]:
     return load
 
 
+def _shipped_stopping(name: str) -> Callable[[], Any]:
+    def load() -> Any:
+        from policies.stopping import StoppingPolicy
+
+        return StoppingPolicy.load(_shipped_file(f"{name}.json"))
+
+    return load
+
+
 def _shipped_file(name: str) -> Path:
     path = SHIPPED_DIR / name
     if not path.exists():
@@ -56,10 +66,17 @@ _REGISTRY: dict[str, PolicyEntry] = {
                                           "TTC rule tuned on PreCrash-Mixed-v0, oracle perception, srr"),
     "ttc-tuned-mixed-imm-eot": PolicyEntry(_shipped_rule("ttc-tuned-mixed-imm-eot"),
                                            "TTC rule tuned on PreCrash-Mixed-v0, imm-eot perception, srr"),
-    "rl-mixed-oracle": PolicyEntry(_shipped_run("rl-mixed-oracle"),
-                                   "MaskablePPO trained on PreCrash-Mixed-v0, oracle perception, srr"),
-    "rl-mixed-imm-eot": PolicyEntry(_shipped_run("rl-mixed-imm-eot"),
-                                    "MaskablePPO trained on PreCrash-Mixed-v0, imm-eot perception (bank), srr"),
+    # the learned policies: the best on validation of the two learners (docs/policies.md)
+    "rl-mixed-oracle": PolicyEntry(_shipped_stopping("rl-mixed-oracle"),
+                                   "fire timing fitted by policy iteration for optimal stopping on a bank of "
+                                   "PreCrash-Mixed-v0, oracle perception, srr"),
+    "rl-mixed-imm-eot": PolicyEntry(_shipped_stopping("rl-mixed-imm-eot"),
+                                    "fire timing fitted by policy iteration for optimal stopping on a bank of "
+                                    "PreCrash-Mixed-v0, imm-eot perception, srr"),
+    "ppo-mixed-oracle": PolicyEntry(_shipped_run("ppo-mixed-oracle"),
+                                    "MaskablePPO trained on PreCrash-Mixed-v0, oracle perception, srr"),
+    "ppo-mixed-imm-eot": PolicyEntry(_shipped_run("ppo-mixed-imm-eot"),
+                                     "MaskablePPO trained on PreCrash-Mixed-v0, imm-eot perception (bank), srr"),
 }
 ALIASES = {"never": "idle", "ttc-default": "ttc"}
 
@@ -83,7 +100,9 @@ def load_policy(name_or_path: str | os.PathLike[str]) -> Any:
         return _REGISTRY[key].load()
     path = Path(key)
     if path.suffix == ".json" and path.is_file():
-        return TTCThresholdPolicy.load(path)
+        from policies.stopping import StoppingPolicy, is_stopping_file
+
+        return StoppingPolicy.load(path) if is_stopping_file(path) else TTCThresholdPolicy.load(path)
     if path.is_dir() or (path.suffix == ".zip" and path.is_file()):
         from policies.learned import load_learned
 

@@ -28,7 +28,8 @@ RULE_FORMAT = "precrash-rule"
 RULE_FORMAT_VERSION = 1
 
 
-def _batch(observation: Any) -> tuple[np.ndarray, bool]:
+def as_batch(observation: Any) -> tuple[np.ndarray, bool]:
+    """(n, obs_dim) float64 view of one observation or a batch, and whether it was one."""
     obs = np.asarray(observation, dtype=np.float64)
     single = obs.ndim == 1
     batch = obs[None] if single else obs
@@ -45,7 +46,7 @@ class IdlePolicy:
 
     def predict(self, observation: np.ndarray, state: object = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[Any, None]:
-        batch, single = _batch(observation)
+        batch, single = as_batch(observation)
         action = np.full(batch.shape[0], IDLE, dtype=np.int64)
         return (action[0] if single else action), None
 
@@ -111,7 +112,7 @@ class TTCThresholdPolicy:
 
     def predict(self, observation: np.ndarray, state: object = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
-        batch, single = _batch(observation)
+        batch, single = as_batch(observation)
         n = batch.shape[0]
         if self._rev.shape[0] != n:
             self._rev, self._irr, self._fired = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool)
@@ -190,7 +191,7 @@ class HindsightPolicy:
 
     def predict(self, observation: np.ndarray, state: object = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[Any, None]:
-        batch, single = _batch(observation)
+        batch, single = as_batch(observation)
         if batch.shape[0] != self._contact.shape[0]:
             raise RuntimeError(f"HindsightPolicy: {batch.shape[0]} observation rows but contact times for "
                                f"{self._contact.shape[0]}; call begin_episodes() before the episode")
