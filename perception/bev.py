@@ -122,7 +122,8 @@ def project(pc: PointCloud, roi: tuple[float, float] | None = None, size: tuple[
     pc = pc.finite()  # a NaN Doppler or RCS would be written into the image
     if len(pc) == 0:
         return img
-    rowf, colf = metre_to_pixel(pc.x, pc.y, cfg)
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd positions fall outside below
+        rowf, colf = metre_to_pixel(pc.x, pc.y, cfg)
     row, col = np.floor(rowf), np.floor(colf)
     inside = (row >= 0) & (row < h) & (col >= 0) & (col < w) & np.isfinite(rowf) & np.isfinite(colf)
     idx = np.flatnonzero(inside)

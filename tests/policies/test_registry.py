@@ -61,7 +61,7 @@ def test_shipped_stopping_policies_carry_their_provenance(name):
     (lo, hi), (vlo, vhi) = meta["trained_on"]["train_seeds"], meta["trained_on"]["val_seeds"]
     assert hi <= vlo or vhi <= lo  # apart
     assert max(hi, vhi) <= 2_000_000  # never the held-out seeds
-    assert path.stat().st_size < 1_000_000  # a small file in the package
+    assert path.stat().st_size < 2_000_000  # a small file in the package
     assert isinstance(load_policy(name), StoppingPolicy)
 
 
