@@ -105,7 +105,7 @@ def project(pc: PointCloud, roi: tuple[float, float] | None = None, size: tuple[
             config: BEVConfig | None = None) -> np.ndarray:
     """BEV image of one radar frame: float32 array of shape (3, H, W), channels distance, Doppler, RCS.
 
-    Detections outside the ROI or with a non-finite field are dropped; when several fall into one pixel the first
+    Detections outside the ROI or with a non-finite or absurd field (`PointCloud.usable`) are dropped; when several fall into one pixel the first
     one in the point cloud's order wins (as in the paper). `roi` (m) and `size` (px)
     override those of `config` (default `DEFAULT_BEV`). Normalisation: module docstring.
     """
@@ -119,7 +119,7 @@ def project(pc: PointCloud, roi: tuple[float, float] | None = None, size: tuple[
                         doppler_max=cfg.doppler_max, rcs_range=cfg.rcs_range)
     h, w = cfg.size
     img = np.zeros((N_CHANNELS, h, w), dtype=np.float32)
-    pc = pc.finite()  # a NaN Doppler or RCS would be written into the image
+    pc = pc.usable()  # a NaN (or a 1e300) Doppler or RCS would reach the image
     if len(pc) == 0:
         return img
     with np.errstate(over="ignore", invalid="ignore"):  # absurd positions fall outside below

@@ -42,6 +42,7 @@ POINT_DTYPE = np.dtype(
 )
 
 _MEASURED = ("x", "y", "range", "azimuth", "doppler", "rcs", "snr")
+MAX_ABS_MEASURED = 1e6  # m, m/s, dB, rad: no radar measures more; float32 overflows near 3.4e38
 _LABEL_DEFAULTS = {"object_id": -1, "part": int(Part.UNKNOWN), "wheel_index": -1, "sensor": 0}
 
 
@@ -114,13 +115,14 @@ class PointCloud:
     def __getitem__(self, index: object) -> "PointCloud":
         return PointCloud(np.atleast_1d(self._data[index]), self.t)
 
-    def finite(self) -> "PointCloud":
-        """The detections whose measured fields (x, y, range, azimuth, Doppler, RCS, SNR) are all finite:
-        what a detector may use (a NaN would reach its image or its estimate). Itself when all are."""
+    def usable(self) -> "PointCloud":
+        """The detections whose measured fields (x, y, range, azimuth, Doppler, RCS, SNR) are finite and at
+        most `MAX_ABS_MEASURED` in magnitude: what a detector may use (a NaN, or a value that overflows the
+        float32 its networks compute in, would reach its image or its estimate). Itself when all are."""
         d = self._data
         ok = np.ones(len(d), dtype=bool)
         for name in _MEASURED:
-            ok &= np.isfinite(d[name])
+            ok &= np.abs(d[name]) <= MAX_ABS_MEASURED  # False for NaN too
         return self if ok.all() else PointCloud(d[ok], self.t)
 
     def __repr__(self) -> str:

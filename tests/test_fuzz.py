@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 import precrash_env  # noqa: F401
 from perception.types import POINT_DTYPE, ObjectEstimate, PointCloud
 
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples on every run (CI is reproducible); drop it locally to explore others
+FUZZ = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 odd_numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12),
                         st.booleans())
@@ -123,7 +124,7 @@ def perceivers():
             "complexyolo": ComplexYOLODetector.from_pretrained("srr")}
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow,
                                                                   HealthCheck.function_scoped_fixture])
 @given(st.lists(pointclouds(), min_size=1, max_size=4))
 def test_fuzzed_frames_to_every_perceiver_give_finite_estimates(perceivers, frames):

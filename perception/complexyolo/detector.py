@@ -353,10 +353,10 @@ class ComplexYOLODetector:
 
     def boxes(self, pointcloud: PointCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(boxes (K, 5), scores (K,), speeds (K,) m/s) of one frame, variant applied; detections with a
-        non-finite field are dropped first (`PointCloud.finite`)."""
+        non-finite or absurd field are dropped first (`PointCloud.usable`)."""
         if not isinstance(pointcloud, PointCloud):
             raise TypeError(f"pointcloud must be a PointCloud, got {type(pointcloud).__name__}")
-        pc = self._variant(pointcloud.finite()) if self._variant is not None else pointcloud.finite()
+        pc = self._variant(pointcloud.usable()) if self._variant is not None else pointcloud.usable()
         ego = self._ego_velocity()
         if ego is not None:
             pc = ego_compensated(pc, ego, self.sensor)
@@ -381,7 +381,7 @@ class ComplexYOLODetector:
         for i, pc in enumerate(pointclouds):
             if not isinstance(pc, PointCloud):
                 raise TypeError(f"pointclouds[{i}] must be a PointCloud, got {type(pc).__name__}")
-        pcs = [pc.finite() for pc in pointclouds]  # a NaN Doppler would reach the speed estimate
+        pcs = [pc.usable() for pc in pointclouds]  # a NaN Doppler would reach the speed estimate
         pcs = [self._variant(pc) if self._variant is not None else pc for pc in pcs]
         pcs = ego_compensated_frames(pcs, ego_motion, self.sensor)
         return detect_frames(self.model, self.velocity, pcs, self.bev, self.dilation, self.detect, self.sensor,

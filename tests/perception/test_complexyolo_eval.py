@@ -307,7 +307,7 @@ def test_non_finite_detections_are_dropped_before_the_image_and_the_estimate():
     assert clean  # the target is seen
     for field in ("doppler", "azimuth", "rcs", "x"):
         data = np.concatenate([pc.data, pc.data[:2]])
-        data[field][-2:] = (np.nan, np.inf)
+        data[field][-2:] = (np.nan, np.inf) if field in ("doppler", "x") else (1e300, -1e300)  # beyond float32
         dirty = PointCloud(data, pc.t)
         assert np.array_equal(project(dirty), project(pc))
         est = det.update(dirty, pc.t)

@@ -166,7 +166,7 @@ def _frame(kind, rng, t):
     return PointCloud.empty(t), kind[1]  # gap: a long pause before the next frame
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(frames_strategy)
 def test_fuzzed_input_never_gives_nan_or_non_spd_extent(kinds):
     rng = np.random.default_rng(0)

@@ -226,7 +226,7 @@ _coords = hnp.arrays(
 )
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(st.data())
 def test_xy_round_trip_property(data):
     x = data.draw(_coords)
