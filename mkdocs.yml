@@ -80,6 +80,7 @@ nav:
       - Tracking: measurements/tracking.md
       - Detector: measurements/detector.md
       - Learned policies: measurements/policies.md
+      - Learned policies, fresh seeds (oracle): measurements/policies-fresh-oracle.md
   - Performance: performance.md
   - Architecture: architecture.md
   - API reference:
