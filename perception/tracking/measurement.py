@@ -17,7 +17,7 @@ from threadpoolctl import ThreadpoolController
 
 from perception.clustering import dbscan
 from perception.sensors import RadarSensor
-from perception.types import PointCloud
+from perception.types import MAX_ABS_MEASURED, PointCloud
 
 __all__ = ["Cluster", "ClusterConfig", "SensorGeometry", "extract_clusters", "ground_radial_velocity",
            "single_linkage_labels", "summarise"]
@@ -125,11 +125,13 @@ def _points(pc: PointCloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def extract_clusters(pc: PointCloud, geometry: SensorGeometry, config: ClusterConfig,
                      max_abs_coordinate: float = 1e4) -> list[Cluster]:
-    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m) detections are dropped."""
+    """Cluster a frame and summarise each cluster. Non-finite or absurd (> max_abs_coordinate m, Doppler beyond
+    MAX_ABS_MEASURED) detections are dropped."""
     if not isinstance(pc, PointCloud):
         raise TypeError(f"pointcloud must be a perception.types.PointCloud, got {type(pc).__name__}")
     xy, doppler, sensor = _points(pc)
-    ok = np.all(np.isfinite(xy), axis=1) & np.isfinite(doppler) & np.all(np.abs(xy) < max_abs_coordinate, axis=1)
+    ok = (np.all(np.isfinite(xy), axis=1) & (np.abs(doppler) <= MAX_ABS_MEASURED)
+          & np.all(np.abs(xy) < max_abs_coordinate, axis=1))
     if len(geometry.mounts) and np.any(ok & ((sensor < 0) | (sensor >= len(geometry.mounts)))):
         raise ValueError(f"pointcloud.sensor holds mount indices outside 0..{len(geometry.mounts) - 1} "
                          "of the tracker's sensor set-up")
