@@ -11,7 +11,10 @@ def test_import_linter_contracts_hold():
     out = subprocess.run([sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command as c; sys.exit(c())"],
                          cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "1 kept, 0 broken" in out.stdout
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    assert len(contracts) >= 1 and f"{len(contracts)} kept, 0 broken" in out.stdout  # every contract was checked
 
 
 def test_perception_imports_without_the_env():
