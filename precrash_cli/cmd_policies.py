@@ -98,7 +98,7 @@ def cmd_policies(args: argparse.Namespace) -> int:
     for name in policy_names():
         print(f"{name:{width}s}  {policy_doc(name)}")
     print("\naliases: " + ", ".join(f"{a} -> {n}" for a, n in sorted(ALIASES.items())))
-    print("a path loads too: a rule .json (tune-rule), a run directory (train-policy) or an SB3 .zip")
+    print("a path loads too: a rule .json (tune-rule), a stopping policy .json (train-stopping), a run directory (train-policy) or an SB3 .zip")
     return 0
 
 
