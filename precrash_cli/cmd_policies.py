@@ -320,7 +320,7 @@ def register(groups: Any) -> None:
     top = groups.top
     e = top.add_parser("evaluate", help="run a policy over seeded episodes and print the timing summary")
     _common(e, "PreCrash-Overlap-v0")
-    e.add_argument("--policy", default="ttc", help="a name of `precrash policies`, a rule .json, a run directory "
+    e.add_argument("--policy", default="ttc", help="a name of `precrash policies`, a rule or stopping .json, a run directory "
                                                      "or an SB3 .zip")
     e.add_argument("--bank", help="replay the perception from this bank (`precrash bank`)")
     e.add_argument("--episodes", type=int, default=100)
