@@ -108,4 +108,4 @@ def load_policy(name_or_path: str | os.PathLike[str]) -> Any:
 
         return load_learned(path)
     raise ValueError(f"unknown policy {key!r}: not one of {policy_names()} (aliases {sorted(ALIASES)}), and not a "
-                     f"rule .json, a training run directory or an SB3 .zip that exists")
+                     f"rule or stopping-policy .json, a training run directory or an SB3 .zip that exists")
