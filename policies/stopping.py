@@ -19,6 +19,7 @@ The model is a JSON file of plain numbers (trees as arrays), loaded without unpi
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -317,10 +318,12 @@ def stopping_data(env_id: str, config: Mapping[str, Any], reversible: Mapping[st
         ks = np.flatnonzero(armed)
         hist = np.stack([obs[np.maximum(ks - lag, 0)] for lag in range(1, LAGS + 1)], axis=1)
         xs.append(stopping_features(obs[ks], hist, count[ks], ttc_max))
+        before, done = Restraints(settings.restraints), 0  # the rule's history up to each armed step
         for k in ks:
-            r = Restraints(settings.restraints)
-            for j in range(k):
-                r.apply(acts[j], float(ep.time[j]))
+            for j in range(done, k):
+                before.apply(acts[j], float(ep.time[j]))
+            done = k
+            r = copy.copy(before)
             r.apply(FIRE, float(ep.time[k]))
             rewards.append(sum(score_episode(settings, ep, r)[0].values()))
             owners.append(e)
