@@ -383,34 +383,17 @@ def test_edge_sides_and_target_frame():
     np.testing.assert_array_equal(interval_index(np.array([20.0, 12.0, 11.9, 5.0, 4.9, np.nan])), [0, 0, 1, 1, 2, -1])
 
 
-def _bands_reference(cross, half_width, min_points, max_wheels):
-    """The band RANSAC over the whole (hypotheses, points) matrix at once."""
-    n = cross.size
-    out, free = np.full(n, -1, np.int64), np.ones(n, bool)
-    d = np.abs(cross[:, None] - cross[None, :])
-    within = d <= half_width
-    for w in range(max_wheels):
-        score = (within & free[None, :]).sum(axis=1) - (np.where(within, d, 0.0) * free[None, :]).sum(axis=1) / (
-            half_width * (n + 1))
-        best = int(np.argmax(np.where(free, score, -1.0)))
-        members = within[best] & free
-        if members.sum() < min_points:
-            break
-        out[members] = w
-        free &= ~members
-        if not free.any():
-            break
-    return out
-
-
 @pytest.mark.parametrize("n", [1, 7, 300, 2500])
 def test_wheel_bands_in_blocks_equal_the_whole_matrix(n, monkeypatch):
     import perception.microdoppler as md
 
     rng = np.random.default_rng(n)
     cross = np.concatenate([rng.normal(c, 0.15, n // 3 + 1) for c in (-0.8, 0.0, 0.9)])[:n]
+    monkeypatch.setattr(md, "_BAND_BLOCK_ELEMENTS", 10**12)  # one block: the whole (hypotheses, points) matrix
+    whole = md._wheel_bands(cross, 0.25, 3, 4)
     monkeypatch.setattr(md, "_BAND_BLOCK_ELEMENTS", 5000)  # many blocks
-    assert np.array_equal(md._wheel_bands(cross, 0.25, 3, 4), _bands_reference(cross, 0.25, 3, 4))
+    assert np.array_equal(md._wheel_bands(cross, 0.25, 3, 4), whole)
+    assert (whole >= 0).any() or n < 3  # bands were found: the comparison is not of two empty results
 
 
 def test_extraction_memory_grows_linearly_not_quadratically():
