@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,12 +101,23 @@ def load_policy(name_or_path: str | os.PathLike[str]) -> Any:
         return _REGISTRY[key].load()
     path = Path(key)
     if path.suffix == ".json" and path.is_file():
-        from policies.stopping import StoppingPolicy, is_stopping_file
-
-        return StoppingPolicy.load(path) if is_stopping_file(path) else TTCThresholdPolicy.load(path)
+        return _json_policy(path)
     if path.is_dir() or (path.suffix == ".zip" and path.is_file()):
         from policies.learned import load_learned
 
         return load_learned(path)
     raise ValueError(f"unknown policy {key!r}: not one of {policy_names()} (aliases {sorted(ALIASES)}), and not a "
                      f"rule or stopping-policy .json, a training run directory or an SB3 .zip that exists")
+
+
+def _json_policy(path: Path) -> Any:
+    """A rule (`precrash tune-rule`) or a stopping policy (`precrash train-stopping`), by the file's format."""
+    from policies.stopping import STOPPING_FORMAT, StoppingPolicy
+
+    try:
+        payload = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not JSON ({err})") from None
+    if isinstance(payload, dict) and payload.get("format") == STOPPING_FORMAT:
+        return StoppingPolicy.from_json(payload, str(path))
+    return TTCThresholdPolicy.from_json(payload, str(path))

@@ -374,16 +374,6 @@ def fit_stopping(train: StoppingData, val: StoppingData, reversible: Mapping[str
     return StoppingFit(StoppingPolicy(best, reversible, arm_ttc_s, ttc_max_s, meta), history, best_it)
 
 
-def is_stopping_file(path: str | os.PathLike[str]) -> bool:
-    """Whether a .json file holds a stopping policy (it names the format near its start)."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(256)
-    except OSError:
-        return False
-    return STOPPING_FORMAT.encode() in head
-
-
 def describe(history: Sequence[Mapping[str, float]]) -> str:
     lines = ["iteration  train mean reward  val mean reward  train fire share"]
     lines += [f"{h['iteration']:>9}  {h['train_mean_reward']:>17.4f}  {h['val_mean_reward']:>15.4f}  "
