@@ -98,9 +98,8 @@ def _geometry_problem(ck: dict[str, Any]) -> str | None:
     if not (isinstance(size, (list, tuple)) and len(size) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) and 8 <= v <= MAX_BEV_SIDE for v in size)):
         return f"bev['size'] must be two ints in [8, {MAX_BEV_SIDE}] px, got {size!r}"
-    for key in ("doppler_max",):
-        if key in bev and not (_real(bev[key]) and bev[key] > 0):
-            return f"bev[{key!r}] must be a finite number > 0, got {bev[key]!r}"
+    if "doppler_max" in bev and not (_real(bev["doppler_max"]) and bev["doppler_max"] > 0):
+        return f"bev['doppler_max'] must be a finite number > 0, got {bev['doppler_max']!r}"
     rcs = bev.get("rcs_range")
     if rcs is not None and not (isinstance(rcs, (list, tuple)) and len(rcs) == 2 and all(_real(v) for v in rcs)
                                 and rcs[0] < rcs[1]):
