@@ -39,9 +39,11 @@ def banked_settings(env_id: str, config: dict) -> Any:
         env.close()
 
 
-def base_observations(bank: PerceptionBank, obs_cfg: ObservationConfig, episode: BankEpisode) -> np.ndarray:
-    """(n_obs, obs_dim) float32: the episode's observations with the actuator features zero."""
-    key = (bank.fingerprint, bank.path, obs_cfg)
+def base_observations(bank: PerceptionBank, obs_cfg: ObservationConfig, episode: BankEpisode,
+                      latency_cycles: int) -> np.ndarray:
+    """(n_obs, obs_dim) float32: the episode's observations with the actuator features zero; observation k
+    holds the estimates of frame k - latency_cycles (none before the first), as the env delays them."""
+    key = (bank.fingerprint, bank.path, obs_cfg, latency_cycles)
     cache = _BASE_CACHE.setdefault(key, {})
     if len(_BASE_CACHE) > 4:
         _BASE_CACHE.pop(next(iter(_BASE_CACHE)))
@@ -49,8 +51,8 @@ def base_observations(bank: PerceptionBank, obs_cfg: ObservationConfig, episode:
         cfg = replace(obs_cfg, type="objects")
         space = observation_space(cfg)
         cache[episode.seed] = np.stack([
-            build_observation(cfg, space, episode.estimates_at(k), bank.ego_box, float(episode.ego_speed[k]),
-                              (0.0, 0.0, 0.0))[0]
+            build_observation(cfg, space, episode.estimates_at(k - latency_cycles) if k >= latency_cycles else [],
+                              bank.ego_box, float(episode.ego_speed[k]), (0.0, 0.0, 0.0))[0]
             for k in range(episode.n_obs)])
     return cache[episode.seed]
 
@@ -78,7 +80,7 @@ def rollout(policy: Policy, env_id: str, config: dict, seeds: Sequence[int] | No
 
 def _rollout_batch(policy: Policy, settings: Any, episodes: list[BankEpisode]) -> list[EpisodeRecord]:
     bank = settings.bank
-    base = [base_observations(bank, settings.observation, ep) for ep in episodes]
+    base = [base_observations(bank, settings.observation, ep, settings.perception_latency_cycles) for ep in episodes]
     n = len(episodes)
     restraints = [Restraints(settings.restraints) for _ in episodes]
     if getattr(policy, "needs_contact_time", False):

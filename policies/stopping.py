@@ -12,6 +12,8 @@ the regressor:
 2. start from "never fire" and repeat: G = the realised value of waiting (the reward of the first later
    armed step at which the current policy fires, else of never firing), fit A(x) ~ E[R_fire - G | x]
    (squared error), fire where A(x) > 0. Validation episodes pick the iteration.
+3. optionally, a false-fire constraint on validation episodes of another family (e.g. Passing): fire
+   only where A(x) > m, m the smallest margin that keeps their false fires at or under a count.
 
 The reversible stage is a TTC rule's (its irreversible stage is switched off); firing implies it.
 The model is a JSON file of plain numbers (trees as arrays), loaded without unpickling.
@@ -159,15 +161,18 @@ class BoostedTrees:
 
 class StoppingPolicy:
     """Reversible stage from a TTC rule; fire at the first armed step where the fitted advantage of
-    firing over waiting is positive. SB3's interface: `state` carries the last `LAGS` observations and
+    firing over waiting exceeds `fire_margin` (0, or the validation false-fire constraint's). SB3's interface: `state` carries the last `LAGS` observations and
     the armed-frame count (None or `episode_start` begins an episode)."""
 
     def __init__(self, model: BoostedTrees, reversible: Mapping[str, Any], arm_ttc_s: float = 0.5,
-                 ttc_max_s: float = 10.0, metadata: Mapping[str, Any] | None = None) -> None:
+                 ttc_max_s: float = 10.0, metadata: Mapping[str, Any] | None = None, fire_margin: float = 0.0) -> None:
         if model.n_features != len(FEATURE_NAMES):
             raise ValueError(f"model must take {len(FEATURE_NAMES)} features, got {model.n_features}")
         if isinstance(arm_ttc_s, bool) or not (isinstance(arm_ttc_s, (int, float)) and 0 < arm_ttc_s <= ttc_max_s):
             raise ValueError(f"arm_ttc_s must be in (0, {ttc_max_s}] s, got {arm_ttc_s!r}")
+        if isinstance(fire_margin, bool) or not (isinstance(fire_margin, (int, float)) and 0 <= fire_margin < math.inf):
+            raise ValueError(f"fire_margin must be a finite number >= 0 (reward points), got {fire_margin!r}")
+        self.fire_margin = float(fire_margin)
         self.model = model
         self.reversible = reversible_params(reversible)
         self.arm_ttc_s = float(arm_ttc_s)
@@ -203,7 +208,7 @@ class StoppingPolicy:
         fire = batch[:, _FIRED] > 0.5
         ask = (count > 0) & ~fire
         if ask.any():
-            fire[ask] = self.advantage(batch[ask], hist[ask], count[ask]) > 0
+            fire[ask] = self.advantage(batch[ask], hist[ask], count[ask]) > self.fire_margin
         action = np.where(fire, FIRE, np.asarray(rev).reshape(n))
         new_state = (np.concatenate([batch[:, None], hist[:, :-1]], axis=1), count)
         return (action[0] if single else action), new_state
@@ -212,7 +217,7 @@ class StoppingPolicy:
     def to_json(self) -> dict[str, Any]:
         return {"format": STOPPING_FORMAT, "format_version": STOPPING_FORMAT_VERSION,
                 "features": list(FEATURE_NAMES), "arm_ttc_s": self.arm_ttc_s, "ttc_max_s": self.ttc_max_s,
-                "reversible": self.reversible, **self.metadata, "model": self.model.to_json()}
+                "fire_margin": self.fire_margin, "reversible": self.reversible, **self.metadata, "model": self.model.to_json()}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         from perception.atomic import write_text_atomic
@@ -230,9 +235,11 @@ class StoppingPolicy:
             raise StoppingFileError(f"{where}: its features differ from this version's {list(FEATURE_NAMES)}")
         model = BoostedTrees.from_json(payload.get("model"), where)
         meta = {k: v for k, v in payload.items()
-                if k not in ("format", "format_version", "features", "arm_ttc_s", "ttc_max_s", "reversible", "model")}
+                if k not in ("format", "format_version", "features", "arm_ttc_s", "ttc_max_s", "fire_margin", "reversible",
+                             "model")}
         try:
-            return cls(model, payload["reversible"], payload["arm_ttc_s"], payload.get("ttc_max_s", 10.0), meta)
+            return cls(model, payload["reversible"], payload["arm_ttc_s"], payload.get("ttc_max_s", 10.0), meta,
+                       payload.get("fire_margin", 0.0))
         except (KeyError, TypeError, ValueError) as err:
             raise StoppingFileError(f"{where}: {err}") from None
 
@@ -264,6 +271,7 @@ class StoppingData:
     episode: np.ndarray  # (m,) index into `seeds`, steps in time order within an episode
     never_reward: np.ndarray  # (n_episodes,)
     seeds: list[int] = field(default_factory=list)
+    no_contact: np.ndarray | None = None  # (n_episodes,) bool: the scenario ended without contact
 
     def realised_wait(self, fire: np.ndarray) -> np.ndarray:
         """(m,) the reward of waiting at each armed step under `fire` decisions: the fire reward of the
@@ -278,6 +286,21 @@ class StoppingData:
             if fire[i]:
                 nxt = float(self.fire_reward[i])
         return out
+
+    def false_fires(self, fire: np.ndarray) -> int:
+        """Episodes without contact in which some armed step fires."""
+        owners = np.unique(self.episode[np.asarray(fire, dtype=bool)])
+        return int(self.no_contact[owners].sum()) if self.no_contact is not None else 0
+
+    def margin_for(self, advantage: np.ndarray, max_false_fires: int = 0) -> float:
+        """The smallest fire margin m >= 0 with at most `max_false_fires` false fires when firing at
+        advantage > m: an episode without contact fires iff its largest armed advantage exceeds m."""
+        if self.no_contact is None or not len(advantage):
+            return 0.0
+        peak = np.full(len(self.never_reward), -np.inf)
+        np.maximum.at(peak, self.episode, advantage)
+        peaks = np.sort(peak[self.no_contact & np.isfinite(peak)])[::-1]
+        return float(max(0.0, peaks[max_false_fires])) if len(peaks) > max_false_fires else 0.0
 
     def mean_reward(self, fire: np.ndarray) -> float:
         """Mean episode reward of firing at each episode's first armed step with `fire` True."""
@@ -297,10 +320,10 @@ def stopping_data(env_id: str, config: Mapping[str, Any], reversible: Mapping[st
 
     settings = banked_settings(env_id, dict(config))
     bank, ttc_max = settings.bank, settings.observation.ttc_max_s
-    xs, rewards, owners, never = [], [], [], []
+    xs, rewards, owners, never, no_contact = [], [], [], [], []
     for e, seed in enumerate(tqdm(bank.seeds, desc="armed steps", unit="episode", disable=not progress)):
         ep = bank.episode(seed)
-        obs = base_observations(bank, settings.observation, ep)[: ep.steps]
+        obs = base_observations(bank, settings.observation, ep, settings.perception_latency_cycles)[: ep.steps]
         rule = TTCThresholdPolicy(**reversible_params(reversible))
         acts = [int(np.asarray(rule.predict(obs[k:k + 1], episode_start=np.array([k == 0]))[0]).reshape(-1)[0])
                 for k in range(ep.steps)]
@@ -308,6 +331,7 @@ def stopping_data(env_id: str, config: Mapping[str, Any], reversible: Mapping[st
         for k in range(ep.steps):
             r.apply(acts[k], float(ep.time[k]))
         never.append(sum(score_episode(settings, ep, r)[0].values()))
+        no_contact.append(ep.end == "scenario_end")
         ttc = _min_ttc(obs, ttc_max)
         armed = ttc < arm_ttc_s
         if not armed.any():
@@ -329,7 +353,7 @@ def stopping_data(env_id: str, config: Mapping[str, Any], reversible: Mapping[st
             owners.append(e)
     x = np.concatenate(xs) if xs else np.zeros((0, len(FEATURE_NAMES)), np.float32)
     return StoppingData(x, np.asarray(rewards, np.float64), np.asarray(owners, np.int64),
-                        np.asarray(never, np.float64), list(bank.seeds))
+                        np.asarray(never, np.float64), list(bank.seeds), np.asarray(no_contact, dtype=bool))
 
 
 @dataclass(frozen=True)
@@ -341,13 +365,18 @@ class StoppingFit:
 
 def fit_stopping(train: StoppingData, val: StoppingData, reversible: Mapping[str, Any], arm_ttc_s: float = 0.5,
                  iterations: int = 5, trees: Mapping[str, Any] | None = None, seed: int = 0,
-                 ttc_max_s: float = 10.0, metadata: Mapping[str, Any] | None = None) -> StoppingFit:
+                 ttc_max_s: float = 10.0, metadata: Mapping[str, Any] | None = None,
+                 constraint: StoppingData | None = None, max_false_fires: int = 0) -> StoppingFit:
     """Fitted policy iteration (module docstring); the iteration with the best validation mean reward
-    is kept (the earliest on a tie). Deterministic for a seed."""
+    is kept (the earliest on a tie). With `constraint` (validation episodes of, say, a passing family),
+    each iteration fires above the smallest margin that leaves at most `max_false_fires` false fires
+    there, and is scored on `val` with it. Deterministic for a seed."""
     from sklearn.ensemble import GradientBoostingRegressor
 
     if isinstance(iterations, bool) or not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
+    if isinstance(max_false_fires, bool) or not (isinstance(max_false_fires, int) and max_false_fires >= 0):
+        raise ValueError(f"max_false_fires must be an int >= 0, got {max_false_fires!r}")
     params = {**DEFAULT_TREES, **dict(trees or {})}
     unknown = set(params) - set(DEFAULT_TREES)
     if unknown:
@@ -356,26 +385,39 @@ def fit_stopping(train: StoppingData, val: StoppingData, reversible: Mapping[str
         raise ValueError(f"the training bank has {len(train.fire_reward)} armed steps: too few to fit trees with "
                          f"min_samples_leaf={params['min_samples_leaf']}; use a larger bank")
     fire = np.zeros(len(train.fire_reward), dtype=bool)
-    history, best, best_value, best_it = [], None, -math.inf, 0
+    history, best, best_value, best_it, best_margin = [], None, -math.inf, 0, 0.0
     for it in range(1, iterations + 1):
         target = train.fire_reward - train.realised_wait(fire)
         reg = GradientBoostingRegressor(loss="squared_error", random_state=seed, **params)
         reg.fit(train.x, target)
         model = BoostedTrees.from_sklearn(reg)
         fire = model.predict(train.x) > 0
-        val_fire = model.predict(val.x) > 0 if len(val.x) else np.zeros(0, dtype=bool)
-        row = {"iteration": it, "train_mean_reward": train.mean_reward(fire),
-               "val_mean_reward": val.mean_reward(val_fire), "train_fire_share": float(fire.mean())}
+        margin = 0.0
+        row: dict[str, float] = {"iteration": it}
+        if constraint is not None:
+            adv = model.predict(constraint.x) if len(constraint.x) else np.zeros(0)
+            margin = constraint.margin_for(adv, max_false_fires)
+            row.update(constraint_false_fires_at_0=constraint.false_fires(adv > 0), fire_margin=margin,
+                       constraint_false_fires=constraint.false_fires(adv > margin))
+        val_fire = model.predict(val.x) > margin if len(val.x) else np.zeros(0, dtype=bool)
+        row.update(train_mean_reward=train.mean_reward(fire), val_mean_reward=val.mean_reward(val_fire),
+                   train_fire_share=float(fire.mean()))
         history.append(row)
         if row["val_mean_reward"] > best_value:
-            best, best_value, best_it = model, row["val_mean_reward"], it
+            best, best_value, best_it, best_margin = model, row["val_mean_reward"], it, margin
     meta = {**dict(metadata or {}), "trees": params, "iterations": iterations, "best_iteration": best_it,
             "history": history, "seed": seed}
-    return StoppingFit(StoppingPolicy(best, reversible, arm_ttc_s, ttc_max_s, meta), history, best_it)
+    if constraint is not None:
+        meta["max_false_fires"] = max_false_fires
+    return StoppingFit(StoppingPolicy(best, reversible, arm_ttc_s, ttc_max_s, meta, best_margin), history, best_it)
 
 
 def describe(history: Sequence[Mapping[str, float]]) -> str:
-    lines = ["iteration  train mean reward  val mean reward  train fire share"]
+    margin = any("fire_margin" in h for h in history)
+    lines = ["iteration  train mean reward  val mean reward  train fire share"
+             + ("  fire margin  constraint false fires (at 0)" if margin else "")]
     lines += [f"{h['iteration']:>9}  {h['train_mean_reward']:>17.4f}  {h['val_mean_reward']:>15.4f}  "
-              f"{h['train_fire_share']:>16.3f}" for h in history]
+              f"{h['train_fire_share']:>16.3f}"
+              + (f"  {h['fire_margin']:>11.3f}  {h['constraint_false_fires']:>3} ({h['constraint_false_fires_at_0']})"
+                 if margin else "") for h in history]
     return "\n".join(lines)

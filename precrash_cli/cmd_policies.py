@@ -204,6 +204,11 @@ def cmd_train_stopping(args: argparse.Namespace) -> int:
 
     _check_env(args.env)
     banks = {"--bank": load_bank(args.bank), "--val-bank": load_bank(args.val_bank)}
+    if args.false_fire_bank:
+        banks["--false-fire-bank"] = load_bank(args.false_fire_bank)
+        if banks["--false-fire-bank"].env_id == banks["--bank"].env_id and (
+                set(banks["--false-fire-bank"].seeds) & set(banks["--bank"].seeds)):
+            raise ValueError("--false-fire-bank shares seeds with --bank: constraint episodes must not be trained on")
     for flag, bank in banks.items():
         if max(bank.seeds) >= HELD_OUT_SEED:
             raise ValueError(f"{flag} {bank.path} holds seeds from {HELD_OUT_SEED} on, which are kept for held-out "
@@ -219,20 +224,31 @@ def cmd_train_stopping(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     train = stopping_data(args.env, env_config(args, args.bank), rule.params, args.arm_ttc, not args.no_progress)
     val = stopping_data(args.env, env_config(args, args.val_bank), rule.params, args.arm_ttc, not args.no_progress)
+    constraint = None
+    if args.false_fire_bank:
+        ff = banks["--false-fire-bank"]
+        constraint = stopping_data(ff.env_id, env_config(args, args.false_fire_bank), rule.params, args.arm_ttc,
+                                   not args.no_progress)
     meta = {"trained_on": {"env": args.env, "perception": args.perception, "sensor": args.sensor,
                            "fidelity": args.fidelity, "config": _json_arg(args.config, "--config"),
                            "train_seeds": [min(banks["--bank"].seeds), max(banks["--bank"].seeds) + 1],
                            "val_seeds": [min(banks["--val-bank"].seeds), max(banks["--val-bank"].seeds) + 1],
                            "episodes": {"train": len(banks["--bank"].seeds), "val": len(banks["--val-bank"].seeds)},
                            "bank_fingerprint": banks["--bank"].fingerprint,
-                           "reversible_from": str(args.reversible)},
+                           "reversible_from": str(args.reversible),
+                           **({"false_fire_bank": {"env": banks["--false-fire-bank"].env_id,
+                                                   "seeds": [min(banks["--false-fire-bank"].seeds),
+                                                             max(banks["--false-fire-bank"].seeds) + 1]}}
+                              if args.false_fire_bank else {})},
             "armed_steps": {"train": int(len(train.x)), "val": int(len(val.x))},
             "command": args.command_line}
-    fit = fit_stopping(train, val, rule.params, args.arm_ttc, args.iterations, trees, args.seed, metadata=meta)
+    fit = fit_stopping(train, val, rule.params, args.arm_ttc, args.iterations, trees, args.seed, metadata=meta,
+                       constraint=constraint, max_false_fires=args.max_false_fires)
     print(describe(fit.history))
     best = fit.history[fit.best_iteration - 1]
     fit.policy.save(args.out)
-    print(f"kept iteration {fit.best_iteration}: validation mean reward {best['val_mean_reward']:.4f} "
+    margin = f", fire margin {fit.policy.fire_margin:.3f}" if constraint is not None else ""
+    print(f"kept iteration {fit.best_iteration}{margin}: validation mean reward {best['val_mean_reward']:.4f} "
           f"({time.perf_counter() - t0:.0f} s); wrote {args.out}; `--policy {args.out}` evaluates it")
     return 0
 
@@ -398,6 +414,9 @@ def register(groups: Any) -> None:
     st.add_argument("--reversible", default="ttc", help="the TTC rule (name or .json) whose reversible stage is kept")
     st.add_argument("--arm-ttc", type=float, default=0.5, help="steps with an estimated TTC below this (s) may fire")
     st.add_argument("--iterations", type=int, default=5, help="policy iterations")
+    st.add_argument("--false-fire-bank", help="validation bank of another family (e.g. PreCrash-Passing-v0, same "
+                                              "perception) on which at most --max-false-fires fires may be false")
+    st.add_argument("--max-false-fires", type=int, default=0, help="false fires allowed on --false-fire-bank")
     st.add_argument("--trees", help=f"JSON over the boosting parameters (keys of {sorted(DEFAULT_TREES)})")
     st.add_argument("--seed", type=int, default=0, help="seed of the trees' subsampling")
     st.add_argument("--out", required=True, help="policy .json to write; `--policy FILE` loads it")

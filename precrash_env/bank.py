@@ -24,7 +24,9 @@ File (HDF5, format "precrash-perception-bank", version 1), all episodes in flat 
     ego_speed   (n_obs_total,) float64 m/s, ego speed at each observation
     est_offset  (n_obs_total + 1,) int64, CSR: observation i has
                                estimates[est_offset[i]:est_offset[i + 1]]
-    estimates   (n_est_total,) ESTIMATE_DTYPE, the perceiver's ObjectEstimates
+    estimates   (n_est_total,) ESTIMATE_DTYPE, the perceiver's ObjectEstimates of each
+                               observation's frame, before the env's perception latency
+                               (so one bank serves every `perception_latency_cycles`)
 
 Written atomically; the same arguments give identical bytes for any worker count.
 """
@@ -167,7 +169,7 @@ def record_episode(env_id: str, config: Mapping[str, Any], seed: int) -> BankEpi
             def capture() -> None:
                 times.append(base.time)
                 speeds.append(float(base.world.ego.speed))
-                rows.extend(_estimate_row(e) for e in base.estimates)
+                rows.extend(_estimate_row(e) for e in base.raw_estimates)
                 offsets.append(len(rows))
 
             _, info = env.reset(seed=seed)

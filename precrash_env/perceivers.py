@@ -67,26 +67,24 @@ def perceiver_spec(name: str) -> PerceiverSpec:
 
 
 class OraclePerceiver:
-    """Ground truth of the visible objects, one sensor cycle late (the latency of a real frame)."""
+    """Ground truth of the objects visible at the frame's time. Like every perceiver it reports the
+    current frame; the env delays all of them alike (`config["perception_latency_cycles"]`)."""
 
     def __init__(self, truth: Callable[[], list[tuple[VehicleState, tuple[float, float]]]]) -> None:
         self._truth = truth
-        self._pending: list[ObjectEstimate] = []
 
     def reset(self) -> None:
-        self._pending = []
+        pass
 
     def update(self, pointcloud: PointCloud, t: float) -> list[ObjectEstimate]:
-        out = self._pending
-        self._pending = [
-            ObjectEstimate(s.x, s.y, v[0], v[1], s.heading, s.length, s.width, abs(s.speed), 1.0, s.object_id)
-            for s, v in self._truth()
-        ]
-        return out
+        return [ObjectEstimate(s.x, s.y, v[0], v[1], s.heading, s.length, s.width, abs(s.speed), 1.0, s.object_id)
+                for s, v in self._truth()]
 
 
+# the identity refuses banks recorded when the oracle delayed its own output (a second delay)
 register_perceiver("oracle", lambda ctx: OraclePerceiver(ctx.truth), needs_pointcloud=False,
-                   doc="ground truth of visible objects, one sensor cycle late")
+                   doc="ground truth of the visible objects",
+                   identity=lambda sensor: {"reports": "the current frame"})
 
 
 def _tracker_factory(kind: str) -> Callable[[PerceptionContext], Perceiver]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+from collections import deque
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
@@ -39,6 +40,7 @@ RENDER_DEFAULTS: dict[str, Any] = {
     "show_fov": True,
 }
 _DERIVED = ("policy_frequency", "simulation_frequency")
+MAX_LATENCY_CYCLES = 20
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,7 @@ class Settings:
     impact: ImpactParams
     ego: EgoConfig
     max_duration_s: float
+    perception_latency_cycles: int = 1  # radar cycles between a frame and its estimates reaching the policy
     bank: PerceptionBank | None = None  # replay the estimates from a perception bank
 
 
@@ -165,6 +168,8 @@ class PreCrashEnv(AbstractEnv):
             "impact": {f.name: f.default for f in fields(ImpactParams)},
             "ego": {f.name: f.default for f in fields(EgoConfig)},
             "max_duration_s": 20.0,
+            # cycles from a radar frame to its estimates reaching the policy, the same for every perceiver
+            "perception_latency_cycles": 1,
             "bank": None,  # path of a perception bank (precrash_env.bank) to replay the estimates from
             **copy.deepcopy(RENDER_DEFAULTS),
             "policy_frequency": 1.0 / get_sensor("srr").cycle_time_s,
@@ -201,6 +206,10 @@ class PreCrashEnv(AbstractEnv):
         dur = cfg["max_duration_s"]
         if isinstance(dur, bool) or not (isinstance(dur, (int, float)) and math.isfinite(dur) and dur > 0):
             raise ValueError(f"config['max_duration_s'] must be a number > 0, got {dur!r}")
+        lat = cfg["perception_latency_cycles"]
+        if isinstance(lat, (bool, np.bool_)) or not (isinstance(lat, (int, np.integer)) and 0 <= lat <= MAX_LATENCY_CYCLES):
+            raise ValueError(f"config['perception_latency_cycles'] must be an int in [0, {MAX_LATENCY_CYCLES}] "
+                             f"(radar cycles), got {lat!r}")
         settings = Settings(
             family=self.FAMILY,
             scenario=copy.deepcopy(dict(cfg["scenario"])),
@@ -213,6 +222,7 @@ class PreCrashEnv(AbstractEnv):
             impact=_dataclass_from(ImpactParams, "impact", cfg["impact"]),
             ego=_dataclass_from(EgoConfig, "ego", cfg["ego"]),
             max_duration_s=float(dur),
+            perception_latency_cycles=int(lat),
         )
         if cfg["bank"] is not None:
             if not isinstance(cfg["bank"], (str, os.PathLike)):
@@ -298,7 +308,9 @@ class PreCrashEnv(AbstractEnv):
         self.impact = None
         self.rewards = zero_rewards()
         self.outcome = "pending"
-        self.estimates: list[ObjectEstimate] = []
+        self.estimates: list[ObjectEstimate] = []  # what the policy sees now (after the latency)
+        self.raw_estimates: list[ObjectEstimate] = []  # the perceiver's output for this cycle's frame
+        self._in_flight: deque[list[ObjectEstimate]] = deque()
         self.estimated_ttc = np.zeros(0)
 
     def ego_motion(self) -> tuple[float, float, float]:
@@ -388,7 +400,8 @@ class PreCrashEnv(AbstractEnv):
 
     def _observe(self) -> np.ndarray:
         self.pointcloud = self._radar_frame()
-        self.estimates = self.perceiver.update(self.pointcloud, self.time)
+        self.raw_estimates = self.perceiver.update(self.pointcloud, self.time)
+        self.estimates = self._delayed(self.raw_estimates)
         r = self.restraints
         s = self._settings
         ego_speed = float(self.world.ego.speed)
@@ -400,6 +413,13 @@ class PreCrashEnv(AbstractEnv):
             obs = build_pointcloud_observation(s.observation, self.observation_space, self.pointcloud, ego_speed,
                                                actuators)
         return obs
+
+    def _delayed(self, raw: list[ObjectEstimate]) -> list[ObjectEstimate]:
+        """The estimates of the frame `perception_latency_cycles` cycles ago (none before the first)."""
+        self._in_flight.append(raw)
+        if len(self._in_flight) > self._settings.perception_latency_cycles:
+            return self._in_flight.popleft()
+        return []
 
     def true_ttc(self) -> float:
         """Box-based time to collision with any object if all keep their velocities (inf if none)."""

@@ -83,3 +83,11 @@ def test_rollout_needs_a_bank_and_a_predict():
         rollout(IdlePolicy(), ENV, {"perception": "oracle"})
     with pytest.raises(TypeError, match="predict"):
         rollout(object(), ENV, {"perception": "oracle", "bank": "x.h5"})
+
+
+@pytest.mark.parametrize("latency", [0, 3])
+def test_rollout_equals_the_env_at_any_latency(bank, latency):
+    cfg = {"perception": "oracle", "perception_latency_cycles": latency}
+    live = run_episodes(ENV, ObsHashPolicy(), 40, 40, cfg, progress=False)
+    offline = rollout(ObsHashPolicy(), ENV, {**cfg, "bank": bank})
+    assert _strip(live) == _strip(offline)

@@ -169,3 +169,31 @@ def test_cli_refuses_shared_and_held_out_seeds(banks, tmp_path):
     with pytest.raises(SystemExit, match="--reversible must name a TTC rule"):
         main(["train-stopping", "--bank", banks[0], "--val-bank", banks[1], "--reversible", "idle",
               "--out", str(tmp_path / "c.json"), "--no-progress"])
+
+
+def test_margin_is_the_smallest_that_keeps_the_false_fires():
+    # episodes 0-2 end without contact (peak advantages 0.5, 2.0, -1.0), episode 3 is a crash (peak 5)
+    d = _data([0.0] * 6, [0, 1, 1, 2, 3, 3], [0.0] * 4)
+    d.no_contact = np.array([True, True, True, False])
+    adv = np.array([0.5, 1.0, 2.0, -1.0, 5.0, 0.0])
+    assert [d.margin_for(adv, k) for k in (0, 1, 2, 3)] == [2.0, 0.5, 0.0, 0.0]
+    assert d.false_fires(adv > 2.0) == 0 and d.false_fires(adv > 0.5) == 1 and d.false_fires(adv > 0) == 2
+
+
+def test_constrained_fit_has_no_false_fire_on_the_constraint_bank(banks, fitted, tmp_path):
+    train, val, _ = fitted
+    passing = tmp_path / "passing.h5"
+    build_bank("PreCrash-Passing-v0", {"perception": "oracle"}, 1_000_000, 30, passing, workers=1, progress=False)
+    constraint = stopping_data("PreCrash-Passing-v0", {"perception": "oracle", "bank": str(passing)}, RULE)
+    assert constraint.no_contact.any()
+    fit = fit_stopping(train, val, RULE, iterations=2, trees=SMALL, constraint=constraint, max_false_fires=0)
+    loaded = StoppingPolicy.from_json(json.loads(json.dumps(fit.policy.to_json())))
+    assert loaded.fire_margin == fit.policy.fire_margin >= 0.0
+    records = rollout(loaded, "PreCrash-Passing-v0", {"perception": "oracle", "bank": str(passing)})
+    assert sum(r.outcome == "false_fire" for r in records) == 0
+    claimed = fit.history[fit.best_iteration - 1]
+    assert claimed["constraint_false_fires"] == 0 and claimed["fire_margin"] == fit.policy.fire_margin
+    offline = rollout(loaded, ENV, {"perception": "oracle", "bank": banks[1]})
+    assert np.mean([r.reward for r in offline]) == pytest.approx(claimed["val_mean_reward"], abs=1e-12)
+    with pytest.raises(ValueError, match="fire_margin"):
+        StoppingPolicy(fit.policy.model, RULE, fire_margin=-1.0)

@@ -219,11 +219,11 @@ def test_estimates_round_trip_exactly(oracle_bank):
     ep = bank.episode(100)
     env = gym.make(ENV, config={"perception": "oracle"})
     env.reset(seed=100)
-    live = [list(env.unwrapped.estimates)]
+    live = [list(env.unwrapped.raw_estimates)]
     done = False
     while not done:
         _, _, te, tr, _ = env.step(0)
-        live.append(list(env.unwrapped.estimates))
+        live.append(list(env.unwrapped.raw_estimates))
         done = te or tr
     assert len(live) == ep.n_obs
     for k, est in enumerate(live):

@@ -303,7 +303,7 @@ def test_a_registered_perceiver_plugs_in_without_changing_the_env():
                     for s, v in self.ctx.scene()]
 
     register_perceiver("test-scene-echo", SceneEcho, needs_pointcloud=False)
-    env = gym.make("PreCrash-Sudden-v0", config={"perception": "test-scene-echo"})
+    env = gym.make("PreCrash-Sudden-v0", config={"perception": "test-scene-echo", "perception_latency_cycles": 0})
     obs, info = env.reset(seed=0)
     assert len(env.unwrapped.estimates) == 2  # target and occluder, occluded or not
     assert env.observation_space.contains(obs) and obs[9] == pytest.approx(0.5)

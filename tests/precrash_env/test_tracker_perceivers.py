@@ -57,7 +57,7 @@ def settling_frames(perception, seed):
         truth = [s for s, _ in base._visible_truth() if s.object_id == 1]
         if truth and first_visible is None:
             first_visible = k
-        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.estimates):
+        if truth and any(math.hypot(e.x - truth[0].x, e.y - truth[0].y) <= 2.5 for e in base.raw_estimates):
             env.close()
             return k - first_visible
     env.close()
@@ -65,7 +65,7 @@ def settling_frames(perception, seed):
 
 
 def test_sudden_target_settling_time():
-    """A car emerging < 10 m away: the oracle reports it one cycle late; a tracker needs its
+    """A car emerging < 10 m away: the oracle reports it in its first frame; a tracker needs its
     confirmation hits (3) first, so at least 2 frames more."""
     oracle = settling_frames("oracle", 0)
     for name in ("standard", "imm-eot"):
@@ -89,7 +89,7 @@ def sudden_speed_errors(perception, seed, ego_motion=True):
         k += 1
         for s, _ in base._visible_truth():
             seen.setdefault(s.object_id, k)
-            near = [e for e in base.estimates if math.hypot(e.x - s.x, e.y - s.y) <= 2.5]
+            near = [e for e in base.raw_estimates if math.hypot(e.x - s.x, e.y - s.y) <= 2.5]
             if near and k - seen[s.object_id] >= 5:
                 e = min(near, key=lambda e: math.hypot(e.x - s.x, e.y - s.y))
                 errs.setdefault(s.object_id, []).append(e.speed - s.speed)
