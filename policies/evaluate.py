@@ -39,6 +39,11 @@ class EpisodeRecord:
     lead_time: float | None
     outcome: str
     scenario: dict = field(default_factory=dict)
+    # timing facts (precrash_env.timing; None offline from a bank, which holds no world)
+    subject_id: int | None = None
+    first_visible_time: float | None = None
+    first_reported_time: float | None = None
+    time_to_trigger: float | None = None
 
 
 @dataclass
@@ -129,6 +134,8 @@ def record_from_info(seed: int, steps: int, reward: float, info: dict) -> Episod
         collision_time=info["collision_time"], delta_v=info["delta_v"],
         reversible_on_time=info["reversible_on_time"], irreversible_time=info["irreversible_time"],
         lead_time=info["lead_time"], outcome=info["outcome"], scenario=info["scenario"],
+        subject_id=info["subject_id"], first_visible_time=info["first_visible_time"],
+        first_reported_time=info["first_reported_time"], time_to_trigger=info["time_to_trigger"],
     )
 
 

@@ -6,7 +6,8 @@ ego delta-v), none of which depend on the policy. `rollout` builds each observat
 env's own `build_observation`, drives the env's `Restraints` with the policy's actions and
 scores with the env's `contact_rewards` / `no_contact_rewards`, all episodes of a batch at
 once (one `predict` call per step for the whole batch). The records equal
-`policies.evaluate.run_episodes` on the same config and seeds, field for field (tested).
+`policies.evaluate.run_episodes` on the same config and seeds, field for field (tested), but for
+the visibility facts (`precrash_env.timing`), which need the world and are None here.
 """
 
 from __future__ import annotations

@@ -25,6 +25,7 @@ from precrash_env.observation import (ObservationConfig, build_observation, buil
 from precrash_env.perceivers import PerceptionContext, perceiver_spec
 from precrash_env.restraints import RestraintConfig, Restraints
 from precrash_env.reward import RewardConfig, classify, contact_rewards, no_contact_rewards, zero_rewards
+from precrash_env.timing import TimingFacts
 from precrash_env.scenarios import (EGO_LENGTH_DEFAULT, EGO_WIDTH_DEFAULT, Scenario, sample_scenario,
                                     validate_scenario_config)
 from precrash_env.world import ScriptedVehicle, World
@@ -312,6 +313,7 @@ class PreCrashEnv(AbstractEnv):
         self.raw_estimates: list[ObjectEstimate] = []  # the perceiver's output for this cycle's frame
         self._in_flight: deque[list[ObjectEstimate]] = deque()
         self.estimated_ttc = np.zeros(0)
+        self.timing = TimingFacts(s.perception_latency_cycles)
 
     def ego_motion(self) -> tuple[float, float, float]:
         """(vx, vy) m/s and yaw rate rad/s of the ego in its own frame, as the radar gets them from
@@ -402,6 +404,7 @@ class PreCrashEnv(AbstractEnv):
         self.pointcloud = self._radar_frame()
         self.raw_estimates = self.perceiver.update(self.pointcloud, self.time)
         self.estimates = self._delayed(self.raw_estimates)
+        self.timing.observe(self, self.estimates)
         r = self.restraints
         s = self._settings
         ego_speed = float(self.world.ego.speed)
@@ -456,6 +459,8 @@ class PreCrashEnv(AbstractEnv):
             "rewards": dict(self.rewards),
             "estimated_ttc": float(self.estimated_ttc.min()) if self.estimated_ttc.size else math.inf,
             "n_estimates": len(self.estimates),
+            "perception_latency_s": self._settings.perception_latency_cycles * self._settings.sensor.cycle_time_s,
+            **self.timing.facts(self.collided_with, r.irreversible_time),
         }
 
     # --- rendering --------------------------------------------------------

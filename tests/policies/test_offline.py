@@ -43,8 +43,12 @@ def bank(tmp_path_factory):
     return str(path)
 
 
+WORLD_ONLY = {"scenario", "subject_id", "first_visible_time", "first_reported_time", "time_to_trigger"}
+
+
 def _strip(records):
-    return [{k: v for k, v in dataclasses.asdict(r).items() if k != "scenario"} for r in records]
+    """The record fields an offline rollout knows (the visibility facts need the world)."""
+    return [{k: v for k, v in dataclasses.asdict(r).items() if k not in WORLD_ONLY} for r in records]
 
 
 @pytest.mark.parametrize("make", [TTCThresholdPolicy, IdlePolicy, HindsightPolicy, ObsHashPolicy, CountingPolicy,
