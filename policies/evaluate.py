@@ -127,6 +127,17 @@ def run_episodes(env_id: str, policy: Policy, episodes: int | None = None, seed:
     return records
 
 
+def with_policy_config(config: dict, policy: Any) -> dict:
+    """`config` with the env config a learned policy was trained with (its `env_config`); ValueError where
+    the two disagree."""
+    out = dict(config)
+    for key, value in getattr(policy, "env_config", {}).items():
+        if key in out and out[key] != value:
+            raise ValueError(f"the policy was trained with config[{key!r}] = {value!r}, the env has {out[key]!r}")
+        out[key] = value
+    return out
+
+
 def record_from_info(seed: int, steps: int, reward: float, info: dict) -> EpisodeRecord:
     """The record of a finished episode from the env's last `info`."""
     return EpisodeRecord(

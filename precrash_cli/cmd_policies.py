@@ -77,11 +77,12 @@ def _common(p: argparse.ArgumentParser, env_default: str = "PreCrash-Mixed-v0") 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from policies import load_policy
-    from policies.evaluate import format_summary, results_payload, run_episodes, summarise, write_json_atomic
+    from policies.evaluate import (format_summary, results_payload, run_episodes, summarise, with_policy_config,
+                                   write_json_atomic)
 
     _check_env(args.env)
     policy = load_policy(args.policy)
-    config = _with_policy_config(env_config(args, args.bank), policy)
+    config = with_policy_config(env_config(args, args.bank), policy)
     records = run_episodes(args.env, policy, args.episodes, args.seed, config, progress=not args.no_progress)
     print(format_summary(f"{args.env}  policy={args.policy}  perception={args.perception}  sensor={args.sensor}"
                          + (f"  bank={args.bank}" if args.bank else ""), summarise(records)))
@@ -253,13 +254,38 @@ def cmd_train_stopping(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- study ------------------------------------------------------------------------------------------
+
+def _names(text: str, flag: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"{flag} must name at least one, comma-separated, got {text!r}")
+    return names
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from policies.study import StudyGrid, run_study
+
+    grid = StudyGrid(envs=_names(args.envs, "--envs"), perceptions=_names(args.perception, "--perception"),
+                     policies=_names(args.policies, "--policies"), sensors=_names(args.sensor, "--sensor"),
+                     fidelity=args.fidelity, episodes=args.episodes, seed=args.seed,
+                     config=_json_arg(args.config, "--config"), chunk=args.chunk, reference=args.reference)
+    result = run_study(grid, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                       progress=not args.no_progress, bootstrap=args.bootstrap)
+    c = result.computed
+    print(f"{len(grid.cells())} cells x {grid.episodes} episodes; computed {c['perception']} perception and "
+          f"{c['evaluation']} policy chunks (the rest were stored); wrote {args.out}/summary.md, summary.csv, "
+          f"episodes.csv and plots/")
+    return 0
+
+
 # --- compare ----------------------------------------------------------------------------------------
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from perception.atomic import write_text_atomic
     from policies import load_policy
     from policies.compare import compare, format_markdown
-    from policies.evaluate import run_episodes
+    from policies.evaluate import run_episodes, with_policy_config
     from policies.offline import rollout
     from precrash_env.bank import load_bank
 
@@ -276,14 +302,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
         lo, hi = (bank.seeds[0], bank.seeds[-1] + 1) if args.seeds is None else _seed_range(args.seeds)
         seeds = [s for s in bank.seeds if lo <= s < hi]
         config = env_config(args, args.bank)
-        records = {n: rollout(p, args.env, _with_policy_config(config, p), seeds, progress=not args.no_progress)
+        records = {n: rollout(p, args.env, with_policy_config(config, p), seeds, progress=not args.no_progress)
                    for n, p in policies.items()}
     else:
         if args.seeds is None:
             raise ValueError("give --seeds A:B (and optionally --bank)")
         lo, hi = _seed_range(args.seeds)
         config = env_config(args)
-        records = {n: run_episodes(args.env, p, seeds=range(lo, hi), config=_with_policy_config(config, p),
+        records = {n: run_episodes(args.env, p, seeds=range(lo, hi), config=with_policy_config(config, p),
                                    progress=not args.no_progress) for n, p in policies.items()}
     result = compare(records, reference, n=args.bootstrap, seed=0)
     title = (f"{args.env}, perception {args.perception}, sensor {args.sensor}, seeds {lo}..{hi - 1}"
@@ -302,15 +328,6 @@ def _seed_range(text: str) -> tuple[int, int]:
     from policies.rl import parse_seed_range
 
     return parse_seed_range(text, "--seeds")
-
-
-def _with_policy_config(config: dict, policy: Any) -> dict:
-    out = dict(config)
-    for key, value in getattr(policy, "env_config", {}).items():
-        if key in out and out[key] != value:
-            raise ValueError(f"the policy was trained with config[{key!r}] = {value!r}, the env has {out[key]!r}")
-        out[key] = value
-    return out
 
 
 def cmd_export_policy(args: argparse.Namespace) -> int:
@@ -355,6 +372,28 @@ def register(groups: Any) -> None:
     c.add_argument("--out", help="write the comparison as JSON")
     c.add_argument("--markdown", help="write the tables as markdown")
     c.set_defaults(func=_user_errors("compare", cmd_compare))
+
+    from policies.rl import HELD_OUT_SEED
+
+    sd = top.add_parser("study", help="time-to-trigger across envs x perceivers x sensors x policies, paired, "
+                                      "with bootstrap intervals, resumable (docs/study.md)")
+    sd.add_argument("--envs", required=True, help="comma-separated env ids")
+    sd.add_argument("--perception", required=True, help="comma-separated perceivers (`precrash policies` lists them)")
+    sd.add_argument("--policies", required=True, help="comma-separated policy names or paths")
+    sd.add_argument("--sensor", default="srr", help="comma-separated sensors (srr, rdl)")
+    sd.add_argument("--fidelity", default="detection", choices=FIDELITIES)
+    sd.add_argument("--episodes", type=int, default=200, help="episodes per cell (the same seeds in every cell)")
+    sd.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="first seed (default: the held-out range)")
+    sd.add_argument("--config", help="JSON object of more env config for every cell")
+    sd.add_argument("--reference", help="the perceiver differences are taken against (default: oracle if in the grid)")
+    sd.add_argument("--chunk", type=int, default=25, help="episodes per task (and per stored result)")
+    sd.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
+    sd.add_argument("--out", required=True, help="study folder (resumed if it holds the same grid)")
+    sd.add_argument("--workers", type=int, default=1, help="processes (local) or Ray CPUs (local Ray)")
+    sd.add_argument("--backend", default="local", choices=["local", "ray"])
+    sd.add_argument("--ray-address", help="a Ray cluster to join (default: $RAY_ADDRESS, else a local Ray)")
+    sd.add_argument("--no-progress", action="store_true")
+    sd.set_defaults(func=_user_errors("study", cmd_study))
 
     x = top.add_parser("export-policy", help="copy a training run's policy for inference (no optimizer state)")
     x.add_argument("--run", required=True, help="run directory of `precrash train-policy`")

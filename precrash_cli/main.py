@@ -293,7 +293,7 @@ class _Termination:
             signal.raise_signal(signum)
 
 
-_DIRECTORY_OUTPUTS = ("train-policy", "export-policy")  # their --out is a directory
+_DIRECTORY_OUTPUTS = ("train-policy", "export-policy", "study")  # their --out is a directory
 
 
 def _check_outputs(args: argparse.Namespace, argv: list[str]) -> None:
