@@ -72,6 +72,7 @@ nav:
       - ComplexYOLO detector: detector.md
       - Training the detector: detector-training.md
   - Policies and RL: policies.md
+  - Time-to-trigger study: study.md
   - Results:
       - measurements/index.md
       - Closed loop (TTC rule): measurements/closed-loop.md

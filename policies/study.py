@@ -185,34 +185,49 @@ def _call(task: tuple[Callable, tuple]) -> Any:
     return fn(*args)
 
 
-def _run_tasks(tasks: list[tuple[Callable, tuple]], workers: int, backend: str,
-               ray_address: str | None) -> Iterator[tuple[int, Any]]:
-    """(task index, result) for every task, on the backend (results in task order for the local pool,
-    in finishing order for Ray)."""
-    if not tasks:
-        return
-    if backend == "local":
-        from precrash_env.pool import ordered_map
+class _Backend:
+    """Runs task lists on a local process pool or on Ray, started once for all the study's phases."""
 
-        yield from enumerate(ordered_map(_call, tasks, min(workers, len(tasks))))
-        return
-    import ray
+    def __init__(self, backend: str, workers: int, ray_address: str | None) -> None:
+        self.backend, self.workers, self.ray_address = backend, workers, ray_address
+        self._pool: Any = None
+        self._ray_started = False
 
-    started = not ray.is_initialized()
-    if started:
-        address = ray_address or os.environ.get("RAY_ADDRESS") or None
-        kwargs = {} if address else {"num_cpus": workers}
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
-    try:
+    def __enter__(self) -> "_Backend":
+        if self.backend == "local":
+            from precrash_env.pool import OrderedPool
+
+            self._pool = OrderedPool(self.workers).__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.__exit__(*exc)
+        if self._ray_started:
+            import ray
+
+            ray.shutdown()
+
+    def run(self, tasks: list[tuple[Callable, tuple]]) -> Iterator[tuple[int, Any]]:
+        """(task index, result) for every task: in task order on the local pool, as they finish on Ray."""
+        if not tasks:
+            return
+        if self._pool is not None:
+            yield from enumerate(self._pool.map(_call, tasks))
+            return
+        import ray
+
+        if not ray.is_initialized():
+            address = self.ray_address or os.environ.get("RAY_ADDRESS") or None
+            kwargs = {} if address else {"num_cpus": self.workers}
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, **kwargs)
+            self._ray_started = True
         remote = ray.remote(num_cpus=1)(_call)
         refs = {remote.remote(t): i for i, t in enumerate(tasks)}
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1)
             for ref in done:
                 yield refs.pop(ref), ray.get(ref)
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # --- files ------------------------------------------------------------------------------------------
@@ -280,32 +295,33 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int = 1, ba
     chunks = grid.chunks()
     computed = {"perception": 0, "evaluation": 0}
 
-    todo = [(g, c) for g in grid.groups() for c in chunks if not _bank_path(out, g, c[0]).exists()]
-    tasks = [(perceive_chunk, (g[0], grid.env_config(g[1], g[2]), c)) for g, c in todo]
-    with tqdm(total=sum(len(c) for _, c in todo), desc="study: perception", unit="episode",
-              disable=not progress or not todo) as bar:
-        for i, episodes in _run_tasks(tasks, workers, backend, ray_address):
-            g, c = todo[i]
-            bcfg, ego_box, _ = groups[g]
-            path = _bank_path(out, g, c[0])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_bank(path, g[0], bcfg, ego_box, episodes)
-            computed["perception"] += 1
-            bar.update(len(c))
+    with _Backend(backend, workers, ray_address) as runner:
+        todo = [(g, c) for g in grid.groups() for c in chunks if not _bank_path(out, g, c[0]).exists()]
+        tasks = [(perceive_chunk, (g[0], grid.env_config(g[1], g[2]), c)) for g, c in todo]
+        with tqdm(total=sum(len(c) for _, c in todo), desc="study: perception", unit="episode",
+                  disable=not progress or not todo) as bar:
+            for i, episodes in runner.run(tasks):
+                g, c = todo[i]
+                bcfg, ego_box, _ = groups[g]
+                path = _bank_path(out, g, c[0])
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_bank(path, g[0], bcfg, ego_box, episodes)
+                computed["perception"] += 1
+                bar.update(len(c))
 
-    todo_cells = [(cell, c) for cell in grid.cells() for c in chunks if not _chunk_path(out, cell, c[0]).exists()]
-    tasks = [(evaluate_chunk, (cell.env, {**grid.env_config(cell.perception, cell.sensor),
-                                          "bank": os.fspath(_bank_path(out, cell.group, c[0]))}, cell.policy, c))
-             for cell, c in todo_cells]
-    with tqdm(total=sum(len(c) for _, c in todo_cells), desc="study: policies", unit="episode",
-              disable=not progress or not todo_cells) as bar:
-        for i, rows in _run_tasks(tasks, workers, backend, ray_address):
-            cell, c = todo_cells[i]
-            path = _chunk_path(out, cell, c[0])
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_text_atomic(path, lambda fh: json.dump(rows, fh, sort_keys=True))
-            computed["evaluation"] += 1
-            bar.update(len(c))
+        todo_cells = [(cell, c) for cell in grid.cells() for c in chunks if not _chunk_path(out, cell, c[0]).exists()]
+        tasks = [(evaluate_chunk, (cell.env, {**grid.env_config(cell.perception, cell.sensor),
+                                              "bank": os.fspath(_bank_path(out, cell.group, c[0]))}, cell.policy, c))
+                 for cell, c in todo_cells]
+        with tqdm(total=sum(len(c) for _, c in todo_cells), desc="study: policies", unit="episode",
+                  disable=not progress or not todo_cells) as bar:
+            for i, rows in runner.run(tasks):
+                cell, c = todo_cells[i]
+                path = _chunk_path(out, cell, c[0])
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_text_atomic(path, lambda fh: json.dump(rows, fh, sort_keys=True))
+                computed["evaluation"] += 1
+                bar.update(len(c))
 
     records = {cell: [EpisodeRecord(**row) for c in chunks
                       for row in json.loads(_chunk_path(out, cell, c[0]).read_text())] for cell in grid.cells()}

@@ -122,6 +122,13 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_study(args: argparse.Namespace) -> int:
+    from benchmarks.bench_study import format_rows, run
+
+    print(format_rows(run(args.episodes, args.repeats, args.study_episodes)))
+    return 0
+
+
 def cmd_bench_env(args: argparse.Namespace) -> int:
     from benchmarks.bench_env import format_rows, run
 
@@ -196,6 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--oracle", type=int, default=10_000, help="oracle episodes")
     b.add_argument("--radar", type=int, default=500, help="radar-perception (imm-eot) episodes")
     b.set_defaults(func=cmd_bench_soak)
+    b = benches.add_parser("study", help="study cell episodes/s through the bank vs live; 1 vs 2 workers")
+    b.add_argument("--episodes", type=int, default=20, help="episodes of a cell")
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--study-episodes", type=int, default=40, help="episodes per cell of the small study")
+    b.set_defaults(func=cmd_bench_study)
     b = benches.add_parser("radar", help="signal and detection fidelity frame times vs the FFT floor")
     b.add_argument("--repeats", type=int, default=11)
     b.set_defaults(func=cmd_bench_radar)

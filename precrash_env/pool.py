@@ -60,32 +60,57 @@ def single_threaded(torch: bool = False) -> Iterator[None]:
             sys.modules["torch"].set_num_threads(previous)
 
 
-def ordered_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int) -> Iterator[R]:
-    """`fn(task)` for every task, yielded in task order; on `workers` spawned processes (in-process for 1).
+class OrderedPool:
+    """A pool of `workers` spawned processes (in-process for 1) that maps task lists in order; one pool
+    serves several `map` calls, so a job of several phases starts its workers once."""
 
-    At most IN_FLIGHT_PER_WORKER tasks per worker are queued, so memory stays bounded for long
-    task lists; an exception in a task is raised here and cancels what is still queued.
-    """
-    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    if workers == 1:
-        for t in tasks:
-            yield fn(t)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(os.getpid(),)) as pool:
-        pending: deque[Future] = deque()
+    def __init__(self, workers: int) -> None:
+        if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+            raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> "OrderedPool":
+        return self  # the workers start with the first task
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def map(self, fn: Callable[[T], R], tasks: Iterable[T]) -> Iterator[R]:
+        """`fn(task)` for every task, yielded in task order. At most IN_FLIGHT_PER_WORKER tasks per worker
+        are queued, so memory stays bounded for long task lists; an exception in a task is raised here and
+        cancels what is still queued."""
         it = iter(tasks)
+        if self.workers == 1:
+            for t in it:
+                yield fn(t)
+            return
+        first = next(it, _END)
+        if first is _END:
+            return
+        it = itertools.chain([first], it)
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_worker_init, initargs=(os.getpid(),))
+        pending: deque[Future] = deque()
         try:
-            for t in itertools.islice(it, workers * IN_FLIGHT_PER_WORKER):
-                pending.append(pool.submit(fn, t))
+            for t in itertools.islice(it, self.workers * IN_FLIGHT_PER_WORKER):
+                pending.append(self._pool.submit(fn, t))
             while pending:
                 result = pending.popleft().result()
                 nxt = next(it, _END)
                 if nxt is not _END:
-                    pending.append(pool.submit(fn, nxt))
+                    pending.append(self._pool.submit(fn, nxt))
                 yield result
         finally:
             for f in pending:
                 f.cancel()
+
+
+def ordered_map(fn: Callable[[T], R], tasks: Iterable[T], workers: int) -> Iterator[R]:
+    """`fn(task)` for every task, yielded in task order; on `workers` spawned processes (in-process for 1),
+    see `OrderedPool.map`."""
+    with OrderedPool(workers) as pool:
+        yield from pool.map(fn, tasks)

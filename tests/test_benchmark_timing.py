@@ -32,3 +32,10 @@ def test_soak_reports_checkpoints_of_memory_and_descriptors():
     assert [r["episodes"] for r in rows] == [2, 4, 6, 8, 10]
     assert all(r["rss_mb"] > 10 and r["fds"] >= 3 for r in rows) and rows[-1]["steps"] > rows[0]["steps"]
     assert "RSS from the first checkpoint to the last" in format_rows(res)
+
+
+def test_study_bench_times_a_cell_live_and_through_its_bank():
+    from benchmarks.bench_study import cell_episodes_per_second
+
+    live, replay = cell_episodes_per_second("oracle", episodes=2, repeats=1)
+    assert live > 0 and replay > 0
