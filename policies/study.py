@@ -5,7 +5,8 @@ runs once per (env, perception, sensor) into perception banks, one bank per chun
 policy then replays it in the env (the world is stepped live, so the visibility facts of
 `precrash_env.timing` are known). A cell therefore equals `precrash evaluate` of the same cell,
 episode for episode. Chunks are stored as they finish, so the same command into the same folder
-resumes and recomputes nothing; a different grid into a used folder is refused. The tasks are pure
+resumes and recomputes nothing; more (or fewer) envs, perceivers, sensors or policies into a used
+folder compute only the new cells; any other change of the grid is refused. The tasks are pure
 functions of their arguments on one thread each, so the results do not depend on the backend (a
 local process pool or Ray) or the worker count.
 
@@ -246,7 +247,13 @@ def _chunk_path(out: Path, cell: Cell, first: int) -> Path:
     return out / "chunks" / _key("__".join((cell.env, cell.perception, cell.sensor, cell.policy))) / f"{first}.json"
 
 
+_AXES = ("envs", "perceptions", "policies", "sensors")
+
+
 def _open_folder(out: Path, grid: StudyGrid) -> None:
+    """Start the folder, or take it over: the same grid resumes; a grid that differs only in its axes
+    (envs, perceptions, policies, sensors) extends or narrows it, the stored cells staying valid because
+    seeds, chunks and config are the same; anything else is refused."""
     spec = out / "study.json"
     want = grid.to_json()
     if spec.exists():
@@ -254,12 +261,14 @@ def _open_folder(out: Path, grid: StudyGrid) -> None:
             have = json.loads(spec.read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ValueError(f"{spec} is not a study file ({err}); use an empty folder") from None
-        if have != want:
-            diff = [f"{k}: folder {have.get(k)!r}, now {want.get(k)!r}"
-                    for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)]
-            raise ValueError(f"{out} holds another study ({'; '.join(diff)}); use a new folder for another grid")
-        return
-    if out.exists() and any(out.iterdir()):
+        if have == want:
+            return
+        diff = [f"{k}: folder {have.get(k)!r}, now {want.get(k)!r}"
+                for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k) and k not in _AXES]
+        if diff:
+            raise ValueError(f"{out} holds another study ({'; '.join(diff)}); only envs, perceptions, policies "
+                             f"and sensors may change in a used folder; use a new folder for another grid")
+    elif out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} is not empty and holds no study.json; use a new or empty folder")
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(spec, lambda fh: json.dump(want, fh, indent=1, sort_keys=True))

@@ -93,6 +93,8 @@ def test_ray_gives_the_local_pool_results(study, tmp_path):
 def test_another_grid_into_a_used_folder_is_refused(study, tmp_path):
     with pytest.raises(ValueError, match="holds another study.*episodes: folder 6, now 7"):
         run_study(dataclasses.replace(GRID, episodes=7), study.out, progress=False)
+    with pytest.raises(ValueError, match="holds another study.*chunk: folder 4, now 3"):
+        run_study(dataclasses.replace(GRID, chunk=3), study.out, progress=False)
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "x.txt").write_text("mine")
     with pytest.raises(ValueError, match="not empty and holds no study.json"):
@@ -130,3 +132,16 @@ def test_cli_study(tmp_path, capsys):
     assert "computed 0 perception and 0 policy chunks" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="precrash study: unknown perception 'nope'"):
         main([*argv[:3], "--perception", "nope", *argv[5:]])
+
+
+def test_more_policies_or_perceivers_compute_only_the_new_cells(study, tmp_path):
+    out = tmp_path / "grow"
+    shutil.copytree(study.out, out)
+    wider = dataclasses.replace(GRID, perceptions=("oracle", "standard", "imm-eot"), policies=("ttc", "idle", "hindsight"))
+    grown = run_study(wider, out, progress=False, bootstrap=300)
+    # imm-eot: 2 envs x 2 chunks of perception; policies: (3 x 3 - 2 x 2) cells x 2 envs x 2 chunks
+    assert grown.computed == {"perception": 4, "evaluation": 20}
+    assert all(grown.records[c] == study.records[c] for c in GRID.cells())
+    narrow = run_study(GRID, out, progress=False, bootstrap=300)
+    assert narrow.computed == {"perception": 0, "evaluation": 0}
+    assert _files(out) == _files(study.out)
