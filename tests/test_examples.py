@@ -61,3 +61,16 @@ def test_policy_results_writes_the_results_page(tmp_path):
         for perception in ("oracle", "imm-eot"):
             assert f"### {env}, {perception} perception, srr" in text
     assert "| rl-mixed-imm-eot | " in text and "| ppo-mixed-oracle | " in text and "Paired difference, policy - ttc-tuned-mixed-oracle" in text
+
+
+def test_study_results_writes_the_results_page_and_its_plots(tmp_path):
+    out = tmp_path / "docs" / "study.md"
+    out.parent.mkdir()
+    _run("examples/study_results.py", "--episodes", "4", "--workers", "1", "--study", str(tmp_path / "s"),
+         "--envs", "PreCrash-Sudden-v0,PreCrash-Passing-v0", "--perceivers", "oracle,standard",
+         "--policies", "ttc", "--out", str(out), "--no-progress")
+    text = out.read_text()
+    assert text.startswith("# Results: time-to-trigger study")
+    assert "- **Sudden, TTC rule:** oracle" in text and "### Passing" in text
+    assert "| ttc | standard | " in text
+    assert all((out.parent / "study" / f).stat().st_size > 1000 for f in ("lead_time_ecdf.png", "outcomes.png"))

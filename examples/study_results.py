@@ -1,0 +1,183 @@
+"""Regenerate docs/measurements/study.md: the headline time-to-trigger study and its findings, from data.
+
+    python examples/study_results.py [--episodes 200] [--workers 2] [--study studies/headline]
+                                     [--perceivers oracle,standard,imm-eot] [--policies ttc,...] [--envs ...]
+
+Runs (or resumes, or extends) `precrash study` into --study on held-out seeds from 2,000,000 and
+writes the page: per family the cells of every policy with their paired intervals, the findings
+sentences computed from the same numbers, and the study's plots copied next to the page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import platform
+import shutil
+import sys
+from pathlib import Path
+
+from perception.atomic import write_text_atomic
+from policies.study import StudyGrid, run_study
+
+ENVS = ("PreCrash-Overlap-v0", "PreCrash-Passing-v0", "PreCrash-Crossing-v0", "PreCrash-Sudden-v0",
+        "PreCrash-Evasive-v0", "PreCrash-Mixed-v0")
+PERCEIVERS = ("oracle", "standard", "imm-eot")
+POLICIES = ("ttc", "ttc-tuned-mixed-imm-eot", "rl-mixed-imm-eot")
+
+
+def _pct(row: dict, stat: str, signed: bool = False) -> str:
+    est, lo, hi = row[stat], row[f"{stat}_ci_low"], row[f"{stat}_ci_high"]
+    if not math.isfinite(est):
+        return "-"
+    f = "+.1f" if signed else ".1f"
+    return f"{100 * est:{f}} [{100 * lo:{f}}, {100 * hi:{f}}]"
+
+
+def _ms(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{v:.0f}"
+
+
+def _family(env_id: str) -> str:
+    return env_id.split("-")[1]
+
+
+def tables(rows: list[dict], grid: StudyGrid) -> str:
+    ref = grid.reference_perception
+    out = []
+    for env_id in grid.envs:
+        out += [f"### {_family(env_id)}\n",
+                "| policy | perception | collisions | in-window % | vs oracle, pts | late % | early % | miss % | "
+                "false-fire % | vs oracle, pts | lead ms p5 / median / p95 | report delay ms |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for policy in grid.policies:
+            for r in rows:
+                if (r["env"], r["policy"]) != (env_id, policy):
+                    continue
+                same = r["perception"] == ref
+                lead = ("-" if not math.isfinite(r["lead_time_ms_median"]) else
+                        f"{r['lead_time_ms_p5']:.0f} / {r['lead_time_ms_median']:.0f} / {r['lead_time_ms_p95']:.0f}")
+                out.append(
+                    f"| {policy} | {r['perception']} | {r['collisions']} | {_pct(r, 'in_window_rate')} | "
+                    f"{'-' if same else _pct(r, f'in_window_rate_minus_{ref}', True)} | {_pct(r, 'late_rate')} | "
+                    f"{_pct(r, 'early_rate')} | {_pct(r, 'miss_rate')} | {_pct(r, 'false_fire_rate')} | "
+                    f"{'-' if same else _pct(r, f'false_fire_rate_minus_{ref}', True)} | {lead} | "
+                    f"{_ms(r['report_delay_ms_median'])} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _get(rows: list[dict], env: str, perception: str, policy: str) -> dict | None:
+    return next((r for r in rows if (r["env"], r["perception"], r["policy"]) == (env, perception, policy)), None)
+
+
+def findings(rows: list[dict], grid: StudyGrid) -> str:
+    """Sentences computed from the table rows: the issue's three questions, answered where the grid can."""
+    ref = grid.reference_perception
+    rule = "ttc"
+    out = []
+    # 1. settling: report delay and in-window rate on Sudden and Crossing
+    for env_id in ("PreCrash-Sudden-v0", "PreCrash-Crossing-v0"):
+        if env_id not in grid.envs or rule not in grid.policies:
+            continue
+        parts = []
+        for p in grid.perceptions:
+            r = _get(rows, env_id, p, rule)
+            parts.append(f"{p} {_pct(r, 'in_window_rate')} % in window (reported {_ms(r['report_delay_ms_median'])} "
+                         f"ms after first visibility, median)")
+        out.append(f"- **{_family(env_id)}, TTC rule:** " + "; ".join(parts) + ".")
+    detectors = [p for p in grid.perceptions if p.startswith("complexyolo")]
+    trackers = [p for p in grid.perceptions if p in ("standard", "imm-eot")]
+    if detectors and trackers:
+        for env_id in ("PreCrash-Sudden-v0", "PreCrash-Crossing-v0"):
+            if env_id not in grid.envs:
+                continue
+            d = _get(rows, env_id, "complexyolo", rule) if "complexyolo" in detectors else None
+            for t in trackers:
+                tr = _get(rows, env_id, t, rule)
+                if d is not None and tr is not None:
+                    diff = d[f"in_window_rate_minus_{ref}"] - tr[f"in_window_rate_minus_{ref}"]
+                    out.append(f"- {_family(env_id)}: complexyolo minus {t} in-window rate {100 * diff:+.1f} pts "
+                               f"(each against {ref} on the same episodes).")
+    else:
+        out.append("- ComplexYOLO perceivers are not in this grid yet, so single-frame detection against the "
+                   "trackers and the cost of removing micro-Doppler (chassis, wheelext) are not answered here.")
+    # 3. false fires on Passing and Evasive
+    for env_id in ("PreCrash-Passing-v0", "PreCrash-Evasive-v0"):
+        if env_id not in grid.envs:
+            continue
+        for policy in grid.policies:
+            cells = [r for r in rows if (r["env"], r["policy"]) == (env_id, policy)]
+            worst = max(cells, key=lambda r: (r["false_fire_rate"] if math.isfinite(r["false_fire_rate"]) else -1))
+            if not math.isfinite(worst["false_fire_rate"]) or worst["false_fires"] == 0:
+                out.append(f"- {_family(env_id)}, {policy}: no false fire with any perceiver.")
+                continue
+            others = ", ".join(f"{r['perception']} {r['false_fires']}" for r in cells if r is not worst)
+            out.append(f"- {_family(env_id)}, {policy}: most false fires with **{worst['perception']}**, "
+                       f"{worst['false_fires']} ({_pct(worst, 'false_fire_rate')} % of the episodes without contact; "
+                       f"others: {others}).")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--study", default="studies/headline", help="the study folder (resumed or extended)")
+    p.add_argument("--out", default="docs/measurements/study.md")
+    p.add_argument("--envs", default=",".join(ENVS))
+    p.add_argument("--perceivers", default=",".join(PERCEIVERS))
+    p.add_argument("--policies", default=",".join(POLICIES))
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    grid = StudyGrid(envs=tuple(args.envs.split(",")), perceptions=tuple(args.perceivers.split(",")),
+                     policies=tuple(args.policies.split(",")), episodes=args.episodes)
+    result = run_study(grid, args.study, workers=args.workers, progress=not args.no_progress)
+    from policies.study import summary_rows
+
+    rows = summary_rows(result)
+    figures = Path(args.out).parent / "study"  # the page links study/<plot>.png
+    figures.mkdir(parents=True, exist_ok=True)
+    for name in ("lead_time_ecdf.png", "outcomes.png", "trigger_vs_visible.png"):
+        shutil.copyfile(Path(args.study) / "plots" / name, figures / name)
+    cmd = "python examples/study_results.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    text = f"""# Results: time-to-trigger study
+
+Generated by `{cmd.strip()}` on {datetime.date.today().isoformat()} ({platform.machine()}, Python
+{platform.python_version()}) with [`precrash study`](../study.md): {grid.episodes} episodes per cell on
+held-out seeds {grid.seed:,}..{grid.seed + grid.episodes - 1:,} (paired: the same episodes in every cell),
+sensor {", ".join(grid.sensors)}, {grid.fidelity} fidelity, the default perception latency of one radar
+cycle for every perceiver. Intervals are 95 % paired bootstrap intervals over episodes; "vs oracle" is
+the paired difference perceiver minus oracle. Rates: in-window, late, early and miss over collisions,
+false fires over the episodes without contact. The report delay is the median time from the
+subject's first visibility to the first estimate the policy sees near it
+([timing facts](../environments.md#perception-latency-and-timing-facts)).
+
+Policies: `ttc` (the default rule), `ttc-tuned-mixed-imm-eot` (tuned on imm-eot perception; it
+never fires the irreversible stage, which is its best on training seeds) and `rl-mixed-imm-eot`
+(fitted stopping on imm-eot perception), see [Policies and RL](../policies.md).
+
+## Findings
+
+{findings(rows, grid)}
+## Per family
+
+{tables(rows, grid)}
+## Plots
+
+![lead time ECDF](study/lead_time_ecdf.png)
+
+*Share of each family's collisions fired at least the lead time on the x axis before contact,
+per perceiver; grey: the irreversible window.*
+
+![outcomes](study/outcomes.png)
+
+![trigger against first visibility](study/trigger_vs_visible.png)
+"""
+    write_text_atomic(args.out, lambda fh: fh.write(text))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
