@@ -344,7 +344,8 @@ class ComplexYOLODetector:
             raise ValueError(f"variant must be one of {VARIANTS} or a callable, got {variant!r}")
 
         def transform(pc: PointCloud) -> PointCloud:
-            return make_variant(pc, variant, rng=self._rng)
+            # the sensor's mounts give each detection's line of sight on a multi-radar set-up (SRR)
+            return make_variant(pc, variant, rng=self._rng, sensor=self.sensor)
 
         return variant, transform
 

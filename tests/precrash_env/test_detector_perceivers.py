@@ -75,10 +75,12 @@ def test_missing_weights_error_names_file_command_and_what_exists(tmp_path, monk
     assert "srr.pt" in msg and "train-detector" in msg and "present" in msg and "rdl.pt" in msg
 
 
-@pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-nodil"])
+@pytest.mark.parametrize("perception", ["complexyolo", "complexyolo-nodil", "complexyolo-chassis",
+                                        "complexyolo-wheelext"])
 def test_overlap_episode_with_the_detector_srr(perception):
     """The four-corner set-up loads the shipped SRR weights (with and without dilation) and finds the
-    target in its fused frames."""
+    target in its fused frames; the micro-Doppler variants take each detection's line of sight from
+    its own corner radar."""
     config = {"sensor": "srr", "perception": perception, "max_duration_s": 1.0,
               "scenario": {"approach": "front", "time_to_contact_s": 1.5, "target_speed_kmh": 20.0}}
     env = gym.make("PreCrash-Overlap-v0", config=config)
