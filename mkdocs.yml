@@ -81,7 +81,9 @@ nav:
       - Tracking: measurements/tracking.md
       - Detector: measurements/detector.md
       - Learned policies: measurements/policies.md
-      - Learned policies, fresh seeds (oracle): measurements/policies-fresh-oracle.md
+      - Learned policies, fresh seeds: measurements/policies-fresh.md
+      - Time-to-trigger study: measurements/study.md
+      - Operating curves: measurements/curves.md
   - Performance: performance.md
   - Architecture: architecture.md
   - API reference:

@@ -228,3 +228,16 @@ def test_estimates_round_trip_exactly(oracle_bank):
     assert len(live) == ep.n_obs
     for k, est in enumerate(live):
         assert [dataclasses.astuple(e) for e in est] == [dataclasses.astuple(e) for e in ep.estimates_at(k)]
+
+
+def test_an_oracle_bank_that_delayed_its_own_output_is_refused(tmp_path, oracle_bank):
+    """Before the env's perception latency the oracle delayed itself (identity {}): such a bank would
+    replay one cycle too late under the latency, so the oracle's identity refuses it."""
+    from precrash_env.bank import write_bank
+
+    bank = load_bank(oracle_bank)
+    old = dict(bank.config, perceiver={})
+    path = tmp_path / "old-oracle.h5"
+    write_bank(path, bank.env_id, old, bank.ego_box, list(bank.episodes.values()))
+    with pytest.raises(BankError, match="perceiver .*reports: bank None, env 'the current frame'"):
+        gym.make(ENV, config={"perception": "oracle", "bank": str(path)})
