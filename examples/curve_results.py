@@ -50,6 +50,7 @@ def plot(curves: dict[str, list], path: Path) -> None:
     ax.set(xlabel="false-fire rate (% of episodes without contact)", ylabel="in-window rate (% of collisions)",
            ylim=(0, 100))
     ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlim(left=0.0)
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
