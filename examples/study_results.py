@@ -137,7 +137,8 @@ def main(argv: list[str] | None = None) -> None:
     from policies.study import summary_rows
 
     rows = summary_rows(result)
-    figures = Path(args.out).parent / "study"  # the page links study/<plot>.png
+    out = Path(args.out)
+    figures = out.parent / out.stem  # the page links <page name>/<plot>.png
     figures.mkdir(parents=True, exist_ok=True)
     for name in ("lead_time_ecdf.png", "outcomes.png", "trigger_vs_visible.png"):
         shutil.copyfile(Path(args.study) / "plots" / name, figures / name)
@@ -166,14 +167,14 @@ never fires the irreversible stage, which is its best on training seeds) and `rl
 {tables(rows, grid)}
 ## Plots
 
-![lead time ECDF](study/lead_time_ecdf.png)
+![lead time ECDF]({out.stem}/lead_time_ecdf.png)
 
 *Share of each family's collisions fired at least the lead time on the x axis before contact,
 per perceiver; grey: the irreversible window.*
 
-![outcomes](study/outcomes.png)
+![outcomes]({out.stem}/outcomes.png)
 
-![trigger against first visibility](study/trigger_vs_visible.png)
+![trigger against first visibility]({out.stem}/trigger_vs_visible.png)
 """
     write_text_atomic(args.out, lambda fh: fh.write(text))
     print(f"wrote {args.out}")
