@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from perception.atomic import write_text_atomic
+from policies.registry import policy_doc, policy_names
 from policies.study import StudyGrid, run_study
 
 ENVS = ("PreCrash-Overlap-v0", "PreCrash-Passing-v0", "PreCrash-Crossing-v0", "PreCrash-Sudden-v0",
@@ -142,6 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     figures.mkdir(parents=True, exist_ok=True)
     for name in ("lead_time_ecdf.png", "outcomes.png", "trigger_vs_visible.png"):
         shutil.copyfile(Path(args.study) / "plots" / name, figures / name)
+    policies = "; ".join(f"`{q}`: {policy_doc(q)}" if q in policy_names() else f"`{q}`" for q in grid.policies)
     cmd = "python examples/study_results.py " + " ".join(sys.argv[1:] if argv is None else argv)
     text = f"""# Results: time-to-trigger study
 
@@ -155,9 +157,7 @@ false fires over the episodes without contact. The report delay is the median ti
 subject's first visibility to the first estimate the policy sees near it
 ([timing facts](../environments.md#perception-latency-and-timing-facts)).
 
-Policies: `ttc` (the default rule), `ttc-tuned-mixed-imm-eot` (tuned on imm-eot perception; it
-never fires the irreversible stage, which is its best on training seeds) and `rl-mixed-imm-eot`
-(fitted stopping on imm-eot perception), see [Policies and RL](../policies.md).
+Policies ([Policies and RL](../policies.md)): {policies}.
 
 ## Findings
 

@@ -81,8 +81,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(format_table([(env, sensor, perception, s) for env, sensor, perception, s, _ in results]))
     print("\nrdl is one front radar (+-60 deg): rear and wide-angle approaches are outside its view.\n"
           "standard / imm-eot track the simulated SRR point clouds (detection fidelity); a tracker needs a few\n"
-          "frames to confirm a track, the oracle reports ground truth one cycle late; complexyolo detects the\n"
-          "car in every single frame (shipped small-preset weights; its variants change the RDL input at run time).")
+          "frames to confirm a track; complexyolo detects the car in every single frame (shipped small-preset\n"
+          "weights; its variants change the radar input at run time). Every perceiver's estimates reach the\n"
+          "policy one radar cycle after their frame (config perception_latency_cycles), the oracle's included.")
     if args.out:
         payload = {f"{env}/{sensor}/{perception}": p for env, sensor, perception, _, p in results}
         write_json_atomic(args.out, {"format": "precrash-demo/2", "runs": payload})
