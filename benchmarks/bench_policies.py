@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 import precrash_env  # noqa: F401  (registers the ids)
+from benchmarks.timing import format_cases
 
 ENV = "PreCrash-Mixed-v0"
 
@@ -97,10 +98,7 @@ def run(steps: int = 2000, repeats: int = 3, bank_episodes: int = 20) -> list[tu
 
 
 def format_rows(rows: list[tuple[str, float, str]]) -> str:
-    w = max(len(r[0]) for r in rows)
-    lines = [f"{'case':{w}s} {'median':>10s} {'x oracle live':>14s}"]
-    lines += [f"{name:{w}s} {value:10.1f} {ratio:>14s}" for name, value, ratio in rows]
-    return "\n".join(lines)
+    return format_cases(rows, "x oracle live")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,6 +13,8 @@ import statistics
 import tempfile
 import time
 
+from benchmarks.timing import format_cases
+
 ENV = "PreCrash-Mixed-v0"
 
 
@@ -66,10 +68,7 @@ def run(episodes: int = 20, repeats: int = 3, study_episodes: int = 40) -> list[
 
 
 def format_rows(rows: list[tuple[str, float, str]]) -> str:
-    w = max(len(r[0]) for r in rows)
-    lines = [f"{'case':{w}s} {'median':>10s} {'ratio':>8s}"]
-    lines += [f"{name:{w}s} {value:10.1f} {ratio:>8s}" for name, value, ratio in rows]
-    return "\n".join(lines)
+    return format_cases(rows, "ratio")
 
 
 def main(argv: list[str] | None = None) -> None:

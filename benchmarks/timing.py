@@ -33,3 +33,12 @@ def interleaved_ms(fns: dict[str, Callable[[], object]], repeats: int, warmup: i
 def median_ratio(times: dict[str, list[float]], num: str, den: str) -> float:
     """Median over rounds of times[num] / times[den] (from `interleaved_ms`)."""
     return statistics.median(a / b for a, b in zip(times[num], times[den], strict=True))
+
+
+def format_cases(rows: list[tuple[str, float, str]], ratio_header: str = "ratio") -> str:
+    """A table of (case, median, ratio) rows, the shape of `precrash bench policies` and `bench study`."""
+    w = max(len(r[0]) for r in rows)
+    rw = max(len(ratio_header), 7) + 1
+    lines = [f"{'case':{w}s} {'median':>10s} {ratio_header:>{rw}s}"]
+    lines += [f"{name:{w}s} {value:10.1f} {ratio:>{rw}s}" for name, value, ratio in rows]
+    return "\n".join(lines)

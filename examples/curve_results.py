@@ -17,8 +17,10 @@ import platform
 import sys
 from pathlib import Path
 
-from perception.atomic import atomic_path, write_text_atomic
+from perception.atomic import write_text_atomic
+from perception.evaluation.plots import save_png
 from policies import load_policy
+from policies.compare import format_interval
 from policies.curves import margin_curve, rule_curve
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -26,10 +28,6 @@ from policy_results import bank  # noqa: E402  (the held-out banks, one home)
 
 THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.75)
 MARGINS = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
-
-
-def _pct(v: tuple[float, float, float]) -> str:
-    return f"{100 * v[0]:.1f} [{100 * v[1]:.1f}, {100 * v[2]:.1f}]"
 
 
 def plot(curves: dict[str, list], path: Path) -> None:
@@ -53,9 +51,7 @@ def plot(curves: dict[str, list], path: Path) -> None:
     ax.set_xlim(left=0.0)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
+    save_png(fig, path)
     plt.close(fig)
 
 
@@ -78,8 +74,8 @@ def main(argv: list[str] | None = None) -> None:
     for label, pts in curves.items():
         lines += [f"### {label}\n", f"| {pts[0].parameter} | collisions | in-window % | false fires | false-fire % | "
                   "mean reward |", "|---|---|---|---|---|---|"]
-        lines += [f"| {q.value:g} | {q.collisions} | {_pct(q.in_window_rate)} | {q.false_fires} | "
-                  f"{_pct(q.false_fire_rate)} | {q.mean_reward[0]:.3f} [{q.mean_reward[1]:.3f}, {q.mean_reward[2]:.3f}] |"
+        lines += [f"| {q.value:g} | {q.collisions} | {format_interval(q.in_window_rate)} | {q.false_fires} | "
+                  f"{format_interval(q.false_fire_rate)} | {format_interval(q.mean_reward, percent=False)} |"
                   for q in pts]
         lines.append("")
     figure = Path(args.out).parent / "curves.png"

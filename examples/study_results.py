@@ -20,20 +20,12 @@ from pathlib import Path
 
 from perception.atomic import write_text_atomic
 from policies.registry import policy_doc, policy_names
-from policies.study import StudyGrid, run_study
+from policies.study import StudyGrid, cell_interval, lead_time_cell, run_study
 
 ENVS = ("PreCrash-Overlap-v0", "PreCrash-Passing-v0", "PreCrash-Crossing-v0", "PreCrash-Sudden-v0",
         "PreCrash-Evasive-v0", "PreCrash-Mixed-v0")
 PERCEIVERS = ("oracle", "standard", "imm-eot")
 POLICIES = ("ttc", "ttc-tuned-mixed-imm-eot", "rl-mixed-imm-eot")
-
-
-def _pct(row: dict, stat: str, signed: bool = False) -> str:
-    est, lo, hi = row[stat], row[f"{stat}_ci_low"], row[f"{stat}_ci_high"]
-    if not math.isfinite(est):
-        return "-"
-    f = "+.1f" if signed else ".1f"
-    return f"{100 * est:{f}} [{100 * lo:{f}}, {100 * hi:{f}}]"
 
 
 def _ms(v: float) -> str:
@@ -57,14 +49,14 @@ def tables(rows: list[dict], grid: StudyGrid) -> str:
                 if (r["env"], r["policy"]) != (env_id, policy):
                     continue
                 same = r["perception"] == ref
-                lead = ("-" if not math.isfinite(r["lead_time_ms_median"]) else
-                        f"{r['lead_time_ms_p5']:.0f} / {r['lead_time_ms_median']:.0f} / {r['lead_time_ms_p95']:.0f}")
-                out.append(
-                    f"| {policy} | {r['perception']} | {r['collisions']} | {_pct(r, 'in_window_rate')} | "
-                    f"{'-' if same else _pct(r, f'in_window_rate_minus_{ref}', True)} | {_pct(r, 'late_rate')} | "
-                    f"{_pct(r, 'early_rate')} | {_pct(r, 'miss_rate')} | {_pct(r, 'false_fire_rate')} | "
-                    f"{'-' if same else _pct(r, f'false_fire_rate_minus_{ref}', True)} | {lead} | "
-                    f"{_ms(r['report_delay_ms_median'])} |")
+                lead = lead_time_cell(r)
+                diff = {k: "-" if same else cell_interval(r, f"{k}_minus_{ref}", signed=True)
+                        for k in ("in_window_rate", "false_fire_rate")}
+                cols = [cell_interval(r, "in_window_rate"), diff["in_window_rate"], cell_interval(r, "late_rate"),
+                        cell_interval(r, "early_rate"), cell_interval(r, "miss_rate"),
+                        cell_interval(r, "false_fire_rate"), diff["false_fire_rate"], lead,
+                        _ms(r["report_delay_ms_median"])]
+                out.append(f"| {policy} | {r['perception']} | {r['collisions']} | " + " | ".join(cols) + " |")
         out.append("")
     return "\n".join(out)
 
@@ -85,7 +77,7 @@ def findings(rows: list[dict], grid: StudyGrid) -> str:
         parts = []
         for p in grid.perceptions:
             r = _get(rows, env_id, p, rule)
-            parts.append(f"{p} {_pct(r, 'in_window_rate')} % in window (reported {_ms(r['report_delay_ms_median'])} "
+            parts.append(f"{p} {cell_interval(r, 'in_window_rate')} % in window (reported {_ms(r['report_delay_ms_median'])} "
                          f"ms after first visibility, median)")
         out.append(f"- **{_family(env_id)}, TTC rule:** " + "; ".join(parts) + ".")
     detectors = [p for p in grid.perceptions if p.startswith("complexyolo")]
@@ -116,7 +108,7 @@ def findings(rows: list[dict], grid: StudyGrid) -> str:
                 continue
             others = ", ".join(f"{r['perception']} {r['false_fires']}" for r in cells if r is not worst)
             out.append(f"- {_family(env_id)}, {policy}: most false fires with **{worst['perception']}**, "
-                       f"{worst['false_fires']} ({_pct(worst, 'false_fire_rate')} % of the episodes without contact; "
+                       f"{worst['false_fires']} ({cell_interval(worst, 'false_fire_rate')} % of the episodes without contact; "
                        f"others: {others}).")
     return "\n".join(out) + "\n"
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.atomic import atomic_path
+from perception.evaluation.plots import save_png
 from perception.datasets.h5 import Run, iter_runs, open_info
 from perception.microdoppler import (
     WheelConfig,
@@ -293,7 +293,7 @@ def format_distribution(dist: Distribution) -> str:
 def save_heatmaps(dist: Distribution, out_dir: str | os.PathLike[str], inner: float = EDGE_INNER_M) -> list[Path]:
     """One PNG per variant: cumulative detections in 10 x 10 cm bins of the target frame, panels
     all / I1 / I2 / I3, with the chassis outline and the inner edge of the 0.3 m band.
-    Files are written atomically (`perception.atomic.atomic_path`)."""
+    Files are written atomically (`perception.evaluation.plots.save_png`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -322,8 +322,7 @@ def save_heatmaps(dist: Distribution, out_dir: str | os.PathLike[str], inner: fl
             fig.colorbar(im, ax=ax, shrink=0.8, label="detections / 10x10 cm")
         path = out / f"heatmap_{label.lower().replace(' ', '_')}.png"
         try:
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=90, format="png")
+            save_png(fig, path, dpi=90)
         finally:
             plt.close(fig)
         written.append(path)

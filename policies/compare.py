@@ -88,18 +88,23 @@ def compare(records: dict[str, Sequence[EpisodeRecord]], reference: str, n: int 
     return out
 
 
-def _pct(v: tuple[float, float, float], signed: bool = False) -> str:
+def format_interval(v: tuple[float, float, float], percent: bool = True, signed: bool = False) -> str:
+    """"est [low, high]": a rate in percent (one decimal) or a number (three decimals); "-" without an
+    estimate, the bounds left out where they are not finite."""
     if not math.isfinite(v[0]):
         return "-"
-    f = "+.1f" if signed else ".1f"
-    return f"{100 * v[0]:{f}} [{100 * v[1]:{f}}, {100 * v[2]:{f}}]"
+    k, f = (100.0, ".1f") if percent else (1.0, ".3f")
+    f = ("+" if signed else "") + f
+    bounds = f" [{k * v[1]:{f}}, {k * v[2]:{f}}]" if math.isfinite(v[1]) and math.isfinite(v[2]) else ""
+    return f"{k * v[0]:{f}}{bounds}"
+
+
+def _pct(v: tuple[float, float, float], signed: bool = False) -> str:
+    return format_interval(v, True, signed)
 
 
 def _num(v: tuple[float, float, float], signed: bool = False) -> str:
-    if not math.isfinite(v[0]):
-        return "-"
-    f = "+.3f" if signed else ".3f"
-    return f"{v[0]:{f}} [{v[1]:{f}}, {v[2]:{f}}]"
+    return format_interval(v, False, signed)
 
 
 def format_markdown(c: Comparison, title: str = "") -> str:

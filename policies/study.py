@@ -27,6 +27,7 @@ import json
 import math
 import os
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
@@ -34,7 +35,8 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 
 from perception.atomic import write_text_atomic
-from policies.compare import STATISTICS, Comparison, compare
+from perception.evaluation.plots import save_png
+from policies.compare import STATISTICS, Comparison, compare, format_interval
 from policies.evaluate import EpisodeRecord, run_episodes, summarise, with_policy_config
 from policies.rl import HELD_OUT_SEED  # the shipped policies never saw these seeds
 
@@ -175,7 +177,8 @@ def evaluate_chunk(env_id: str, config: dict, policy_name: str, seeds: list[int]
     from precrash_env.pool import single_threaded
 
     policy = load_policy(policy_name)
-    with single_threaded(torch=True):
+    # one torch thread where the policy is a network (loading it imported torch); rules need none
+    with single_threaded(torch="torch" in sys.modules):
         records = run_episodes(env_id, policy, seeds=seeds, config=with_policy_config(config, policy),
                                progress=False)
     return [dataclasses.asdict(r) for r in records]
@@ -421,14 +424,16 @@ def write_summary_csv(rows: list[dict[str, Any]], path: Path) -> Path:
     return write_csv(path, {k: [r[k] for r in rows] for k in rows[0]})
 
 
-def _ci(row: Mapping[str, Any], stat: str, pct: bool = True, signed: bool = False) -> str:
-    est, lo, hi = row[stat], row[f"{stat}_ci_low"], row[f"{stat}_ci_high"]
-    if not math.isfinite(est):
+def cell_interval(row: Mapping[str, Any], stat: str, percent: bool = True, signed: bool = False) -> str:
+    """A summary row's `stat` with its interval, as `policies.compare.format_interval` writes it."""
+    return format_interval((row[stat], row[f"{stat}_ci_low"], row[f"{stat}_ci_high"]), percent, signed)
+
+
+def lead_time_cell(row: Mapping[str, Any]) -> str:
+    """"p5 / median / p95" lead time (ms) of a summary row, "-" without a fire in a collision."""
+    if not math.isfinite(row["lead_time_ms_median"]):
         return "-"
-    k = 100.0 if pct else 1.0
-    f = ("+" if signed else "") + (".1f" if pct else ".3f")
-    bounds = f" [{k * lo:{f}}, {k * hi:{f}}]" if math.isfinite(lo) and math.isfinite(hi) else ""
-    return f"{k * est:{f}}{bounds}"
+    return f"{row['lead_time_ms_p5']:.0f} / {row['lead_time_ms_median']:.0f} / {row['lead_time_ms_p95']:.0f}"
 
 
 def summary_markdown(result: StudyResult, rows: list[dict[str, Any]], window: Sequence[float]) -> str:
@@ -450,14 +455,15 @@ def summary_markdown(result: StudyResult, rows: list[dict[str, Any]], window: Se
                 for r in rows:
                     if (r["env"], r["sensor"], r["policy"]) != (env_id, sensor, policy):
                         continue
-                    lead = ("-" if not math.isfinite(r["lead_time_ms_median"]) else
-                            f"{r['lead_time_ms_p5']:.0f} / {r['lead_time_ms_median']:.0f} / {r['lead_time_ms_p95']:.0f}")
+                    lead = lead_time_cell(r)
                     diff = (["-"] * 3 if r["perception"] == ref else
-                            [_ci(r, f"in_window_rate{d}", signed=True), _ci(r, f"false_fire_rate{d}", signed=True),
-                             _ci(r, f"mean_reward{d}", pct=False, signed=True)])
-                    lines.append(f"| {r['perception']} | {r['collisions']} | {_ci(r, 'in_window_rate')} | "
-                                 f"{_ci(r, 'late_rate')} | {_ci(r, 'early_rate')} | {_ci(r, 'miss_rate')} | "
-                                 f"{_ci(r, 'false_fire_rate')} | {_ci(r, 'mean_reward', pct=False)} | {lead} | "
+                            [cell_interval(r, f"in_window_rate{d}", signed=True),
+                             cell_interval(r, f"false_fire_rate{d}", signed=True),
+                             cell_interval(r, f"mean_reward{d}", percent=False, signed=True)])
+                    stats = [cell_interval(r, k) for k in ("in_window_rate", "late_rate", "early_rate", "miss_rate",
+                                                           "false_fire_rate")]
+                    lines.append(f"| {r['perception']} | {r['collisions']} | " + " | ".join(stats)
+                                 + f" | {cell_interval(r, 'mean_reward', percent=False)} | {lead} | "
                                  + " | ".join(diff) + " |")
                 lines.append("")
     return "\n".join(lines)
@@ -465,12 +471,21 @@ def summary_markdown(result: StudyResult, rows: list[dict[str, Any]], window: Se
 
 # --- plots ----------------------------------------------------------------------------------------------
 
-def _save(fig: Any, path: Path) -> None:
-    from perception.atomic import atomic_path
+def _panel_figure(plt: Any, n: int) -> tuple[Any, Any]:
+    ncol = min(3, n)
+    nrow = math.ceil(n / ncol)
+    return plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
+
+def _finish(plt: Any, fig: Any, axes: Any, used: int, path: Path) -> Path:
+    """Blank the unused panels, one legend, save (atomically) and close."""
+    for ax in axes.flat[used:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
+    return path
 
 
 def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> list[Path]:
@@ -482,27 +497,20 @@ def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> l
 
     g = result.grid
     panels = [(e, s, q) for e in g.envs for s in g.sensors for q in g.policies]
-    ncol = min(3, len(panels))
-    nrow = math.ceil(len(panels) / ncol)
     paths = []
 
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+    fig, axes = _panel_figure(plt, len(panels))
     for ax, (e, s, q) in zip(axes.flat, panels):
         ax.axvspan(1000 * window[0], 1000 * window[1], color="0.88", label="irreversible window")
         for p in g.perceptions:
-            leads = np.sort([1000 * r.lead_time for r in result.records[Cell(e, p, s, q)] if r.lead_time is not None])
-            cols = sum(r.collision for r in result.records[Cell(e, p, s, q)])
+            recs = result.records[Cell(e, p, s, q)]
+            leads = np.sort([1000 * r.lead_time for r in recs if r.lead_time is not None])
+            cols = sum(r.collision for r in recs)
             if leads.size and cols:
                 ax.step(leads, np.arange(1, leads.size + 1) / cols, where="post", label=p)
         ax.set(title=f"{e.removeprefix('PreCrash-')}, {s}, {q}", xlabel="lead time (ms)",
                ylabel="share of collisions fired", ylim=(0, 1.02))
-    for ax in axes.flat[len(panels):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(folder / "lead_time_ecdf.png")
-    _save(fig, paths[-1])
-    plt.close(fig)
+    paths.append(_finish(plt, fig, axes, len(panels), folder / "lead_time_ecdf.png"))
 
     cells = g.cells()
     fig, ax = plt.subplots(figsize=(8, 0.28 * len(cells) + 1.2))
@@ -518,10 +526,10 @@ def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> l
     ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.12 if len(cells) > 8 else -0.25))
     fig.tight_layout()
     paths.append(folder / "outcomes.png")
-    _save(fig, paths[-1])
+    save_png(fig, paths[-1])
     plt.close(fig)
 
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+    fig, axes = _panel_figure(plt, len(panels))
     for ax, (e, s, q) in zip(axes.flat, panels):
         for p in g.perceptions:
             pts = [(r.first_visible_time, r.irreversible_time) for r in result.records[Cell(e, p, s, q)]
@@ -530,11 +538,5 @@ def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> l
                 x, y = np.array(pts).T
                 ax.scatter(x, y, s=6, label=p)
         ax.set(title=f"{e.removeprefix('PreCrash-')}, {s}, {q}", xlabel="first visible (s)", ylabel="fire (s)")
-    for ax in axes.flat[len(panels):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(folder / "trigger_vs_visible.png")
-    _save(fig, paths[-1])
-    plt.close(fig)
+    paths.append(_finish(plt, fig, axes, len(panels), folder / "trigger_vs_visible.png"))
     return paths

@@ -9,13 +9,14 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from perception.atomic import atomic_path
 from perception.evaluation.metrics import EvaluationResult
 
-__all__ = ["plot_trajectories"]
+__all__ = ["plot_trajectories", "save_png"]
 
 
 def plot_trajectories(result: EvaluationResult, path: str | os.PathLike[str],
@@ -50,7 +51,14 @@ def plot_trajectories(result: EvaluationResult, path: str | os.PathLike[str],
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=6, loc="best")
     ax.set_title(title or "reference (dashed) and predicted centre (triangles)", fontsize=9)
+    return save_png(fig, path)
+
+
+def save_png(fig: Any, path: str | os.PathLike[str], dpi: float = 100) -> Path:
+    """Write a matplotlib figure as PNG atomically (no half file), its folder made if missing, without
+    the "Software" metadata, so the same figure gives the same bytes."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format="png", dpi=dpi, metadata={"Software": None})
     return path
