@@ -17,10 +17,12 @@ import platform
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 from perception.atomic import write_text_atomic
 from policies.registry import policy_doc, policy_names
-from policies.study import StudyGrid, cell_interval, lead_time_cell, run_study
+from policies.compare import compare, format_interval
+from policies.study import Cell, StudyGrid, cell_interval, lead_time_cell, run_study
 
 ENVS = ("PreCrash-Overlap-v0", "PreCrash-Passing-v0", "PreCrash-Crossing-v0", "PreCrash-Sudden-v0",
         "PreCrash-Evasive-v0", "PreCrash-Mixed-v0")
@@ -65,7 +67,7 @@ def _get(rows: list[dict], env: str, perception: str, policy: str) -> dict | Non
     return next((r for r in rows if (r["env"], r["perception"], r["policy"]) == (env, perception, policy)), None)
 
 
-def findings(rows: list[dict], grid: StudyGrid) -> str:
+def findings(rows: list[dict], grid: StudyGrid, result: Any) -> str:
     """Sentences computed from the table rows: the issue's three questions, answered where the grid can."""
     ref = grid.reference_perception
     rule = "ttc"
@@ -80,22 +82,22 @@ def findings(rows: list[dict], grid: StudyGrid) -> str:
             parts.append(f"{p} {cell_interval(r, 'in_window_rate')} % in window (reported {_ms(r['report_delay_ms_median'])} "
                          f"ms after first visibility, median)")
         out.append(f"- **{_family(env_id)}, TTC rule:** " + "; ".join(parts) + ".")
-    detectors = [p for p in grid.perceptions if p.startswith("complexyolo")]
-    trackers = [p for p in grid.perceptions if p in ("standard", "imm-eot")]
-    if detectors and trackers:
-        for env_id in ("PreCrash-Sudden-v0", "PreCrash-Crossing-v0"):
+    # 2. single-frame detection against the trackers, and the cost of removing micro-Doppler: paired
+    # differences to complexyolo on the same episodes, with their own intervals
+    others = [p for p in grid.perceptions if p in ("standard", "imm-eot", "complexyolo-chassis", "complexyolo-wheelext")]
+    if "complexyolo" in grid.perceptions and others and rule in grid.policies:
+        for env_id in ("PreCrash-Sudden-v0", "PreCrash-Crossing-v0", "PreCrash-Overlap-v0"):
             if env_id not in grid.envs:
                 continue
-            d = _get(rows, env_id, "complexyolo", rule) if "complexyolo" in detectors else None
-            for t in trackers:
-                tr = _get(rows, env_id, t, rule)
-                if d is not None and tr is not None:
-                    diff = d[f"in_window_rate_minus_{ref}"] - tr[f"in_window_rate_minus_{ref}"]
-                    out.append(f"- {_family(env_id)}: complexyolo minus {t} in-window rate {100 * diff:+.1f} pts "
-                               f"(each against {ref} on the same episodes).")
+            recs = {p: result.records[Cell(env_id, p, grid.sensors[0], rule)] for p in ["complexyolo", *others]}
+            c = compare(recs, "complexyolo", n=2000, seed=0)
+            parts = [f"{p} {format_interval(c.differences[p]['in_window_rate'], signed=True)}" for p in others]
+            out.append(f"- {_family(env_id)}, TTC rule, in-window rate minus complexyolo's (pts, paired): "
+                       + "; ".join(parts) + ".")
     else:
-        out.append("- ComplexYOLO perceivers are not in this grid yet, so single-frame detection against the "
-                   "trackers and the cost of removing micro-Doppler (chassis, wheelext) are not answered here.")
+        out.append("- ComplexYOLO perceivers are not in this grid, so single-frame detection against the trackers "
+                   "and the cost of removing micro-Doppler (chassis, wheelext) are answered on the "
+                   "[detector-variant study](study-detector.md), not here.")
     # 3. false fires on Passing and Evasive
     for env_id in ("PreCrash-Passing-v0", "PreCrash-Evasive-v0"):
         if env_id not in grid.envs:
@@ -153,7 +155,7 @@ Policies ([Policies and RL](../policies.md)): {policies}.
 
 ## Findings
 
-{findings(rows, grid)}
+{findings(rows, grid, result)}
 ## Per family
 
 {tables(rows, grid)}
