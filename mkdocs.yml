@@ -83,7 +83,6 @@ nav:
       - Learned policies: measurements/policies.md
       - Learned policies, fresh seeds: measurements/policies-fresh.md
       - Time-to-trigger study: measurements/study.md
-      - Time-to-trigger study, detector variants: measurements/study-detector.md
       - Operating curves: measurements/curves.md
   - Performance: performance.md
   - Architecture: architecture.md

@@ -88,6 +88,24 @@ def compare(records: dict[str, Sequence[EpisodeRecord]], reference: str, n: int 
     return out
 
 
+def lead_time_difference(reference: Sequence[EpisodeRecord], other: Sequence[EpisodeRecord], n: int = 2000,
+                         seed: int = 0, level: float = 0.95) -> tuple[tuple[float, float, float], int]:
+    """((estimate, low, high) s, episodes) of the mean lead time of `other` minus `reference` over the collisions
+    that both fired on (same seeds, paired bootstrap): positive = `other` fires earlier."""
+    if [r.seed for r in reference] != [r.seed for r in other]:
+        raise ValueError("reference and other must hold records of the same seeds in the same order (paired)")
+    if not reference:
+        raise ValueError("no episodes to compare")
+    both = np.array([a.collision and a.lead_time is not None and b.lead_time is not None
+                     for a, b in zip(reference, other)], dtype=float)
+    a = np.array([r.lead_time if r.lead_time is not None else 0.0 for r in reference]) * both
+    b = np.array([r.lead_time if r.lead_time is not None else 0.0 for r in other]) * both
+    counts = resample_counts(len(both), n, seed)
+    est, lo, hi = difference_intervals(a[:, None], b[:, None], counts, level, both[:, None], both[:, None])
+    est, lo, hi = (float(np.ravel(v)[0]) for v in (est, lo, hi))
+    return (est, lo, hi), int(both.sum())
+
+
 def format_interval(v: tuple[float, float, float], percent: bool = True, signed: bool = False) -> str:
     """"est [low, high]": a rate in percent (one decimal) or a number (three decimals); "-" without an
     estimate, the bounds left out where they are not finite."""

@@ -3,8 +3,9 @@
 A safety engineer picks an operating point, not one reward. For one perceiver's bank this sweeps
 the TTC rule's irreversible threshold (every other rule parameter fixed) and, for a fitted-stopping
 policy, its fire margin (`StoppingPolicy.fire_margin`: fire only where the fitted advantage exceeds
-it), and scores every point offline on the same banked episodes (`policies.offline.rollout`), with
-paired bootstrap intervals from `policies.compare`.
+it); `trained_curve` puts policies trained at several values of a parameter (the reward's false-fire
+cost) on the same axes. Every point is scored offline on the same banked episodes
+(`policies.offline.rollout`), with paired bootstrap intervals from `policies.compare`.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from policies.compare import compare
 from policies.offline import rollout
@@ -77,3 +78,14 @@ def margin_curve(env_id: str, config: dict, policy: Any, margins: Sequence[float
         p.reset()
         policies.append(p)
     return _points(f"{name} margin", "fire_margin", values, policies, env_id, config, bootstrap)
+
+
+def trained_curve(env_id: str, config: dict, policies: Mapping[float, Any], parameter: str = "false_irreversible_cost",
+                  name: str = "stopping", bootstrap: int = 2000) -> list[CurvePoint]:
+    """One point per policy trained at a value of a training parameter (e.g. the reward's false-fire cost),
+    in increasing order of the value, on the bank of config['bank']."""
+    if not isinstance(policies, Mapping) or not policies:
+        raise ValueError(f"policies must be a non-empty dict value -> policy, got {policies!r}")
+    values = sorted(_check_values(list(policies), "policies' values"))
+    return _points(f"{name} trained at {parameter}", parameter, values, [policies[v] for v in values], env_id,
+                   config, bootstrap)

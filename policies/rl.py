@@ -39,11 +39,9 @@ from perception.atomic import atomic_path, write_text_atomic
 from policies.evaluate import summarise
 from policies.learned import RUN_METADATA, LearnedPolicy, ObsNormalizer, arm_mask, masked_action, policy_features
 from policies.offline import rollout
+from policies.seeds import HELD_OUT_SEED, TRAIN_SEEDS, VAL_SEEDS  # noqa: F401  (names of this module too)
 
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams.yml"
-TRAIN_SEEDS = (0, 1_000_000)  # [lo, hi): training and rule tuning draw episodes from here
-VAL_SEEDS = (1_000_000, 1_000_300)  # validation during training (best model selection), of [1e6, 2e6)
-HELD_OUT_SEED = 2_000_000  # held-out comparisons start here; never used for training, tuning or validation
 RUN_FORMAT = "precrash-policy-run"
 
 

@@ -38,7 +38,7 @@ from perception.atomic import write_text_atomic
 from perception.evaluation.plots import save_png
 from policies.compare import STATISTICS, Comparison, compare, format_interval
 from policies.evaluate import EpisodeRecord, run_episodes, summarise, with_policy_config
-from policies.rl import HELD_OUT_SEED  # the shipped policies never saw these seeds
+from policies.seeds import HELD_OUT_SEED  # the shipped policies never saw these seeds
 
 STUDY_FORMAT = "precrash-study"
 STUDY_FORMAT_VERSION = 1
@@ -71,6 +71,7 @@ class StudyGrid:
     episodes: int = 200
     seed: int = HELD_OUT_SEED
     config: Mapping[str, Any] = field(default_factory=dict)  # more env config, the same for every cell
+    env_configs: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # env id -> its own config over it
     chunk: int = 25  # episodes per task
     reference: str | None = None  # the perceiver differences are taken against (default: oracle, else the first)
 
@@ -91,6 +92,16 @@ class StudyGrid:
         own = sorted(set(_OWN_KEYS) & set(self.config))
         if own:
             raise ValueError(f"config must not set {own}: they are the grid's axes")
+        if not isinstance(self.env_configs, Mapping):
+            raise ValueError(f"env_configs must be a dict env id -> env config, got {type(self.env_configs).__name__}")
+        for env_id, cfg in self.env_configs.items():
+            if env_id not in self.envs:
+                raise ValueError(f"env_configs names {env_id!r}, which is not one of envs {list(self.envs)}")
+            if not isinstance(cfg, Mapping):
+                raise ValueError(f"env_configs[{env_id!r}] must be a dict of env config, got {type(cfg).__name__}")
+            own = sorted(set(_OWN_KEYS) & set(cfg))
+            if own:
+                raise ValueError(f"env_configs[{env_id!r}] must not set {own}: they are the grid's axes")
         if self.reference is not None and self.reference not in self.perceptions:
             raise ValueError(f"reference must be one of perceptions {list(self.perceptions)}, got {self.reference!r}")
 
@@ -112,13 +123,21 @@ class StudyGrid:
     def cells(self) -> list[Cell]:
         return [Cell(e, p, s, q) for e, p, s in self.groups() for q in self.policies]
 
-    def env_config(self, perception: str, sensor: str) -> dict[str, Any]:
-        return {**json.loads(json.dumps(dict(self.config))), "perception": perception, "sensor": sensor,
-                "fidelity": self.fidelity}
+    def env_config(self, env_id: str, perception: str, sensor: str) -> dict[str, Any]:
+        """The env config of one group: config, the env's own config merged over it as `env.configure` does,
+        and the axes."""
+        from precrash_env.envs.base import merge_config
+
+        cfg = merge_config(json.loads(json.dumps(dict(self.config))),
+                           json.loads(json.dumps(dict(self.env_configs.get(env_id, {})))))
+        return {**cfg, "perception": perception, "sensor": sensor, "fidelity": self.fidelity}
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d.update({k: list(d[k]) for k in ("envs", "perceptions", "policies", "sensors")}, config=dict(self.config))
+        d.update({k: list(d[k]) for k in ("envs", "perceptions", "policies", "sensors")}, config=dict(self.config),
+                 env_configs={k: dict(v) for k, v in self.env_configs.items()})
+        if not d["env_configs"]:
+            del d["env_configs"]  # the folders of grids without it stay valid
         return {"format": STUDY_FORMAT, "format_version": STUDY_FORMAT_VERSION, **json.loads(json.dumps(d))}
 
 
@@ -148,7 +167,7 @@ def check_grid(grid: StudyGrid) -> dict[tuple[str, str, str], tuple[dict, np.nda
         load_policy(name)  # ValueError for an unknown name or file
     out = {}
     for env_id, perception, sensor in grid.groups():
-        env = gym.make(env_id, config=grid.env_config(perception, sensor))
+        env = gym.make(env_id, config=grid.env_config(env_id, perception, sensor))
         try:
             base = env.unwrapped
             if base.settings.observation.type != "objects":
@@ -256,25 +275,34 @@ _AXES = ("envs", "perceptions", "policies", "sensors")
 def _open_folder(out: Path, grid: StudyGrid) -> None:
     """Start the folder, or take it over: the same grid resumes; a grid that differs only in its axes
     (envs, perceptions, policies, sensors) extends or narrows it, the stored cells staying valid because
-    seeds, chunks and config are the same; anything else is refused."""
+    seeds, chunks and config are the same; an env's own config (env_configs) may not change once the env has
+    been in the folder (its stored cells hold it), which the folder remembers; anything else is refused."""
     spec = out / "study.json"
     want = grid.to_json()
+    used = {e: want.get("env_configs", {}).get(e, {}) for e in want["envs"]}
     if spec.exists():
         try:
             have = json.loads(spec.read_text())
-        except (OSError, json.JSONDecodeError) as err:
+            seen = have.pop("env_configs_used", None) or {e: have.get("env_configs", {}).get(e, {})
+                                                          for e in have.get("envs", [])}
+        except (OSError, json.JSONDecodeError, AttributeError, TypeError) as err:
             raise ValueError(f"{spec} is not a study file ({err}); use an empty folder") from None
         if have == want:
             return
-        diff = [f"{k}: folder {have.get(k)!r}, now {want.get(k)!r}"
-                for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k) and k not in _AXES]
+        diff = [f"{k}: folder {have.get(k)!r}, now {want.get(k)!r}" for k in sorted(set(have) | set(want))
+                if have.get(k) != want.get(k) and k not in (*_AXES, "env_configs")]
+        diff += [f"env_configs of {e}: folder {seen[e]!r}, now {used[e]!r}" for e in want["envs"]
+                 if e in seen and seen[e] != used[e]]
         if diff:
             raise ValueError(f"{out} holds another study ({'; '.join(diff)}); only envs, perceptions, policies "
-                             f"and sensors may change in a used folder; use a new folder for another grid")
+                             f"and sensors may change in a used folder, and an env's own config never once used; "
+                             f"use a new folder for another grid")
+        used = {**seen, **used}
     elif out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} is not empty and holds no study.json; use a new or empty folder")
     out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(spec, lambda fh: json.dump(want, fh, indent=1, sort_keys=True))
+    keep = {**want, "env_configs_used": used} if any(used.values()) else want
+    write_text_atomic(spec, lambda fh: json.dump(keep, fh, indent=1, sort_keys=True))
 
 
 # --- the study ----------------------------------------------------------------------------------------
@@ -309,7 +337,7 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int = 1, ba
 
     with _Backend(backend, workers, ray_address) as runner:
         todo = [(g, c) for g in grid.groups() for c in chunks if not _bank_path(out, g, c[0]).exists()]
-        tasks = [(perceive_chunk, (g[0], grid.env_config(g[1], g[2]), c)) for g, c in todo]
+        tasks = [(perceive_chunk, (g[0], grid.env_config(*g), c)) for g, c in todo]
         with tqdm(total=sum(len(c) for _, c in todo), desc="study: perception", unit="episode",
                   disable=not progress or not todo) as bar:
             for i, episodes in runner.run(tasks):
@@ -322,7 +350,7 @@ def run_study(grid: StudyGrid, out: str | os.PathLike[str], workers: int = 1, ba
                 bar.update(len(c))
 
         todo_cells = [(cell, c) for cell in grid.cells() for c in chunks if not _chunk_path(out, cell, c[0]).exists()]
-        tasks = [(evaluate_chunk, (cell.env, {**grid.env_config(cell.perception, cell.sensor),
+        tasks = [(evaluate_chunk, (cell.env, {**grid.env_config(*cell.group),
                                               "bank": os.fspath(_bank_path(out, cell.group, c[0]))}, cell.policy, c))
                  for cell, c in todo_cells]
         with tqdm(total=sum(len(c) for _, c in todo_cells), desc="study: policies", unit="episode",

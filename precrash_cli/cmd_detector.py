@@ -1,4 +1,4 @@
-"""`precrash train-detector`, `eval-detector`, `export-detector` and `precrash bench detector`
+"""`precrash train-detector`, `eval-detector`, `export-detector`, `precrash bench detector` and `bench backends`
 (ComplexYOLO on radar BEV images)."""
 
 from __future__ import annotations
@@ -310,6 +310,19 @@ def cmd_bench_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_backends(args: argparse.Namespace) -> int:
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        raise SystemExit("precrash bench backends: the ONNX rows need onnx and onnxruntime: "
+                         "pip install -e .[onnx]") from None
+    from benchmarks.bench_detector_backends import format_results, run
+
+    sensors = tuple(s.strip() for s in args.sensors.split(",") if s.strip())
+    print(format_results(run(sensors, episodes=args.episodes, loop_episodes=args.loop_episodes, threads=args.threads)))
+    return 0
+
+
 def _refit_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     """--weights, --data, --out, --seed of the commands that fit one part of existing weights."""
     parser.add_argument("--weights", required=True, help="checkpoint, exported weights or a shipped name (rdl, srr, ...)")
@@ -443,3 +456,10 @@ def register(groups) -> None:
     b.add_argument("--threads", type=int, default=1, help="torch threads (1: robust on a shared CPU)")
     b.add_argument("--no-paper", action="store_true", help="skip the (slow) paper preset")
     b.set_defaults(func=cmd_bench_detector)
+    b = groups.bench.add_parser("backends", help="ComplexYOLO on torch (shipped, dense), ONNX Runtime fp32 and int8 "
+                                                 "side by side on env frames; env steps/s with it live")
+    b.add_argument("--sensors", default="srr,rdl", help="comma-separated sensors")
+    b.add_argument("--episodes", type=int, default=3, help="Overlap episodes whose frames are measured")
+    b.add_argument("--loop-episodes", type=int, default=5, help="episodes of each env steps/s row")
+    b.add_argument("--threads", type=int, default=1, help="torch, BLAS and ONNX Runtime threads")
+    b.set_defaults(func=cmd_bench_backends)

@@ -43,8 +43,8 @@ def _json_arg(text: str | None, name: str) -> dict[str, Any]:
 
 
 def _check_env(env_id: str) -> None:
-    if env_id not in precrash_env.ENV_IDS:
-        raise ValueError(f"unknown env {env_id!r}; known: {list(precrash_env.ENV_IDS)}")
+    if env_id not in precrash_env.ENV_CLASS_NAMES:
+        raise ValueError(f"unknown env {env_id!r}; known: {list(precrash_env.ENV_CLASS_NAMES)}")
 
 
 def env_config(args: argparse.Namespace, bank: str | None = None) -> dict[str, Any]:
@@ -65,7 +65,7 @@ def env_config(args: argparse.Namespace, bank: str | None = None) -> dict[str, A
 def _common(p: argparse.ArgumentParser, env_default: str = "PreCrash-Mixed-v0") -> None:
     from precrash_env.perceivers import perceiver_names
 
-    p.add_argument("--env", default=env_default, help=f"one of {list(precrash_env.ENV_IDS)}")
+    p.add_argument("--env", default=env_default, help=f"one of {list(precrash_env.ENV_CLASS_NAMES)}")
     p.add_argument("--perception", default="oracle", choices=perceiver_names())
     p.add_argument("--sensor", default="srr", choices=SENSORS)
     p.add_argument("--fidelity", default="detection", choices=FIDELITIES)
@@ -198,7 +198,7 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
 
 def cmd_train_stopping(args: argparse.Namespace) -> int:
     from policies import load_policy
-    from policies.rl import HELD_OUT_SEED
+    from policies.seeds import HELD_OUT_SEED
     from policies.rules import TTCThresholdPolicy
     from policies.stopping import describe, fit_stopping, stopping_data
     from precrash_env.bank import load_bank
@@ -269,7 +269,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     grid = StudyGrid(envs=_names(args.envs, "--envs"), perceptions=_names(args.perception, "--perception"),
                      policies=_names(args.policies, "--policies"), sensors=_names(args.sensor, "--sensor"),
                      fidelity=args.fidelity, episodes=args.episodes, seed=args.seed,
-                     config=_json_arg(args.config, "--config"), chunk=args.chunk, reference=args.reference)
+                     config=_json_arg(args.config, "--config"), env_configs=_json_arg(args.env_config, "--env-config"),
+                     chunk=args.chunk, reference=args.reference)
     result = run_study(grid, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                        progress=not args.no_progress, bootstrap=args.bootstrap)
     c = result.computed
@@ -347,7 +348,8 @@ def cmd_bench_policies(args: argparse.Namespace) -> int:
 
 
 def register(groups: Any) -> None:
-    from policies.rl import ALGO_NAMES, TRAIN_SEEDS, VAL_SEEDS
+    from policies.rl import ALGO_NAMES
+    from policies.seeds import TRAIN_SEEDS, VAL_SEEDS
     from policies.stopping import DEFAULT_TREES
 
     top = groups.top
@@ -373,7 +375,7 @@ def register(groups: Any) -> None:
     c.add_argument("--markdown", help="write the tables as markdown")
     c.set_defaults(func=_user_errors("compare", cmd_compare))
 
-    from policies.rl import HELD_OUT_SEED
+    from policies.seeds import HELD_OUT_SEED
 
     sd = top.add_parser("study", help="time-to-trigger across envs x perceivers x sensors x policies, paired, "
                                       "with bootstrap intervals, resumable (docs/study.md)")
@@ -385,6 +387,8 @@ def register(groups: Any) -> None:
     sd.add_argument("--episodes", type=int, default=200, help="episodes per cell (the same seeds in every cell)")
     sd.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="first seed (default: the held-out range)")
     sd.add_argument("--config", help="JSON object of more env config for every cell")
+    sd.add_argument("--env-config", help="JSON object env id -> more env config for that env's cells, over --config "
+                                         "(e.g. a front-only scenario for one family)")
     sd.add_argument("--reference", help="the perceiver differences are taken against (default: oracle if in the grid)")
     sd.add_argument("--chunk", type=int, default=25, help="episodes per task (and per stored result)")
     sd.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import os
 import pkgutil
 import shlex
@@ -19,10 +20,7 @@ import time
 import weakref
 from dataclasses import dataclass
 
-import precrash_env  # noqa: F401  (registers the ids)
-from perception.jit import defer_signal, in_compiled_calls, reset_compiled_calls
-from policies.evaluate import results_payload, run_episodes, summarise, write_json_atomic
-from policies.registry import load_policy
+import precrash_env  # noqa: F401  (registers the ids; light: the envs load on first use)
 
 
 # (env id, sensor, perception, share of --episodes): ground truth on both set-ups, then the radar trackers
@@ -50,6 +48,9 @@ def _demo_row(job: tuple[str, str, str, int, int]) -> tuple[str, str, str, objec
         import torch
 
         torch.set_num_threads(1)  # rows run in parallel processes: one thread each
+    from policies.evaluate import results_payload, run_episodes, summarise
+    from policies.registry import load_policy
+
     config = {"perception": perception, "sensor": sensor}
     with threadpool_limits(1):  # (BLAS too: the detector's sparse layers are BLAS products)
         records = run_episodes(env_id, load_policy("ttc"), episodes, seed, config, progress=False)
@@ -61,6 +62,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
+
+    from policies.evaluate import write_json_atomic
 
     t0 = time.perf_counter()
     jobs = [(env, sensor, perception, max(1, round(share * args.episodes)), args.seed)
@@ -251,7 +254,11 @@ def command_modules() -> list:
 
 
 def _package_dir(name: str) -> str:
-    return os.path.dirname(importlib.import_module(name).__file__) + os.sep
+    """The folder of an installed package, found without importing it (numba takes a second to import)."""
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError(f"{name} is not installed")
+    return os.path.join(list(spec.submodule_search_locations)[0], "")
 
 
 _UNSAFE_DIRS = tuple(_package_dir(name) for name in ("numba", "llvmlite"))
@@ -288,8 +295,9 @@ class _Termination:
     def handle(self, signum: int, frame) -> None:
         if self.done or isinstance(sys.exc_info()[1], (SystemExit, KeyboardInterrupt)):
             return
-        if in_compiled_calls():  # raised again as the block ends
-            defer_signal(signum)
+        jit = sys.modules.get("perception.jit")  # not imported: no kernel can be running
+        if jit is not None and jit.in_compiled_calls():  # raised again as the block ends
+            jit.defer_signal(signum)
             return
         if _unsafe_to_raise(frame):
             timer = threading.Timer(self.retry_s, self._again, (signum,))
@@ -337,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.command_line = "precrash " + " ".join(shlex.quote(a) for a in argv)  # what made the results, for metadata
     termination = _Termination()
-    reset_compiled_calls()
+    if "perception.jit" in sys.modules:  # (main called again in one process, as the tests do)
+        sys.modules["perception.jit"].reset_compiled_calls()
     previous = {s: signal.signal(s, termination.handle) for s in termination.signals}
     try:
         _check_outputs(args, argv)

@@ -1,4 +1,4 @@
-"""DESIGN.md layering: perception <- precrash_env <- policies <- precrash_cli, checked by import-linter."""
+"""DESIGN.md layering: perception <- precrash_env <- policies <- benchmarks <- precrash_cli, checked by import-linter."""
 
 import subprocess
 import sys

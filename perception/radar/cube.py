@@ -8,7 +8,7 @@ in the beat frequency (range migration). The sum over scatterers is a type-1 non
 time (`_CubeJob`): per block of chirps the tones are spread onto an oversampled grid with a compact
 exponential-of-semicircle kernel and summed by one FFT, so the cost grows with scatterers x chirps x
 antennas x kernel width, not with scatterers x cube size; the relative error of the noise-free cube is
-about 5e-4 (tests/perception/test_radar_speed_equivalence.py checks it against the exact sum).
+about 5e-4 (tests/perception/radar/test_radar_speed_equivalence.py checks it against the exact sum).
 `method="blocks"` keeps the former matrix-product synthesis as a reference.
 Amplitudes come from the radar equation, normalised so the noise has unit
 variance per complex sample.

@@ -20,12 +20,12 @@ The power map, its main-lobe smear and the peak test are evaluated on the
 occupied cells and their neighbours only (`kernels.smeared_peaks`), with the same
 floating-point operations as the dense-map filters, so a frame costs
 O(scatterers) and the results equal the dense computation to rounding
-(tests/perception/test_radar_speed_equivalence.py). A sensor's whole frame is one
+(tests/perception/radar/test_radar_speed_equivalence.py). A sensor's whole frame is one
 compiled call (`kernels.detection_frame`, numba), and so is the simulator's frame of
 all mounts, their scenes included (`mounts_points`): per-call overhead was most of a
 series radar's frame. It draws in the order of the numpy version it replaced and
 gives its values to rounding (libm's arctan2, modulus and log10 round differently
-from numpy's SIMD ones in the last bit; tests/perception/test_radar_kernels.py).
+from numpy's SIMD ones in the last bit; tests/perception/radar/test_radar_kernels.py).
 """
 
 from __future__ import annotations

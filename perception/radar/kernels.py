@@ -3,7 +3,7 @@
 The dense model's cost is a few thousand scatterer-cell entries per frame; as numpy array passes it
 was ~100 small calls (sorts, unique, bincount, integral images), ~2 ms a frame. These loops do the same
 floating-point operations in the same order (sums in scatterer order, ties to the first entry, the same
-integral image), so the model's output is unchanged (tests/perception/test_radar_speed_equivalence.py
+integral image), so the model's output is unchanged (tests/perception/radar/test_radar_speed_equivalence.py
 keeps the numpy version as the reference): bit for bit but for arctan2, the complex modulus and log10, whose
 numpy SIMD versions round differently from libm's in the last bit (`detection_frame` makes a sensor's frame
 one call, so those are libm's too); the kernels' cos, sin, exp and hypot give numpy's values here.
@@ -408,7 +408,7 @@ def ring_mean(cells, power, n_r, n_d, guard, outer, buf):
 #
 # - `sincos(x)`: float64, Cody-Waite reduction by pi/2 (two-part constant, fdlibm's), Taylor polynomials on
 #   [-pi/4, pi/4]; within 1e-15 of libm for |x| < 1.6e6 = 2^20 pi/2, where n pi/2's first part stays exact
-#   (tests/perception/test_radar_math.py; the spreading's phases pass it only beyond ~500 m of path range, and
+#   (tests/perception/radar/test_radar_math.py; the spreading's phases pass it only beyond ~500 m of path range, and
 #   there the error stays below float32 rounding).
 # - `philox4x32(c0, c1, c2, c3, k0, k1)`: Philox4x32-10 (Salmon et al., "Parallel random numbers: as easy
 #   as 1, 2, 3", SC 2011), the 32-bit words held in uint64; checked against Random123's known answers.

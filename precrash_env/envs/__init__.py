@@ -1,5 +1,6 @@
 """One class per scenario family; each is `PreCrashEnv` with its family fixed."""
 
+from precrash_env import ENV_CLASS_NAMES
 from precrash_env.envs.base import PreCrashEnv
 
 
@@ -39,13 +40,6 @@ class MixedEnv(PreCrashEnv):
     FAMILY = "mixed"
 
 
-ENV_IDS = {
-    "PreCrash-Overlap-v0": OverlapEnv,
-    "PreCrash-Passing-v0": PassingEnv,
-    "PreCrash-Crossing-v0": CrossingEnv,
-    "PreCrash-Sudden-v0": SuddenEnv,
-    "PreCrash-Evasive-v0": EvasiveEnv,
-    "PreCrash-Mixed-v0": MixedEnv,
-}
+ENV_IDS = {env_id: globals()[name] for env_id, name in ENV_CLASS_NAMES.items()}
 
 __all__ = ["PreCrashEnv", "ENV_IDS", *[c.__name__ for c in ENV_IDS.values()]]

@@ -115,11 +115,13 @@ def _validate_render(cfg: Mapping[str, Any]) -> None:
         raise ValueError(f"config['offscreen_rendering'] must be True, False or None, got {cfg['offscreen_rendering']!r}")
 
 
-def _merge(base: dict, update: Mapping) -> dict:
+def merge_config(base: Mapping, update: Mapping) -> dict:
+    """`update` over `base`: nested dicts key by key, except `scenario`, which is replaced whole (a new
+    scenario is a new draw)."""
     out = dict(base)
     for k, v in update.items():
         if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) and k != "scenario":
-            out[k] = _merge(dict(out[k]), v)
+            out[k] = merge_config(dict(out[k]), v)
         else:
             out[k] = copy.deepcopy(v)
     return out
@@ -180,7 +182,7 @@ class PreCrashEnv(AbstractEnv):
     def configure(self, config: dict | None) -> None:
         if config is not None and not isinstance(config, Mapping):
             raise ValueError(f"config must be a dict, got {type(config).__name__}")
-        merged = _merge(self.config, config or {})
+        merged = merge_config(self.config, config or {})
         allowed = set(self.default_config())
         unknown = set(merged) - allowed
         if unknown:

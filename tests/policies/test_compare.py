@@ -1,10 +1,12 @@
 """Paired policy comparisons: intervals bracket their estimates, cover a known difference, and refuse unpaired data."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from perception.evaluation.bootstrap import difference_intervals, ratio_intervals, resample_counts
-from policies.compare import compare, format_markdown
+from policies.compare import compare, format_markdown, lead_time_difference
 from policies.evaluate import EpisodeRecord
 from precrash_cli.main import main
 
@@ -86,3 +88,18 @@ def test_cli_compare_live(tmp_path, capsys):
     assert rc == 0 and out.is_file()
     text = capsys.readouterr().out
     assert "6 paired episodes" in text and "| hindsight |" in text
+
+
+def test_lead_time_difference_is_paired_over_the_collisions_both_fired_on():
+    def hit(seed, lead):
+        r = rec(seed, 1.0, "protected" if lead is not None else "unprotected")
+        return dataclasses.replace(r, lead_time=lead)
+
+    ref = [hit(0, 0.10), hit(1, 0.20), hit(2, None), hit(3, 0.12), rec(4, 0.0, "correct_rejection")]
+    other = [hit(0, 0.15), hit(1, 0.30), hit(2, 0.50), hit(3, 0.14), rec(4, 0.0, "correct_rejection")]
+    (est, lo, hi), n = lead_time_difference(ref, other, n=500)
+    assert n == 3  # seed 2: the reference did not fire; seed 4: no collision
+    assert est == pytest.approx((0.05 + 0.10 + 0.02) / 3)
+    assert 0.02 - 1e-12 <= lo <= est <= hi <= 0.10 + 1e-12  # a mean of the paired shifts stays within them
+    with pytest.raises(ValueError, match="same seeds"):
+        lead_time_difference(ref, other[::-1])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from policies.curves import margin_curve, rule_curve
+from policies.curves import margin_curve, rule_curve, trained_curve
 from policies.offline import rollout
 from policies.rules import TTCThresholdPolicy
 from policies.stopping import fit_stopping, stopping_data
@@ -43,3 +43,21 @@ def test_a_higher_margin_never_fires_more(bank):
         margin_curve(ENV, cfg, TTCThresholdPolicy(), [0.0])
     with pytest.raises(ValueError, match="thresholds must be"):
         rule_curve(ENV, cfg, [-1.0])
+
+
+def test_policies_trained_at_several_costs_are_points_of_their_rollouts(bank):
+    cfg = {"perception": "oracle", "bank": bank}
+    fitted = {}
+    for cost in (80.0, 2.0):  # given out of order: the curve sorts by value
+        c = {**cfg, "reward": {"false_irreversible_cost": cost}}
+        data = stopping_data(ENV, c, RULE)
+        fitted[cost] = fit_stopping(data, data, RULE, iterations=1,
+                                    trees={"n_estimators": 20, "min_samples_leaf": 5}).policy
+    pts = trained_curve(ENV, cfg, fitted, bootstrap=200)
+    assert [p.value for p in pts] == [2.0, 80.0] and pts[0].parameter == "false_irreversible_cost"
+    for p in pts:
+        recs = rollout(fitted[p.value], ENV, cfg)  # scored under the env's own (default) reward
+        assert p.mean_reward[0] == pytest.approx(np.mean([r.reward for r in recs]), abs=1e-12)
+        assert p.false_fires == sum(r.outcome == "false_fire" for r in recs)
+    with pytest.raises(ValueError, match="policies must be a non-empty dict"):
+        trained_curve(ENV, cfg, {})

@@ -145,3 +145,29 @@ def test_more_policies_or_perceivers_compute_only_the_new_cells(study, tmp_path)
     narrow = run_study(GRID, out, progress=False, bootstrap=300)
     assert narrow.computed == {"perception": 0, "evaluation": 0}
     assert _files(out) == _files(study.out)
+
+
+def test_an_env_config_applies_to_its_env_only(tmp_path):
+    front = {"scenario": {"approach": "front", "target_speed_kmh": 20}}
+    grid = StudyGrid(envs=("PreCrash-Overlap-v0", "PreCrash-Passing-v0"), perceptions=("oracle",), policies=("ttc",),
+                     episodes=3, seed=10, env_configs={"PreCrash-Overlap-v0": front})
+    result = run_study(grid, tmp_path / "own", progress=False, bootstrap=100)
+    for env_id, config in (("PreCrash-Overlap-v0", front), ("PreCrash-Passing-v0", {})):
+        live = run_episodes(env_id, load_policy("ttc"), seeds=grid.seeds, config={**config, "perception": "oracle"},
+                            progress=False)
+        assert result.records[Cell(env_id, "oracle", "srr", "ttc")] == live
+    own = result.records[Cell("PreCrash-Overlap-v0", "oracle", "srr", "ttc")]
+    assert all(r.scenario["approach"] == "front" and r.scenario["target_speed_kmh"] == 20 for r in own)
+    with pytest.raises(ValueError, match="env_configs names 'PreCrash-Sudden-v0', which is not one of envs"):
+        dataclasses.replace(grid, env_configs={"PreCrash-Sudden-v0": {}})
+    with pytest.raises(ValueError, match=r"env_configs\['PreCrash-Overlap-v0'\] must not set \['sensor'\]"):
+        dataclasses.replace(grid, env_configs={"PreCrash-Overlap-v0": {"sensor": "rdl"}})
+    with pytest.raises(ValueError, match="holds another study.*env_configs of PreCrash-Overlap-v0"):
+        run_study(dataclasses.replace(grid, env_configs={}), tmp_path / "own", progress=False)
+    # narrowed to Passing, the folder still remembers Overlap's config: Overlap comes back only with it
+    run_study(dataclasses.replace(grid, envs=("PreCrash-Passing-v0",), env_configs={}), tmp_path / "own",
+              progress=False, bootstrap=100)
+    with pytest.raises(ValueError, match="env_configs of PreCrash-Overlap-v0"):
+        run_study(dataclasses.replace(grid, env_configs={}), tmp_path / "own", progress=False)
+    again = run_study(grid, tmp_path / "own", progress=False, bootstrap=100)
+    assert again.computed == {"perception": 0, "evaluation": 0}
