@@ -67,10 +67,14 @@ def test_study_results_writes_the_results_page_and_its_plots(tmp_path):
     out = tmp_path / "docs" / "study.md"
     out.parent.mkdir()
     _run("examples/study_results.py", "--episodes", "4", "--workers", "1", "--study", str(tmp_path / "s"),
-         "--envs", "PreCrash-Sudden-v0,PreCrash-Passing-v0", "--perceivers", "oracle,standard",
+         "--rdl-study", str(tmp_path / "r"), "--envs", "PreCrash-Sudden-v0,PreCrash-Passing-v0",
+         "--rdl-envs", "PreCrash-Sudden-v0", "--perceivers", "oracle,standard,complexyolo",
          "--policies", "ttc", "--out", str(out), "--no-progress")
     text = out.read_text()
     assert text.startswith("# Results: time-to-trigger study")
-    assert "- **Sudden, TTC rule:** oracle" in text and "### Passing" in text
-    assert "| ttc | standard | " in text
-    assert all((out.parent / "study" / f).stat().st_size > 1000 for f in ("lead_time_ecdf.png", "outcomes.png"))
+    for sensor in ("srr", "rdl"):
+        assert f"## Findings, {sensor}" in text and f"**1. Single-frame detection against settling trackers ({sensor}).**" in text
+        assert f"- **Sudden, {sensor}, ttc:** complexyolo" in text and f"### Sudden, {sensor}" in text
+    assert "**3. False fires (srr).**" in text and "### Passing, srr" in text and "| ttc | standard | " in text
+    for prefix in ("", "rdl-"):
+        assert all((out.parent / "study" / f"{prefix}{f}").stat().st_size > 1000 for f in ("lead_time_ecdf.png", "outcomes.png"))

@@ -28,6 +28,7 @@ import torch
 from numba import types
 
 from perception.bev import occupied_pixels
+from perception.complexyolo.layers import Residual
 from perception.jit import F8, I8, I8_1D, kernel
 
 _F4_2D_C, _F4_3D_C, _F4_4D_C = types.float32[:, ::1], types.float32[:, :, ::1], types.float32[:, :, :, ::1]
@@ -214,8 +215,6 @@ class SparseEarlyStages:
 
     def _stage(self, name: str, stage: torch.nn.Module, x: _Map) -> _Map | None:
         """The stage's output map, or None (x's level released) where its active set is dense."""
-        from perception.complexyolo.model import Residual
-
         down = stage.down[0]
         h, w = x.background.shape[1:]
         shape = ((h + 2 * down.padding[0] - down.kernel_size[0]) // down.stride[0] + 1,
