@@ -116,6 +116,17 @@ def main(argv: list[str] | None = None) -> None:
                   f"{format_interval(q.false_fire_rate)} | {format_interval(q.mean_reward, percent=False)} |"
                   for q in pts]
         lines.append("")
+    trained = {label.split(":")[0]: pts for label, pts in curves.items() if "trained at" in label}
+    findings = [f"- {perc}, fitted stopping trained at false-fire cost "
+                + ", ".join(f"{q.value:g}: {format_interval(q.in_window_rate)} % in window, {q.false_fires} false fires"
+                            for q in pts) + "." for perc, pts in trained.items()]
+    if len(trained) > 1:
+        names = list(trained)
+        for i, q in enumerate(trained[names[0]]):
+            others = [(n, trained[n][i]) for n in names[1:] if i < len(trained[n])]
+            findings.append(f"- At cost {q.value:g}: " + "; ".join(
+                f"{names[0]} {100 * q.in_window_rate[0]:.1f} % in window at {q.false_fires} false fires against "
+                f"{n} {100 * o.in_window_rate[0]:.1f} % at {o.false_fires}" for n, o in others) + ".")
     figure = Path(args.out).parent / "curves.png"
     plot(curves, figure)
     cmd = "python examples/curve_results.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -136,6 +147,12 @@ rewards are under the default reward, whatever cost a policy was trained at. A c
 further left is the better perception-and-policy pair at every operating point.
 
 ![operating curves](curves.png)
+
+## Trained at several false-fire costs
+
+{chr(10).join(findings)}
+
+## Tables
 
 {chr(10).join(lines)}"""
     write_text_atomic(args.out, lambda fh: fh.write(text))

@@ -107,6 +107,9 @@ def settling(result: StudyResult, rows: list[dict], sensor: str) -> list[str]:
             continue
         for policy in grid.policies:
             recs = {p: result.records[Cell(env_id, p, sensor, policy)] for p in ["complexyolo", *trackers]}
+            if not any(r.irreversible_time is not None for rs in recs.values() for r in rs):
+                out.append(f"- {_family(env_id)}, {sensor}, {policy}: fires with none of these perceivers.")
+                continue
             c = compare(recs, "complexyolo", n=BOOTSTRAP, seed=0)
             parts = []
             for t in trackers:

@@ -517,14 +517,21 @@ def _finish(plt: Any, fig: Any, axes: Any, used: int, path: Path) -> Path:
 
 
 def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> list[Path]:
-    """lead_time_ecdf.png, outcomes.png, trigger_vs_visible.png (one panel per env, sensor and policy)."""
+    """lead_time_ecdf.png, outcomes.png, trigger_vs_visible.png (one panel per env, sensor and policy where some
+    perceiver fired: on a collision for the lead times, at all for the fire times)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     g = result.grid
-    panels = [(e, s, q) for e in g.envs for s in g.sensors for q in g.policies]
+    every = [(e, s, q) for e in g.envs for s in g.sensors for q in g.policies]
+
+    def fired(test: Callable[[EpisodeRecord], bool]) -> list[tuple[str, str, str]]:
+        kept = [k for k in every if any(test(r) for p in g.perceptions for r in result.records[Cell(k[0], p, k[1], k[2])])]
+        return kept or every[:1]  # (an empty panel rather than no file)
+
+    panels = fired(lambda r: r.lead_time is not None)
     paths = []
 
     fig, axes = _panel_figure(plt, len(panels))
@@ -557,6 +564,7 @@ def write_plots(result: StudyResult, folder: Path, window: Sequence[float]) -> l
     save_png(fig, paths[-1])
     plt.close(fig)
 
+    panels = fired(lambda r: r.irreversible_time is not None)
     fig, axes = _panel_figure(plt, len(panels))
     for ax, (e, s, q) in zip(axes.flat, panels):
         for p in g.perceptions:
