@@ -276,7 +276,9 @@ not episode against episode. Intervals are 95 % paired bootstrap intervals over 
 the paired difference perceiver minus oracle. Rates: in-window, late, early and miss over collisions,
 false fires over the episodes without contact. The report delay is the median time from the subject's
 first visibility to the first estimate the policy sees near it
-([timing facts](../environments.md#perception-latency-and-timing-facts)).
+([timing facts](../environments.md#perception-latency-and-timing-facts)); a negative delay means an estimate
+was inside the report gate before the subject could be seen, so it was an estimate of something else
+(e.g. of Sudden's parked van, or of clutter).
 
 Policies ([Policies and RL](../policies.md)): {policies}. The tuned and learned policies were fitted to
 imm-eot on srr and are run unchanged with every perceiver and sensor.
