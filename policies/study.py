@@ -506,10 +506,12 @@ def _panel_figure(plt: Any, n: int) -> tuple[Any, Any]:
 
 
 def _finish(plt: Any, fig: Any, axes: Any, used: int, path: Path) -> Path:
-    """Blank the unused panels, one legend, save (atomically) and close."""
+    """Blank the unused panels, one legend (where the first panel has labelled artists), save (atomically) and
+    close."""
     for ax in axes.flat[used:]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
+    if axes.flat[0].get_legend_handles_labels()[0]:
+        axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
