@@ -28,7 +28,7 @@ import os
 import statistics
 import tempfile
 import time
-from typing import Any, Callable
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -47,14 +47,13 @@ BACKENDS = ("torch-shipped", "torch-dense", "onnx-fp32", "onnx-int8")
 ENV = "PreCrash-Overlap-v0"
 
 
-def frames(sensor: str, episodes: int, seed: int = 0) -> list[Any]:
-    """Every radar frame of `episodes` Overlap episodes (idle actions) with a target in them."""
+def _idle_steps(config: dict, episodes: int, seed: int) -> Iterator[Any]:
+    """The unwrapped env after every step of `episodes` Overlap episodes (idle actions, seeds seed, seed + 1, ...)."""
     import gymnasium as gym
 
     import precrash_env  # noqa: F401  (registers the ids)
 
-    env = gym.make(ENV, config={"sensor": sensor, "observation": {"type": "pointcloud"}})
-    out = []
+    env = gym.make(ENV, config=config)
     try:
         for k in range(episodes):
             env.reset(seed=seed + k)
@@ -62,12 +61,16 @@ def frames(sensor: str, episodes: int, seed: int = 0) -> list[Any]:
             while not done:
                 _, _, term, trunc, _ = env.step(0)
                 done = term or trunc
-                pc = env.unwrapped.pointcloud
-                if len(pc):
-                    out.append(pc)
+                yield env.unwrapped
     finally:
         env.close()
-    return out
+
+
+def frames(sensor: str, episodes: int, seed: int = 0) -> list[Any]:
+    """Every radar frame of `episodes` Overlap episodes (idle actions) with a target in them."""
+    clouds = (base.pointcloud for base in _idle_steps({"sensor": sensor, "observation": {"type": "pointcloud"}},
+                                                      episodes, seed))
+    return [pc for pc in clouds if len(pc)]
 
 
 class OnnxNetwork:
@@ -162,22 +165,8 @@ def run_backends(sensor: str, episodes: int = 3) -> dict[str, Any]:
 
 def loop_steps_per_second(perception: str, sensor: str, episodes: int, seed: int = 0) -> float:
     """Env steps/s over whole episodes (resets included) with live perception, idle actions."""
-    import gymnasium as gym
-
-    import precrash_env  # noqa: F401
-
-    env = gym.make(ENV, config={"perception": perception, "sensor": sensor})
-    steps, t0 = 0, time.perf_counter()
-    try:
-        for k in range(episodes):
-            env.reset(seed=seed + k)
-            done = False
-            while not done:
-                _, _, term, trunc, _ = env.step(0)
-                steps += 1
-                done = term or trunc
-    finally:
-        env.close()
+    t0 = time.perf_counter()
+    steps = sum(1 for _ in _idle_steps({"perception": perception, "sensor": sensor}, episodes, seed))
     return steps / (time.perf_counter() - t0)
 
 
